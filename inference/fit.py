@@ -1,0 +1,152 @@
+"""``fit``: one call from an MDP and a demonstration to a reward posterior."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import numpyro.distributions as dist
+from numpyro.infer import MCMC, NUTS
+
+from inference.map import find_map
+from inference.mh import RandomWalkMH
+from inference.policywalk import PolicyWalk
+from inference.posterior import Posterior
+from models.birl import BIRLProblem, birl_model
+from models.demonstration import Demonstration
+from models.mdp import MDP
+from models.rewards import RewardModel
+
+__all__ = ["fit", "METHODS"]
+
+METHODS = ("nuts", "mh", "policywalk", "map")
+
+_EXTRA_FIELDS = {
+    "nuts": ("potential_energy", "diverging", "accept_prob", "num_steps"),
+    "mh": ("potential_energy", "accept_prob"),
+    "policywalk": ("potential_energy", "accept_prob"),
+}
+
+
+def _check_positive_int(name: str, value, minimum: int = 1) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return int(value)
+
+
+def _kernel(method: str, kernel_kwargs: dict):
+    if method == "nuts":
+        return NUTS(birl_model, **kernel_kwargs)
+    if method == "mh":
+        return RandomWalkMH(birl_model, **kernel_kwargs)
+    return PolicyWalk(**kernel_kwargs)
+
+
+def _chain_method(num_chains: int) -> str:
+    # Parallel chains need one XLA device each (see inference.use_cpu_cores); without
+    # them run the chains one after the other rather than let NumPyro warn.
+    return "parallel" if jax.local_device_count() >= num_chains else "sequential"
+
+
+def fit(
+    mdp: MDP,
+    demonstration: Demonstration,
+    prior: dist.Distribution | None = None,
+    *,
+    eta: float = 1.0,
+    eta_prior: dist.Distribution | None = None,
+    reward_model: RewardModel | None = None,
+    method: str = "nuts",
+    num_warmup: int = 500,
+    num_samples: int = 1000,
+    num_chains: int = 2,
+    seed: int = 0,
+    backup_kind: str = "hard",
+    temperature: float = 1.0,
+    planning: dict | None = None,
+    kernel_kwargs: dict | None = None,
+    num_restarts: int = 8,
+    map_steps: int = 500,
+    record: bool = False,
+    progress_bar: bool = False,
+) -> Posterior:
+    """Fit the BIRL posterior over the reward.
+
+    Args:
+        mdp: the demonstrator's world model.
+        demonstration: the observed state-action pairs.
+        prior: NumPyro distribution over the reward parameters; a scalar one means
+            i.i.d. components. Default ``Uniform(-1, 1)``, the paper's box.
+        eta: fixed confidence ``eta`` of the Boltzmann likelihood.
+        eta_prior: if given, ``eta`` is latent with this hyperprior (NUTS, MH, MAP).
+        reward_model: parameterisation (state, state-action, linear); default state.
+        method: ``"nuts"``, ``"mh"`` (adaptive random walk), ``"policywalk"`` or ``"map"``.
+        num_warmup, num_samples, num_chains: MCMC sizes (per chain).
+        seed: PRNG seed; the same seed gives the same draws.
+        backup_kind, temperature: the Bellman backup (``"hard"`` max or ``"soft"``).
+        planning: further options of :func:`models.planning.value_iteration`.
+        kernel_kwargs: options of the kernel (``NUTS``, :class:`RandomWalkMH`,
+            :class:`PolicyWalk` e.g. ``step_size``).
+        num_restarts, map_steps: for ``"map"``.
+        record: keep deterministic ``q_values`` and ``policy`` sites (NUTS and MH).
+        progress_bar: show NumPyro's progress bar.
+
+    Returns:
+        a :class:`~inference.posterior.Posterior`.
+    """
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    _check_positive_int("num_samples", num_samples)
+    _check_positive_int("num_chains", num_chains)
+    _check_positive_int("num_warmup", num_warmup, minimum=0)
+    _check_positive_int("seed", seed, minimum=0)
+    planning = {"backup_kind": backup_kind, "temperature": temperature, **(planning or {})}
+    problem = BIRLProblem(
+        mdp,
+        demonstration,
+        dist.Uniform(-1.0, 1.0) if prior is None else prior,
+        eta=eta,
+        eta_prior=eta_prior,
+        reward_model=reward_model,
+        planning=planning,
+    )
+    key = jax.random.key(seed)
+    if method == "map":
+        result = jax.jit(
+            lambda k: find_map(problem, k, num_restarts=num_restarts, num_steps=map_steps)
+        )(key)
+        params = {k: np.asarray(v) for k, v in result.params.items()}
+        samples = {k: v[None, None] for k, v in params.items()}
+        if problem.param_site != "reward":
+            samples["reward"] = np.asarray(problem.reward(jnp.asarray(params[problem.param_site])))[
+                None, None
+            ]
+        return Posterior(problem, method, samples, _map_params=params)
+
+    mcmc = MCMC(
+        _kernel(method, kernel_kwargs or {}),
+        num_warmup=num_warmup,
+        num_samples=num_samples,
+        num_chains=num_chains,
+        chain_method=_chain_method(num_chains),
+        progress_bar=progress_bar,
+    )
+    mcmc.run(key, problem, record=record, extra_fields=_EXTRA_FIELDS[method])
+    samples = {k: np.asarray(v) for k, v in mcmc.get_samples(group_by_chain=True).items()}
+    idata = _to_datatree(mcmc, problem)
+    return Posterior(problem, method, samples, idata=idata, mcmc=mcmc)
+
+
+def _to_datatree(mcmc: MCMC, problem: BIRLProblem):
+    import arviz as az
+
+    mdp = problem.mdp
+    coords = {"pair": np.arange(len(problem.demonstration))}
+    dims = {"actions": ["pair"]}
+    if mdp.state_labels is not None:
+        coords["state"] = list(mdp.state_labels)
+        if problem.reward_model.param_shape == (mdp.num_states,):
+            dims[problem.param_site] = ["state"]
+        if "reward" not in dims:
+            dims["reward"] = ["state"]
+    return az.from_numpyro(mcmc, log_likelihood=True, coords=coords, dims=dims)

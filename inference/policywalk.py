@@ -1,0 +1,179 @@
+"""PolicyWalk (Ramachandran & Amir, 2007): the classic BIRL sampler, as an ``MCMCKernel``.
+
+Metropolis-Hastings on the lattice ``theta in origin + delta * Z^d``: each step picks
+one component uniformly and moves it by ``+delta`` or ``-delta`` (a symmetric
+proposal). The action values of the proposed reward are found by policy iteration
+*started from the current policy*, which is what makes the walk cheap: a small move
+rarely changes the optimal policy, so one policy evaluation usually confirms it.
+
+The chain samples the posterior restricted to the lattice, i.e. the continuous
+posterior discretised with cell size ``delta``. For a box prior ``[low, high]`` the
+lattice is the set of cell centres ``low + delta (k + 1/2)``. Only the hard backup
+(the paper's) and a fixed ``eta`` are supported. Samples are in the constrained
+space (no transform), so ``postprocess_fn`` is the identity.
+"""
+
+from __future__ import annotations
+
+from collections import namedtuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import random
+from numpyro.infer.mcmc import MCMCKernel
+from numpyro.util import is_prng_key
+
+from models.birl import BIRLProblem, birl_model
+from models.likelihood import log_likelihood
+from models.planning import policy_iteration
+
+__all__ = ["PolicyWalk", "PolicyWalkState", "lattice_origin"]
+
+PolicyWalkState = namedtuple(
+    "PolicyWalkState",
+    ["i", "z", "potential_energy", "accept_prob", "mean_accept_prob", "policy", "rng_key"],
+)
+PolicyWalkState.__doc__ = """State of :class:`PolicyWalk`.
+
+ - **i** - iteration, warm-up included.
+ - **z** - ``{site: theta}``, a lattice point (constrained space).
+ - **potential_energy** - ``-log p(theta, H)``.
+ - **accept_prob** - acceptance probability of the last proposal.
+ - **mean_accept_prob** - running mean of ``accept_prob`` (reset after warm-up).
+ - **policy** - ``[S]`` optimal policy for the current reward.
+ - **rng_key** - PRNG key.
+"""
+
+
+def lattice_origin(problem: BIRLProblem, step_size: float):
+    """A lattice point near the prior's centre: a cell centre for a bounded box prior."""
+    support = problem.prior.support
+    base = getattr(support, "base_constraint", support)
+    low = getattr(base, "lower_bound", None)
+    high = getattr(base, "upper_bound", None)
+    shape = problem.reward_model.param_shape
+    if low is not None and high is not None:
+        low = np.broadcast_to(np.asarray(low, float), shape)
+        high = np.broadcast_to(np.asarray(high, float), shape)
+        cells = np.floor((high - low) / step_size)
+        if np.any(cells < 1):
+            raise ValueError(f"step_size {step_size} is larger than the prior's box {high - low}")
+        centre = np.floor(cells / 2)
+        return jnp.asarray(low + step_size * (centre + 0.5))
+    return jnp.zeros(shape)
+
+
+class PolicyWalk(MCMCKernel):
+    """PolicyWalk over the reward parameters of a :class:`BIRLProblem`.
+
+    The problem is read from the first model argument, so it runs as
+    ``MCMC(PolicyWalk(step_size), ...).run(key, problem)``.
+
+    Args:
+        step_size: lattice spacing ``delta``.
+        moves_per_sample: proposals made between two recorded draws (default: one per
+            reward component, a full sweep). Single-component moves make consecutive
+            proposals strongly correlated; recording every one would waste memory.
+    """
+
+    sample_field = "z"
+
+    def __init__(self, step_size: float = 0.1, moves_per_sample: int | None = None):
+        if not step_size > 0:
+            raise ValueError(f"step_size must be positive, got {step_size}")
+        if moves_per_sample is not None and moves_per_sample < 1:
+            raise ValueError(f"moves_per_sample must be >= 1, got {moves_per_sample}")
+        self.step_size = float(step_size)
+        self.moves_per_sample = moves_per_sample
+        self._num_warmup = 0
+        self._problem = None
+
+    @property
+    def model(self):
+        return birl_model
+
+    @property
+    def default_fields(self):
+        return ("z",)
+
+    def get_diagnostics_str(self, state):
+        return f"acc. prob={state.mean_accept_prob:.2f}"
+
+    def _problem_from(self, model_args) -> BIRLProblem:
+        if not model_args or not isinstance(model_args[0], BIRLProblem):
+            raise ValueError("PolicyWalk needs the BIRLProblem as the first model argument")
+        problem = model_args[0]
+        if problem.latent_eta:
+            raise ValueError("PolicyWalk samples the reward only: give a fixed eta")
+        if problem.planning.get("backup_kind", "hard") != "hard":
+            raise ValueError("PolicyWalk needs the hard (max) Bellman backup")
+        return problem
+
+    def _evaluate(self, problem: BIRLProblem, theta, policy):
+        """``(-log p(theta, H), optimal policy)`` with policy iteration from ``policy``."""
+        new_policy, _, q_values, _ = policy_iteration(problem.mdp, problem.reward(theta), policy)
+        demo = problem.demonstration
+        log_joint = problem.prior.log_prob(theta) + log_likelihood(
+            q_values, problem.eta, demo.states, demo.actions
+        )
+        return -log_joint, new_policy
+
+    def init(self, rng_key, num_warmup, init_params, model_args, model_kwargs):
+        if not is_prng_key(rng_key):
+            raise ValueError(
+                "PolicyWalk runs with chain_method='parallel' or 'sequential', not 'vectorized'"
+            )
+        self._num_warmup = num_warmup
+        problem = self._problem_from(model_args)
+        theta = lattice_origin(problem, self.step_size)
+        if init_params is not None:
+            theta = jnp.asarray(init_params[problem.param_site])
+        policy = jnp.zeros(problem.mdp.num_states, jnp.int32)
+        potential, policy = self._evaluate(problem, theta, policy)
+        zero = jnp.zeros((), potential.dtype)
+        z = {problem.param_site: theta}
+        return PolicyWalkState(jnp.array(0), z, potential, zero, zero, policy, rng_key)
+
+    def _move(self, problem: BIRLProblem, carry, key):
+        """One Metropolis-Hastings step on the lattice."""
+        theta, potential, policy = carry
+        key_index, key_sign, key_accept = random.split(key, 3)
+        index = random.randint(key_index, (), 0, theta.size)
+        sign = jnp.where(random.bernoulli(key_sign), 1.0, -1.0)
+        proposal = (theta.ravel().at[index].add(sign * self.step_size)).reshape(theta.shape)
+        proposal_potential, proposal_policy = self._evaluate(problem, proposal, policy)
+        log_ratio = potential - proposal_potential  # -inf outside the prior's support
+        accept_prob = jnp.where(jnp.isnan(log_ratio), 0.0, jnp.minimum(1.0, jnp.exp(log_ratio)))
+        accept = random.uniform(key_accept) < accept_prob
+        carry = jax.lax.cond(
+            accept,
+            lambda: (proposal, proposal_potential, proposal_policy),
+            lambda: (theta, potential, policy),
+        )
+        return carry, accept_prob
+
+    def sample(self, state, model_args, model_kwargs):
+        problem = self._problem_from(model_args)
+        i, z, potential, _, mean_accept_prob, policy, rng_key = state
+        theta = z[problem.param_site]
+        moves = self.moves_per_sample or theta.size
+        rng_key, key_moves = random.split(rng_key)
+        (theta, potential, policy), accept_probs = jax.lax.scan(
+            lambda carry, key: self._move(problem, carry, key),
+            (theta, potential, policy),
+            random.split(key_moves, moves),
+        )
+        accept_prob = jnp.mean(accept_probs)
+        itr = i + 1
+        n = jnp.where(i < self._num_warmup, itr, itr - self._num_warmup)
+        mean_accept_prob = mean_accept_prob + (accept_prob - mean_accept_prob) / n
+        return PolicyWalkState(
+            itr,
+            {problem.param_site: theta},
+            potential,
+            accept_prob,
+            mean_accept_prob,
+            policy,
+            rng_key,
+        )

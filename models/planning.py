@@ -1,0 +1,343 @@
+"""Planning: value iteration (Eq. 3), policy evaluation and policy iteration.
+
+The reward enters as ``r[x]`` (the paper's state reward) or ``r[x, a]``. With
+``Q_r(x, a) = r(x, a) + gamma * sum_y P_a(x, y) V_r(y)`` the hard backup is
+``V_r(x) = max_a Q_r(x, a)`` (Eq. 3) and the soft backup is
+``V_r(x) = tau * logsumexp_a(Q_r(x, a) / tau)``.
+
+Gradients of :func:`value_iteration` with respect to the reward (and to the
+transition probabilities and the discount) are computed by implicit
+differentiation at the fixed point ``V* = T(V*)``: if ``g`` is the cotangent of
+``V*``, the backward pass solves ``(I - dT/dV)^T u = g`` and pulls ``u`` back
+through one Bellman sweep. For both backups ``dT/dV = gamma * P_pi`` with
+``pi`` the greedy (hard) or softmax (soft) policy, so the solve is
+``(I - gamma P_pi)^T u = g``. Cost and memory of a gradient are therefore
+independent of how many sweeps the forward pass took.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+
+from models.mdp import MDP
+
+__all__ = [
+    "Solution",
+    "state_action_reward",
+    "bellman_q",
+    "backup",
+    "backup_policy",
+    "value_iteration",
+    "policy_evaluation",
+    "policy_iteration",
+    "optimal_actions",
+]
+
+DIRECT_ADJOINT_MAX_STATES = 2048
+
+
+class Solution(NamedTuple):
+    """Result of :func:`value_iteration`."""
+
+    values: jax.Array
+    """``[S]`` state values ``V_r``."""
+    q_values: jax.Array
+    """``[S, A]`` action values ``Q_r`` (Eq. 3)."""
+    num_iterations: jax.Array
+    """Number of Bellman sweeps the forward pass ran."""
+    residual: jax.Array
+    """``max_x |T(V)(x) - V(x)|`` at the returned values."""
+    converged: jax.Array
+    """Whether the residual met the tolerance before the iteration cap."""
+
+
+def state_action_reward(reward, num_actions: int):
+    """Broadcast a state reward ``[S]`` to ``[S, A]``; pass ``[S, A]`` through."""
+    reward = jnp.asarray(reward)
+    if reward.ndim == 1:
+        return jnp.broadcast_to(reward[:, None], (reward.shape[0], num_actions))
+    return reward
+
+
+def bellman_q(mdp: MDP, reward_sa, values):
+    """``Q(x, a) = r(x, a) + gamma * sum_y P_a(x, y) values(y)`` (Eq. 3).
+
+    Args:
+        mdp: the world model.
+        reward_sa: ``[S, A]`` reward.
+        values: ``[S]`` successor values.
+
+    Returns:
+        ``[S, A]`` action values.
+    """
+    return reward_sa + mdp.discount * mdp.expected_next(values)
+
+
+def backup(q_values, kind: str = "hard", temperature: float = 1.0):
+    """Bellman backup over actions: ``max_a`` (hard) or ``tau * logsumexp_a(./tau)`` (soft).
+
+    Args:
+        q_values: ``[S, A]``.
+
+    Returns:
+        ``[S]``.
+    """
+    if kind == "hard":
+        return jnp.max(q_values, axis=-1)
+    if kind == "soft":
+        return temperature * jax.nn.logsumexp(q_values / temperature, axis=-1)
+    raise ValueError(f"backup must be 'hard' or 'soft', got {kind!r}")
+
+
+def backup_policy(q_values, kind: str = "hard", temperature: float = 1.0):
+    """``d backup / d Q``: the policy that the backup follows, ``[S, A]``.
+
+    The hard backup's derivative is the uniform distribution over the maximising
+    actions (the same convention as ``jnp.max``'s gradient at ties).
+    """
+    if kind == "hard":
+        is_max = q_values == jnp.max(q_values, axis=-1, keepdims=True)
+        return is_max / jnp.sum(is_max, axis=-1, keepdims=True)
+    return jax.nn.softmax(q_values / temperature, axis=-1)
+
+
+def _default_tolerance(dtype) -> float:
+    # Near float32's resolution successive sweeps stop shrinking; 1e-6 relative
+    # is well above that floor and far below anything a likelihood can see.
+    return 1e-10 if jnp.finfo(dtype).bits == 64 else 1e-6
+
+
+class _Config(NamedTuple):
+    kind: str
+    temperature: float
+    tolerance: float
+    max_iterations: int
+    adjoint: str
+
+
+def _sweep(config: _Config, values, reward_sa, mdp: MDP):
+    return backup(bellman_q(mdp, reward_sa, values), config.kind, config.temperature)
+
+
+def _iterate(config: _Config, reward_sa, mdp: MDP, values_init):
+    def keep_going(carry):
+        _, change, scale, i = carry
+        return (change > config.tolerance * jnp.maximum(1.0, scale)) & (i < config.max_iterations)
+
+    def step(carry):
+        values, _, _, i = carry
+        new = _sweep(config, values, reward_sa, mdp)
+        return new, jnp.max(jnp.abs(new - values)), jnp.max(jnp.abs(new)), i + 1
+
+    inf = jnp.asarray(jnp.inf, values_init.dtype)
+    zero = jnp.zeros((), values_init.dtype)
+    values, _, _, i = lax.while_loop(keep_going, step, (values_init, inf, zero, jnp.int32(0)))
+    return values, i
+
+
+@partial(jax.custom_vjp, nondiff_argnums=(0,))
+def _fixed_point(config: _Config, reward_sa, mdp: MDP, values_init):
+    return _iterate(config, reward_sa, mdp, values_init)
+
+
+def _fixed_point_fwd(config, reward_sa, mdp, values_init):
+    values, i = _iterate(config, reward_sa, mdp, values_init)
+    return (values, i), (values, reward_sa, mdp)
+
+
+def _adjoint_direct(config, values, reward_sa, mdp, cotangent):
+    policy = backup_policy(bellman_q(mdp, reward_sa, values), config.kind, config.temperature)
+    jacobian = mdp.discount * mdp.policy_transitions(policy)  # dT/dV = gamma P_pi
+    identity = jnp.eye(values.shape[0], dtype=values.dtype)
+    return jnp.linalg.solve((identity - jacobian).T, cotangent)
+
+
+def _adjoint_neumann(config, values, reward_sa, mdp, cotangent):
+    # u = g + (dT/dV)^T u, a contraction of modulus gamma: the same rate as the
+    # forward pass, at the cost of one transposed sweep per iteration.
+    _, vjp_values = jax.vjp(lambda v: _sweep(config, v, reward_sa, mdp), values)
+
+    def keep_going(carry):
+        _, change, scale, i = carry
+        return (change > config.tolerance * jnp.maximum(1.0, scale)) & (i < config.max_iterations)
+
+    def step(carry):
+        u, _, _, i = carry
+        (pulled,) = vjp_values(u)
+        new = cotangent + pulled
+        return new, jnp.max(jnp.abs(new - u)), jnp.max(jnp.abs(new)), i + 1
+
+    inf = jnp.asarray(jnp.inf, values.dtype)
+    zero = jnp.zeros((), values.dtype)
+    u, _, _, _ = lax.while_loop(keep_going, step, (cotangent, inf, zero, jnp.int32(0)))
+    return u
+
+
+def _fixed_point_bwd(config, residuals, cotangents):
+    values, reward_sa, mdp = residuals
+    cotangent_values, _ = cotangents
+    if config.adjoint == "direct":
+        u = _adjoint_direct(config, values, reward_sa, mdp, cotangent_values)
+    else:
+        u = _adjoint_neumann(config, values, reward_sa, mdp, cotangent_values)
+    _, vjp_params = jax.vjp(lambda r, m: _sweep(config, values, r, m), reward_sa, mdp)
+    reward_bar, mdp_bar = vjp_params(u)
+    return reward_bar, mdp_bar, jnp.zeros_like(values)
+
+
+_fixed_point.defvjp(_fixed_point_fwd, _fixed_point_bwd)
+
+
+def _check_concrete_reward(reward) -> None:
+    """Reject NaN or infinite rewards before tracing (tracers are checked by nobody)."""
+    if isinstance(reward, jax.core.Tracer):
+        return
+    values = np.asarray(reward)
+    if not np.all(np.isfinite(values)):
+        index = tuple(int(i) for i in np.argwhere(~np.isfinite(values))[0])
+        raise ValueError(f"reward{list(index)} is not finite ({values[index]})")
+
+
+def value_iteration(
+    mdp: MDP,
+    reward,
+    *,
+    backup_kind: str = "hard",
+    temperature: float = 1.0,
+    tolerance: float | None = None,
+    max_iterations: int = 10_000,
+    values_init=None,
+    adjoint: str = "auto",
+) -> Solution:
+    """Solve Eq. 3 by value iteration, differentiably in the reward.
+
+    Args:
+        mdp: the world model.
+        reward: ``[S]`` state reward or ``[S, A]`` state-action reward.
+        backup_kind: ``"hard"`` (the paper's max) or ``"soft"`` (log-sum-exp).
+        temperature: ``tau`` of the soft backup.
+        tolerance: stop when successive sweeps differ by at most
+            ``tolerance * max(1, max|V|)``; default 1e-6 (float32) or 1e-10 (float64).
+        max_iterations: cap on the number of sweeps; ``Solution.converged`` tells
+            whether the tolerance was met before it.
+        values_init: ``[S]`` warm start (zeros by default). It changes the cost, not
+            the answer.
+        adjoint: how the backward pass solves ``(I - gamma P_pi)^T u = g``:
+            ``"direct"`` (dense LU), ``"neumann"`` (fixed-point iteration, for large
+            sparse MDPs) or ``"auto"`` (direct up to 2048 states).
+
+    Returns:
+        a :class:`Solution`.
+    """
+    if backup_kind not in ("hard", "soft"):
+        raise ValueError(f"backup_kind must be 'hard' or 'soft', got {backup_kind!r}")
+    if adjoint == "auto":
+        adjoint = "direct" if mdp.num_states <= DIRECT_ADJOINT_MAX_STATES else "neumann"
+    if adjoint not in ("direct", "neumann"):
+        raise ValueError(f"adjoint must be 'auto', 'direct' or 'neumann', got {adjoint!r}")
+    if not temperature > 0:
+        raise ValueError(f"temperature must be positive, got {temperature}")
+    _check_concrete_reward(reward)
+    reward_sa = state_action_reward(reward, mdp.num_actions)
+    if reward_sa.shape != (mdp.num_states, mdp.num_actions):
+        raise ValueError(
+            f"reward must be [S]={mdp.num_states} or [S, A]=({mdp.num_states}, "
+            f"{mdp.num_actions}), got shape {tuple(jnp.shape(reward))}"
+        )
+    dtype = jnp.result_type(reward_sa.dtype, mdp.probs.dtype)
+    reward_sa = reward_sa.astype(dtype)
+    if tolerance is None:
+        tolerance = _default_tolerance(dtype)
+    config = _Config(
+        backup_kind, float(temperature), float(tolerance), int(max_iterations), adjoint
+    )
+    if values_init is None:
+        values_init = jnp.zeros(mdp.num_states, dtype)
+    values, num_iterations = _fixed_point(config, reward_sa, mdp, jnp.asarray(values_init, dtype))
+    q_values = bellman_q(mdp, reward_sa, values)
+    residual = lax.stop_gradient(
+        jnp.max(jnp.abs(backup(q_values, backup_kind, temperature) - values))
+    )
+    scale = lax.stop_gradient(jnp.maximum(1.0, jnp.max(jnp.abs(values))))
+    # One sweep after stopping contracts the last change by gamma, so the residual
+    # is within tolerance exactly when the loop stopped on the tolerance.
+    converged = residual <= tolerance * scale
+    return Solution(values, q_values, num_iterations, residual, converged)
+
+
+def policy_evaluation(mdp: MDP, reward, policy):
+    """Exact ``V^pi = (I - gamma P_pi)^{-1} r_pi`` by a dense linear solve.
+
+    Args:
+        mdp: the world model.
+        reward: ``[S]`` or ``[S, A]``.
+        policy: ``[S, A]`` action probabilities (one-hot for a deterministic policy).
+
+    Returns:
+        ``[S]`` values of following ``policy``.
+    """
+    reward_sa = state_action_reward(reward, mdp.num_actions)
+    reward_pi = jnp.sum(policy * reward_sa, axis=-1)
+    identity = jnp.eye(mdp.num_states, dtype=reward_pi.dtype)
+    return jnp.linalg.solve(identity - mdp.discount * mdp.policy_transitions(policy), reward_pi)
+
+
+def policy_iteration(mdp: MDP, reward, policy_init=None, *, max_iterations: int = 1000):
+    """Howard's policy iteration from ``policy_init`` (greedy on ``r`` if omitted).
+
+    Starting from a good policy (as PolicyWalk does with the current policy) it
+    usually stops after one or two evaluations.
+
+    Args:
+        mdp: the world model.
+        reward: ``[S]`` or ``[S, A]``.
+        policy_init: ``[S]`` integer actions.
+
+    Returns:
+        ``(policy [S] int, values [S], q_values [S, A], num_evaluations)``.
+    """
+    reward_sa = state_action_reward(reward, mdp.num_actions)
+    if policy_init is None:
+        policy_init = jnp.argmax(reward_sa, axis=-1)
+    eye_a = jnp.eye(mdp.num_actions, dtype=reward_sa.dtype)
+
+    def evaluate(policy):
+        values = policy_evaluation(mdp, reward_sa, eye_a[policy])
+        return values, bellman_q(mdp, reward_sa, values)
+
+    def improve(policy, q_values):
+        # Keep the current action unless another is strictly better: avoids cycling
+        # between tied actions.
+        best = jnp.argmax(q_values, axis=-1).astype(policy.dtype)
+        current = jnp.take_along_axis(q_values, policy[:, None], axis=-1)[:, 0]
+        margin = 1e-9 * jnp.maximum(1.0, jnp.max(jnp.abs(q_values)))
+        better = jnp.max(q_values, axis=-1) > current + margin
+        return jnp.where(better, best, policy)
+
+    def keep_going(carry):
+        _, _, _, changed, i = carry
+        return changed & (i < max_iterations)
+
+    def step(carry):
+        policy, _, _, _, i = carry
+        values, q_values = evaluate(policy)
+        new = improve(policy, q_values)
+        return new, values, q_values, jnp.any(new != policy), i + 1
+
+    policy_init = jnp.asarray(policy_init, jnp.int32)
+    values0 = jnp.zeros(mdp.num_states, reward_sa.dtype)
+    carry = (policy_init, values0, reward_sa, jnp.bool_(True), jnp.int32(0))
+    policy, values, q_values, _, i = lax.while_loop(keep_going, step, carry)
+    return policy, values, q_values, i
+
+
+def optimal_actions(q_values, atol: float = 1e-6):
+    """``[S, A]`` boolean mask of the actions within ``atol`` of the best (ties kept)."""
+    q_values = jnp.asarray(q_values)
+    return q_values >= jnp.max(q_values, axis=-1, keepdims=True) - atol

@@ -1,0 +1,77 @@
+"""Priors over reward parameters, and how a user's prior is fitted to their shape.
+
+Any NumPyro distribution whose shape broadcasts to the parameters is accepted;
+a scalar distribution means i.i.d. components.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpyro.distributions as dist
+from numpyro.distributions.transforms import AffineTransform
+
+__all__ = ["uniform_box", "normal", "laplace", "goal_prior", "prior_for_shape"]
+
+
+def uniform_box(low: float = -1.0, high: float = 1.0) -> dist.Distribution:
+    """Each component uniform on ``[low, high]``: the paper's prior."""
+    if not low < high:
+        raise ValueError(f"uniform_box needs low < high, got low={low}, high={high}")
+    return dist.Uniform(low, high)
+
+
+def normal(loc: float = 0.0, scale: float = 1.0) -> dist.Distribution:
+    """Each component ``Normal(loc, scale)``."""
+    if not scale > 0:
+        raise ValueError(f"normal prior needs scale > 0, got {scale}")
+    return dist.Normal(loc, scale)
+
+
+def laplace(loc: float = 0.0, scale: float = 1.0) -> dist.Distribution:
+    """Each component ``Laplace(loc, scale)``: sparse rewards."""
+    if not scale > 0:
+        raise ValueError(f"laplace prior needs scale > 0, got {scale}")
+    return dist.Laplace(loc, scale)
+
+
+def goal_prior(num_states: int, scale: float = 1.0, concentration: float = 0.1):
+    """The reward concentrated on one unknown goal state.
+
+    ``r = scale * w`` with ``w ~ Dirichlet(concentration * 1)``: for small
+    ``concentration`` nearly all mass of ``w`` sits on a single state, which one being
+    uniformly uncertain. Being continuous, it works with NUTS and MH.
+    """
+    if num_states < 1:
+        raise ValueError(f"goal_prior needs num_states >= 1, got {num_states}")
+    if not concentration > 0 or not scale > 0:
+        raise ValueError(
+            f"goal_prior needs concentration > 0 and scale > 0, got {concentration}, {scale}"
+        )
+    base = dist.Dirichlet(jnp.full(num_states, float(concentration)))
+    return dist.TransformedDistribution(base, AffineTransform(0.0, scale, domain=base.support))
+
+
+def prior_for_shape(prior: dist.Distribution, shape: tuple[int, ...]) -> dist.Distribution:
+    """Make ``prior`` a distribution with event shape ``shape`` (i.i.d. where scalar).
+
+    Raises:
+        ValueError: when ``prior``'s shape does not broadcast to ``shape``.
+    """
+    if not isinstance(prior, dist.Distribution):
+        raise ValueError(f"prior must be a numpyro Distribution, got {type(prior).__name__}")
+    full = tuple(prior.batch_shape) + tuple(prior.event_shape)
+    if full == tuple(shape):
+        return prior.to_event(len(prior.batch_shape)) if prior.batch_shape else prior
+    if prior.event_shape:
+        raise ValueError(
+            f"prior has event shape {prior.event_shape} and batch shape {prior.batch_shape}; "
+            f"the reward parameters have shape {shape}"
+        )
+    try:
+        expanded = prior.expand(tuple(shape))
+    except ValueError as err:
+        raise ValueError(
+            f"prior batch shape {prior.batch_shape} does not broadcast to the reward "
+            f"parameter shape {shape}"
+        ) from err
+    return expanded.to_event(len(shape))

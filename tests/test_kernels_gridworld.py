@@ -1,0 +1,160 @@
+"""NUTS, MH and PolicyWalk agree on a small gridworld; MAP recovers the expert's policy."""
+
+import arviz as az
+import jax
+import numpy as np
+import numpyro.distributions as dist
+import pytest
+
+from inference import fit
+from models import Demonstration
+from models.gridworld import gridworld
+from models.planning import optimal_actions, value_iteration
+
+Z = 4.0
+
+
+@pytest.fixture(scope="module")
+def world():
+    mdp = gridworld(2, slip=0.2, discount=0.8)
+    # a demonstrator heading for the bottom-right cell (3), seen twice in each cell
+    demo = Demonstration(mdp, [0, 0, 1, 1, 2, 2, 3, 3], [1, 2, 1, 1, 2, 2, 0, 0])
+    return mdp, demo
+
+
+def _mean_and_mcse(post):
+    draws = post.samples["reward"]
+    idata = az.from_dict({"posterior": {"reward": draws}})
+    return draws.reshape(-1, draws.shape[-1]).mean(0), np.asarray(
+        az.mcse(idata, method="mean")["reward"]
+    )
+
+
+@pytest.fixture(scope="module")
+def nuts(world):
+    mdp, demo = world
+    return fit(
+        mdp,
+        demo,
+        dist.Uniform(-1.0, 1.0),
+        eta=3.0,
+        method="nuts",
+        num_warmup=500,
+        num_samples=2000,
+        num_chains=2,
+        seed=0,
+    )
+
+
+def test_mh_agrees_with_nuts(world, nuts):
+    mdp, demo = world
+    mh = fit(
+        mdp,
+        demo,
+        dist.Uniform(-1.0, 1.0),
+        eta=3.0,
+        method="mh",
+        num_warmup=2000,
+        num_samples=20000,
+        num_chains=2,
+        seed=1,
+    )
+    assert mh.diagnostics().max_rhat < 1.01
+    (m1, e1), (m2, e2) = _mean_and_mcse(nuts), _mean_and_mcse(mh)
+    assert np.all(np.abs(m1 - m2) <= Z * np.hypot(e1, e2)), (m1, m2)
+
+
+def test_policywalk_agrees_with_nuts(world, nuts):
+    """PolicyWalk's lattice posterior is a midpoint rule of the continuous one.
+
+    With cell size 0.1 its discretisation bias is below 1e-3 here (far below the
+    MCSE), so the comparison is by MCSE alone.
+    """
+    mdp, demo = world
+    pw = fit(
+        mdp,
+        demo,
+        dist.Uniform(-1.0, 1.0),
+        eta=3.0,
+        method="policywalk",
+        num_warmup=500,
+        num_samples=6000,
+        num_chains=2,
+        seed=2,
+        kernel_kwargs={"step_size": 0.1, "moves_per_sample": 16},
+    )
+    assert pw.diagnostics().max_rhat < 1.01
+    (m1, e1), (m2, e2) = _mean_and_mcse(nuts), _mean_and_mcse(pw)
+    assert np.all(np.abs(m1 - m2) <= Z * np.hypot(e1, e2)), (m1, m2)
+
+
+def test_map_recovers_expert_policy():
+    """An optimal expert shown once in every cell of a 4x4 grid; goal at the far corner."""
+    mdp = gridworld(4, discount=0.9)
+    true_reward = np.zeros(16)
+    true_reward[15] = 1.0
+    q = np.asarray(value_iteration(mdp, true_reward).q_values)
+    expert = np.argmax(q, 1)
+    demo = Demonstration(mdp, np.arange(16), expert)
+    post = fit(
+        mdp,
+        demo,
+        dist.Uniform(-1.0, 1.0),
+        eta=10.0,
+        method="map",
+        seed=0,
+        num_restarts=4,
+        map_steps=400,
+    )
+    learned = post.policy()
+    assert optimal_actions(q)[np.arange(16), learned].all()
+    # ... and it is not just the demonstration echoed: planning in the learned reward
+    reward = post.map_reward()
+    assert np.argmax(reward) == 15
+
+
+def test_fit_rejects_bad_arguments(world):
+    mdp, demo = world
+    with pytest.raises(ValueError, match="method must be one of"):
+        fit(mdp, demo, method="gibbs")
+    with pytest.raises(ValueError, match="num_samples must be an integer >= 1"):
+        fit(mdp, demo, num_samples=0)
+    with pytest.raises(ValueError, match="fixed eta"):
+        fit(
+            mdp,
+            demo,
+            method="policywalk",
+            eta_prior=dist.Gamma(2.0, 1.0),
+            num_samples=5,
+            num_warmup=5,
+        )
+    with pytest.raises(ValueError, match="non-negative support"):
+        fit(mdp, demo, eta_prior=dist.Normal(0.0, 1.0))
+
+
+def test_latent_eta_and_linear_reward(world):
+    from models import LinearReward
+
+    mdp, demo = world
+    features = np.eye(4)[:, [0, 3]]  # two features: start cell and goal cell
+    post = fit(
+        mdp,
+        demo,
+        dist.Normal(0.0, 1.0),
+        eta_prior=dist.Gamma(4.0, 1.0),
+        reward_model=LinearReward(features),
+        method="nuts",
+        num_warmup=300,
+        num_samples=500,
+        num_chains=2,
+        seed=0,
+    )
+    assert post.reward_samples().shape == (1000, 4)
+    assert post.samples["eta"].shape == (2, 500)
+    np.testing.assert_allclose(
+        post.reward_samples()[:3], post.samples["theta"][0, :3] @ features.T, rtol=1e-10
+    )
+    theta = post.samples["theta"].reshape(-1, 2)
+    # the goal feature is the one the expert seeks
+    assert np.mean(theta[:, 1] > theta[:, 0]) > 0.9
+    jax.clear_caches()

@@ -1,0 +1,126 @@
+"""MDP and Demonstration construction and the ValueErrors for malformed input."""
+
+import jax
+import numpy as np
+import pytest
+from conftest import random_mdp_arrays
+
+from models import MDP, BIRLProblem, Demonstration, uniform_box
+from models.gridworld import gridworld
+
+
+def test_dense_and_sparse_forms_agree(rng):
+    probs = random_mdp_arrays(rng, 5, 3, sparsity=0.5)
+    dense = MDP(probs, 0.9)
+    succ = np.tile(np.arange(5), (3, 5, 1))
+    sparse = MDP(successors=succ, successor_probs=probs, discount=0.9)
+    values = rng.normal(size=5)
+    np.testing.assert_allclose(dense.expected_next(values), sparse.expected_next(values))
+    np.testing.assert_allclose(sparse.dense_transitions(), probs)
+    policy = rng.dirichlet(np.ones(3), size=5)
+    np.testing.assert_allclose(dense.policy_transitions(policy), sparse.policy_transitions(policy))
+    expected = np.einsum("axy,y->xa", probs, values)
+    np.testing.assert_allclose(dense.expected_next(values), expected)
+
+
+def test_mdp_is_a_pytree(rng):
+    mdp = MDP(random_mdp_arrays(rng, 4, 2), 0.5, state_labels="abcd")
+    leaves, treedef = jax.tree.flatten(mdp)
+    rebuilt = jax.tree.unflatten(treedef, leaves)
+    assert rebuilt.state_labels == ("a", "b", "c", "d")
+    doubled = jax.jit(lambda m: m.discount * 2)(mdp)
+    assert float(doubled) == 1.0
+
+
+@pytest.mark.parametrize(
+    "probs, match",
+    [
+        (np.ones((2, 3)), "rank 3"),
+        (np.ones((2, 3, 4)) / 4, "equal last two axes"),
+        (np.full((1, 2, 2), 0.4), r"action 0, state 0 sums to 0.8"),
+        (np.array([[[1.2, -0.2], [0.5, 0.5]]]), r"transitions\[0, 0, 1\] is negative"),
+        (np.array([[[np.nan, 1.0], [0.5, 0.5]]]), "not finite"),
+    ],
+)
+def test_bad_transitions(probs, match):
+    with pytest.raises(ValueError, match=match):
+        MDP(probs, 0.9)
+
+
+def test_row_named_in_error():
+    probs = np.tile(np.eye(3), (2, 1, 1))
+    probs[1, 2] = [0.5, 0.5, 0.5]
+    with pytest.raises(ValueError, match="action 1, state 2 sums to 1.5"):
+        MDP(probs, 0.9)
+
+
+@pytest.mark.parametrize("discount", [1.0, 1.5, -0.1, np.nan])
+def test_bad_discount(discount):
+    with pytest.raises(ValueError, match="0 <= gamma < 1"):
+        MDP(np.ones((1, 2, 2)) / 2, discount)
+
+
+def test_bad_labels():
+    probs = np.ones((2, 2, 2)) / 2
+    with pytest.raises(ValueError, match="state_labels has 3 entries"):
+        MDP(probs, 0.9, state_labels=["a", "b", "c"])
+    with pytest.raises(ValueError, match="unique; 'u' appears"):
+        MDP(probs, 0.9, action_labels=["u", "u"])
+
+
+def test_bad_sparse_form():
+    succ = np.zeros((1, 2, 2), int)
+    with pytest.raises(ValueError, match=r"successors\[0, 1, 1\] = 5 is not a state"):
+        bad = succ.copy()
+        bad[0, 1, 1] = 5
+        MDP(successors=bad, successor_probs=np.full((1, 2, 2), 0.5), discount=0.9)
+    with pytest.raises(ValueError, match="both be"):
+        MDP(successors=succ, successor_probs=np.ones((1, 2, 3)) / 3, discount=0.9)
+    with pytest.raises(ValueError, match="either a dense"):
+        MDP(np.ones((1, 2, 2)) / 2, successors=succ, successor_probs=np.ones((1, 2, 2)) / 2)
+    with pytest.raises(ValueError, match="integer state indices"):
+        MDP(successors=succ.astype(float), successor_probs=np.ones((1, 2, 2)) / 2)
+
+
+def test_demonstration_labels_and_indices():
+    mdp = gridworld(2)
+    demo = Demonstration(mdp, ["(0,0)", 1], ["right", 0])
+    np.testing.assert_array_equal(demo.states, [0, 1])
+    np.testing.assert_array_equal(demo.actions, [2, 0])
+    pairs = Demonstration.from_pairs(mdp, [(0, "down"), ("(1,1)", "stay")])
+    np.testing.assert_array_equal(pairs.states, [0, 3])
+    np.testing.assert_array_equal(pairs.counts().sum(), 2)
+
+
+@pytest.mark.parametrize(
+    "states, actions, match",
+    [
+        ([], [], "empty"),
+        ([0, 4], [0, 0], r"state index 4 is out of range \[0, 4\)"),
+        ([0], [7], r"action index 7 is out of range \[0, 5\)"),
+        ([-1], [0], "out of range"),
+        (["nowhere"], [0], "unknown state label 'nowhere'"),
+        ([0], ["jump"], "unknown action label 'jump'"),
+        ([0, 1], [0], "pair up"),
+        (np.array([0.5]), [0], "integer"),
+    ],
+)
+def test_bad_demonstration(states, actions, match):
+    with pytest.raises(ValueError, match=match):
+        Demonstration(gridworld(2), states, actions)
+
+
+def test_problem_validation():
+    mdp = gridworld(2)
+    demo = Demonstration(mdp, [0], [0])
+    with pytest.raises(ValueError, match="eta must be a positive finite"):
+        BIRLProblem(mdp, demo, uniform_box(), eta=0.0)
+    with pytest.raises(ValueError, match="eta must be a positive finite"):
+        BIRLProblem(mdp, demo, uniform_box(), eta=float("nan"))
+    with pytest.raises(ValueError, match="does not broadcast"):
+        import numpyro.distributions as dist
+
+        BIRLProblem(mdp, demo, dist.Normal(np.zeros(3), 1.0))
+    other = Demonstration(gridworld(3), [0], [0])
+    with pytest.raises(ValueError, match="built for 9 states"):
+        BIRLProblem(mdp, other, uniform_box())

@@ -1,0 +1,173 @@
+"""Value iteration against an independent NumPy policy iteration; implicit gradients."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import random_mdp_arrays
+
+from models import MDP, policy_iteration, value_iteration
+from models.gridworld import gridworld
+from models.planning import optimal_actions, policy_evaluation
+
+
+def numpy_policy_iteration(probs, reward, discount):
+    """Howard's policy iteration with exact solves, written without the library."""
+    num_actions, num_states, _ = probs.shape
+    reward_sa = reward[:, None] * np.ones(num_actions) if reward.ndim == 1 else reward
+    policy = np.zeros(num_states, int)
+    for _ in range(1000):
+        p_pi = probs[policy, np.arange(num_states)]
+        r_pi = reward_sa[np.arange(num_states), policy]
+        values = np.linalg.solve(np.eye(num_states) - discount * p_pi, r_pi)
+        q = reward_sa + discount * np.einsum("axy,y->xa", probs, values)
+        best = q.max(1)
+        improved = np.where(best > q[np.arange(num_states), policy] + 1e-12, q.argmax(1), policy)
+        if np.array_equal(improved, policy):
+            return values, q, policy
+        policy = improved
+    raise AssertionError("policy iteration did not converge")
+
+
+@pytest.mark.parametrize("seed", range(5))
+@pytest.mark.parametrize("reward_kind", ["state", "state_action"])
+def test_value_iteration_matches_policy_iteration(seed, reward_kind):
+    rng = np.random.default_rng(seed)
+    num_states, num_actions = 7, 3
+    probs = random_mdp_arrays(rng, num_states, num_actions, sparsity=0.4)
+    shape = (num_states,) if reward_kind == "state" else (num_states, num_actions)
+    reward = rng.normal(size=shape)
+    discount = 0.95
+    values, q, policy = numpy_policy_iteration(probs, reward, discount)
+    sol = value_iteration(MDP(probs, discount), reward)
+    assert bool(sol.converged)
+    np.testing.assert_allclose(sol.values, values, atol=1e-8)
+    np.testing.assert_allclose(sol.q_values, q, atol=1e-8)
+    np.testing.assert_array_equal(np.argmax(sol.q_values, 1), policy)
+    pi_policy, pi_values, _, _ = policy_iteration(MDP(probs, discount), reward)
+    np.testing.assert_allclose(pi_values, values, atol=1e-8)
+    np.testing.assert_array_equal(pi_policy, policy)
+
+
+def test_soft_backup_is_the_soft_bellman_fixed_point(rng):
+    probs = random_mdp_arrays(rng, 6, 4)
+    reward = rng.normal(size=6)
+    mdp = MDP(probs, 0.9)
+    sol = value_iteration(mdp, reward, backup_kind="soft", temperature=0.5)
+    q = reward[:, None] + 0.9 * np.einsum("axy,y->xa", probs, np.asarray(sol.values))
+    soft_v = 0.5 * np.log(np.exp(q / 0.5).sum(1))
+    np.testing.assert_allclose(sol.values, soft_v, atol=1e-8)
+    # small temperatures approach the hard backup
+    cold = value_iteration(mdp, reward, backup_kind="soft", temperature=1e-3)
+    hard = value_iteration(mdp, reward)
+    np.testing.assert_allclose(cold.values, hard.values, atol=1e-2)
+
+
+def test_sparse_and_dense_backups_agree():
+    reward = np.random.default_rng(1).normal(size=16)
+    dense = value_iteration(gridworld(4), reward)
+    sparse = value_iteration(gridworld(4, sparse=True), reward)
+    np.testing.assert_allclose(dense.values, sparse.values, atol=1e-9)
+    grad_dense = jax.grad(lambda r: value_iteration(gridworld(4), r).values.sum())(reward)
+    grad_sparse = jax.grad(lambda r: value_iteration(gridworld(4, sparse=True), r).values.sum())(
+        reward
+    )
+    np.testing.assert_allclose(grad_dense, grad_sparse, atol=1e-8)
+
+
+def test_not_converged_is_reported(rng):
+    mdp = MDP(random_mdp_arrays(rng, 5, 2), 0.99)
+    sol = value_iteration(mdp, rng.normal(size=5), max_iterations=3)
+    assert int(sol.num_iterations) == 3
+    assert not bool(sol.converged)
+
+
+def _finite_difference(f, x, eps=1e-5):
+    grad = np.zeros_like(x)
+    for i in np.ndindex(x.shape):
+        step = np.zeros_like(x)
+        step[i] = eps
+        grad[i] = (f(x + step) - f(x - step)) / (2 * eps)
+    return grad
+
+
+@pytest.mark.parametrize("backup_kind", ["hard", "soft"])
+@pytest.mark.parametrize("adjoint", ["direct", "neumann"])
+@pytest.mark.parametrize("sparse", [False, True])
+def test_gradient_matches_finite_differences(backup_kind, adjoint, sparse):
+    rng = np.random.default_rng(3)
+    probs = random_mdp_arrays(rng, 6, 3, sparsity=0.3)
+    if sparse:
+        succ = np.tile(np.arange(6), (3, 6, 1))
+        mdp = MDP(successors=succ, successor_probs=probs, discount=0.9)
+    else:
+        mdp = MDP(probs, 0.9)
+    reward = rng.normal(size=6)
+    weights = rng.normal(size=(6, 3))
+
+    def f(r):
+        q = value_iteration(mdp, r, backup_kind=backup_kind, adjoint=adjoint).q_values
+        return float(jnp.sum(weights * q)) if not isinstance(r, jax.Array) else jnp.sum(weights * q)
+
+    if backup_kind == "hard":
+        # finite differences are only meaningful away from ties in the max
+        q = np.asarray(value_iteration(mdp, reward).q_values)
+        top2 = np.sort(q, 1)[:, -2:]
+        assert np.min(top2[:, 1] - top2[:, 0]) > 1e-3
+    grad = jax.grad(lambda r: f(r))(jnp.asarray(reward))
+    fd = _finite_difference(lambda r: float(f(jnp.asarray(r))), reward)
+    np.testing.assert_allclose(grad, fd, rtol=1e-5, atol=1e-6)
+
+
+def test_gradient_in_transitions_and_discount(rng):
+    probs = random_mdp_arrays(rng, 4, 2)
+    reward = rng.normal(size=4)
+
+    def f(mdp):
+        return value_iteration(mdp, reward, backup_kind="soft").values.sum()
+
+    grad = jax.grad(f)(MDP(probs, 0.8))
+    fd_gamma = (f(MDP(probs, 0.8 + 1e-6)) - f(MDP(probs, 0.8 - 1e-6))) / 2e-6
+    np.testing.assert_allclose(grad.discount, fd_gamma, rtol=1e-5)
+    step = np.zeros_like(probs)
+    step[1, 2, 3] = 1e-6  # within the row-sum tolerance
+    fd_p = (f(MDP(probs + step, 0.8)) - f(MDP(probs - step, 0.8))) / 2e-6
+    np.testing.assert_allclose(grad.probs[1, 2, 3], fd_p, rtol=1e-5)
+
+
+def test_gradient_cost_is_independent_of_sweeps(rng):
+    """The backward pass holds no per-sweep residuals: its jaxpr has no scan/loop."""
+    mdp = MDP(random_mdp_arrays(rng, 5, 2), 0.9)
+    jaxpr = jax.make_jaxpr(jax.grad(lambda r: value_iteration(mdp, r).values.sum()))(jnp.ones(5))
+    text = str(jaxpr)
+    # one while loop: the forward solve; the direct adjoint is a linear solve
+    assert text.count("while[") == 1
+
+
+def test_value_iteration_vmaps(rng):
+    mdp = MDP(random_mdp_arrays(rng, 5, 2), 0.9)
+    rewards = rng.normal(size=(4, 5))
+    batched = jax.vmap(lambda r: value_iteration(mdp, r).values)(rewards)
+    for r, v in zip(rewards, batched):
+        np.testing.assert_allclose(v, value_iteration(mdp, r).values, atol=1e-12)
+
+
+def test_policy_evaluation_and_optimal_actions(rng):
+    probs = random_mdp_arrays(rng, 5, 3)
+    reward = rng.normal(size=5)
+    values, q, policy = numpy_policy_iteration(probs, reward, 0.9)
+    mdp = MDP(probs, 0.9)
+    v = policy_evaluation(mdp, reward, np.eye(3)[policy])
+    np.testing.assert_allclose(v, values, atol=1e-10)
+    mask = optimal_actions(q)
+    assert mask[np.arange(5), policy].all() and mask.sum() == 5
+
+
+def test_nan_and_badly_shaped_rewards_are_rejected(rng):
+    mdp = MDP(random_mdp_arrays(rng, 3, 2), 0.9)
+    with pytest.raises(ValueError, match=r"reward\[1\] is not finite \(nan\)"):
+        value_iteration(mdp, np.array([0.0, np.nan, 1.0]))
+    with pytest.raises(ValueError, match="reward must be"):
+        value_iteration(mdp, np.zeros(4))
+    with pytest.raises(ValueError, match="backup_kind"):
+        value_iteration(mdp, np.zeros(3), backup_kind="mean")

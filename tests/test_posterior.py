@@ -1,0 +1,191 @@
+"""Posterior correctness against exact integration over a grid (3 states, 2 actions).
+
+Every sampler is compared with the exact posterior mean; the tolerance is
+``Z * MCSE`` with MCSE from the chains' effective sample size (ArviZ), plus the
+quadrature error of the grid, which is orders of magnitude smaller.
+"""
+
+import arviz as az
+import jax
+import jax.numpy as jnp
+import numpy as np
+import numpyro.distributions as dist
+import pytest
+
+from inference import ConvergenceWarning, fit
+from models import MDP, BIRLProblem, Demonstration
+
+# |N(0, 1)| > 4 has probability 6e-5: no false alarms over the few dozen comparisons
+Z = 4.0
+
+TRANSITIONS = np.array(
+    [
+        [[0.9, 0.1, 0.0], [0.0, 0.9, 0.1], [0.1, 0.0, 0.9]],
+        [[0.1, 0.9, 0.0], [0.0, 0.1, 0.9], [0.9, 0.0, 0.1]],
+    ]
+)
+ETA = 2.0
+
+
+@pytest.fixture(scope="module")
+def problem():
+    mdp = MDP(TRANSITIONS, discount=0.9)
+    demo = Demonstration(mdp, states=[0, 1, 1, 2], actions=[1, 1, 1, 0])
+    return BIRLProblem(mdp, demo, dist.Uniform(-1.0, 1.0), eta=ETA)
+
+
+def grid_moments(problem, axis_points):
+    """Exact posterior mean and sd by summing the density over a product grid."""
+    mesh = np.stack(np.meshgrid(*[axis_points] * 3, indexing="ij"), -1).reshape(-1, 3)
+    log_joint = jax.jit(jax.vmap(lambda r: problem.log_joint({"reward": r})))
+    logp = np.concatenate([np.asarray(log_joint(jnp.asarray(c))) for c in np.array_split(mesh, 8)])
+    weights = np.exp(logp - logp.max())
+    weights /= weights.sum()
+    mean = weights @ mesh
+    sd = np.sqrt(weights @ (mesh - mean) ** 2)
+    return mean, sd, mesh[np.argmax(logp)], logp.max()
+
+
+@pytest.fixture(scope="module")
+def exact(problem):
+    """Midpoint rule on 60^3 cells; the 40^3 rule bounds its quadrature error."""
+    fine = grid_moments(problem, -1 + (np.arange(60) + 0.5) / 30)
+    coarse = grid_moments(problem, -1 + (np.arange(40) + 0.5) / 20)
+    quadrature_error = np.abs(fine[0] - coarse[0])
+    return fine[0], fine[1], quadrature_error
+
+
+def assert_mean_matches(post, mean, quadrature_error):
+    draws = post.samples["reward"]
+    idata = az.from_dict({"posterior": {"reward": draws}})
+    mcse = np.asarray(az.mcse(idata, method="mean")["reward"])
+    estimate = draws.reshape(-1, 3).mean(0)
+    tolerance = Z * mcse + quadrature_error
+    assert np.all(np.abs(estimate - mean) <= tolerance), (estimate, mean, tolerance)
+
+
+def test_grid_is_fine_enough(exact):
+    mean, sd, quadrature_error = exact
+    assert np.all(quadrature_error < 2e-3)
+    assert np.all(sd > 0.3)  # a broad posterior: the test is not about a point mass
+
+
+def test_nuts_matches_exact_posterior(problem, exact):
+    post = fit(
+        problem.mdp,
+        problem.demonstration,
+        dist.Uniform(-1.0, 1.0),
+        eta=ETA,
+        method="nuts",
+        num_warmup=500,
+        num_samples=2000,
+        num_chains=2,
+        seed=1,
+    )
+    diagnostics = post.diagnostics()
+    assert diagnostics.max_rhat < 1.01 and diagnostics.num_divergences == 0
+    assert_mean_matches(post, exact[0], exact[2])
+    sd = post.reward_samples().std(0)
+    np.testing.assert_allclose(sd, exact[1], rtol=0.1)
+
+
+def test_mh_matches_exact_posterior(problem, exact):
+    post = fit(
+        problem.mdp,
+        problem.demonstration,
+        dist.Uniform(-1.0, 1.0),
+        eta=ETA,
+        method="mh",
+        num_warmup=2000,
+        num_samples=20000,
+        num_chains=2,
+        seed=2,
+    )
+    diagnostics = post.diagnostics()
+    assert diagnostics.max_rhat < 1.01
+    assert 0.1 < diagnostics.accept_rate < 0.6
+    assert_mean_matches(post, exact[0], exact[2])
+
+
+def test_policywalk_matches_exact_lattice_posterior(problem):
+    """PolicyWalk samples the posterior on its lattice; that is computed exactly."""
+    step = 0.25
+    centres = -1 + step * (np.arange(8) + 0.5)
+    lattice_mean, _, _, _ = grid_moments(problem, centres)
+    post = fit(
+        problem.mdp,
+        problem.demonstration,
+        dist.Uniform(-1.0, 1.0),
+        eta=ETA,
+        method="policywalk",
+        num_warmup=500,
+        num_samples=6000,
+        num_chains=2,
+        seed=3,
+        kernel_kwargs={"step_size": step},
+    )
+    draws = post.reward_samples()
+    on_lattice = np.abs((draws + 1) / step - 0.5 - np.round((draws + 1) / step - 0.5))
+    assert on_lattice.max() < 1e-9
+    assert post.diagnostics().max_rhat < 1.01
+    assert_mean_matches(post, lattice_mean, 0.0)
+
+
+def test_map_finds_the_grid_maximum(problem):
+    post = fit(
+        problem.mdp,
+        problem.demonstration,
+        dist.Uniform(-1.0, 1.0),
+        eta=ETA,
+        method="map",
+        seed=0,
+        num_restarts=8,
+        map_steps=1000,
+    )
+    best = post.map_params()
+    _, _, grid_best, grid_max = grid_moments(problem, np.linspace(-1, 1, 41))
+    assert float(problem.log_joint(best)) >= grid_max - 1e-3
+    np.testing.assert_allclose(post.map_reward(), grid_best, atol=0.1)
+
+
+def test_log_joint_matches_numpyro_log_density(problem):
+    from numpyro.infer.util import log_density
+
+    from models.birl import birl_model
+
+    reward = jnp.array([0.3, -0.2, 0.7])
+    expected, _ = log_density(birl_model, (problem,), {}, {"reward": reward})
+    np.testing.assert_allclose(problem.log_joint({"reward": reward}), expected, rtol=1e-12)
+
+
+def test_same_seed_same_draws(problem):
+    kwargs = dict(eta=ETA, num_warmup=50, num_samples=50, num_chains=2)
+    for method in ("nuts", "mh", "policywalk"):
+        a = fit(problem.mdp, problem.demonstration, method=method, seed=7, **kwargs)
+        b = fit(problem.mdp, problem.demonstration, method=method, seed=7, **kwargs)
+        np.testing.assert_array_equal(a.reward_samples(), b.reward_samples())
+    c = fit(problem.mdp, problem.demonstration, method=method, seed=8, **kwargs)
+    assert not np.array_equal(a.reward_samples(), c.reward_samples())
+
+
+def test_idata_and_diagnostics(problem):
+    post = fit(
+        problem.mdp,
+        problem.demonstration,
+        eta=ETA,
+        method="nuts",
+        num_warmup=20,
+        num_samples=30,
+        num_chains=2,
+        seed=0,
+    )
+    ll = post.idata["log_likelihood"]["actions"]
+    assert ll.shape == (2, 30, 4)
+    assert "diverging" in post.idata["sample_stats"]
+    with pytest.warns(ConvergenceWarning, match="ESS"):
+        post.diagnostics()
+    # the plate's pointwise log-likelihood is the Boltzmann log-probability
+    draw = {"reward": jnp.asarray(post.samples["reward"][0, 0])}
+    np.testing.assert_allclose(
+        np.asarray(ll[0, 0]), problem.pointwise_log_likelihood(draw), rtol=1e-10
+    )
