@@ -39,7 +39,8 @@ __all__ = [
     "optimal_actions",
 ]
 
-DIRECT_ADJOINT_MAX_STATES = 2048
+# Measured: a dense LU beats the transposed fixed-point iteration only on small MDPs.
+DIRECT_ADJOINT_MAX_STATES = 256
 
 
 class Solution(NamedTuple):
@@ -230,7 +231,7 @@ def value_iteration(
             the answer.
         adjoint: how the backward pass solves ``(I - gamma P_pi)^T u = g``:
             ``"direct"`` (dense LU), ``"neumann"`` (fixed-point iteration, for large
-            sparse MDPs) or ``"auto"`` (direct up to 2048 states).
+            sparse MDPs) or ``"auto"`` (direct up to 256 states).
 
     Returns:
         a :class:`Solution`.

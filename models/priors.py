@@ -8,7 +8,13 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 import numpyro.distributions as dist
-from numpyro.distributions.transforms import AffineTransform
+from numpyro.distributions import constraints
+from numpyro.distributions.transforms import (
+    AffineTransform,
+    ComposeTransform,
+    StickBreakingTransform,
+    biject_to,
+)
 
 __all__ = ["uniform_box", "normal", "laplace", "goal_prior", "prior_for_shape"]
 
@@ -34,6 +40,43 @@ def laplace(loc: float = 0.0, scale: float = 1.0) -> dist.Distribution:
     return dist.Laplace(loc, scale)
 
 
+class _ScaledSimplex(constraints.Constraint):
+    """``{scale * w : w in simplex}``: non-negative vectors summing to ``scale``."""
+
+    event_dim = 1
+
+    def __init__(self, scale):
+        self.scale = scale
+
+    def __call__(self, x):
+        x = jnp.asarray(x)
+        return jnp.all(x >= 0, axis=-1) & (
+            jnp.abs(jnp.sum(x, axis=-1) - self.scale) < 1e-6 * jnp.maximum(1.0, self.scale)
+        )
+
+    def feasible_like(self, prototype):
+        return jnp.full_like(prototype, self.scale / prototype.shape[-1])
+
+    def tree_flatten(self):
+        return (self.scale,), (("scale",), {})
+
+
+@biject_to.register(_ScaledSimplex)
+def _scaled_simplex_bijection(constraint):
+    return ComposeTransform([StickBreakingTransform(), AffineTransform(0.0, constraint.scale)])
+
+
+class _ScaleSimplex(AffineTransform):
+    """``w -> scale * w`` on the simplex (NumPyro's affine map has no simplex codomain)."""
+
+    def __init__(self, scale):
+        super().__init__(0.0, scale, domain=constraints.simplex)
+
+    @property
+    def codomain(self):
+        return _ScaledSimplex(self.scale)
+
+
 def goal_prior(num_states: int, scale: float = 1.0, concentration: float = 0.1):
     """The reward concentrated on one unknown goal state.
 
@@ -41,14 +84,14 @@ def goal_prior(num_states: int, scale: float = 1.0, concentration: float = 0.1):
     ``concentration`` nearly all mass of ``w`` sits on a single state, which one being
     uniformly uncertain. Being continuous, it works with NUTS and MH.
     """
-    if num_states < 1:
-        raise ValueError(f"goal_prior needs num_states >= 1, got {num_states}")
+    if num_states < 2:
+        raise ValueError(f"goal_prior needs num_states >= 2, got {num_states}")
     if not concentration > 0 or not scale > 0:
         raise ValueError(
             f"goal_prior needs concentration > 0 and scale > 0, got {concentration}, {scale}"
         )
     base = dist.Dirichlet(jnp.full(num_states, float(concentration)))
-    return dist.TransformedDistribution(base, AffineTransform(0.0, scale, domain=base.support))
+    return dist.TransformedDistribution(base, _ScaleSimplex(float(scale)))
 
 
 def prior_for_shape(prior: dist.Distribution, shape: tuple[int, ...]) -> dist.Distribution:
