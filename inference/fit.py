@@ -16,6 +16,7 @@ from models.birl import BIRLProblem, birl_model
 from models.demonstration import Demonstration
 from models.mdp import MDP
 from models.rewards import RewardModel
+from models.value_space import check_value_space, value_space_model
 
 __all__ = ["fit", "METHODS"]
 
@@ -34,11 +35,14 @@ def _check_positive_int(name: str, value, minimum: int = 1) -> int:
     return int(value)
 
 
-def _kernel(method: str, kernel_kwargs: dict):
+PARAMETERISATIONS = ("reward", "values")
+
+
+def _kernel(method: str, model, kernel_kwargs: dict):
     if method == "nuts":
-        return NUTS(birl_model, **kernel_kwargs)
+        return NUTS(model, **kernel_kwargs)
     if method == "mh":
-        return RandomWalkMH(birl_model, **kernel_kwargs)
+        return RandomWalkMH(model, **kernel_kwargs)
     return PolicyWalk(**kernel_kwargs)
 
 
@@ -68,6 +72,8 @@ def fit(
     num_restarts: int = 8,
     map_steps: int = 500,
     record: bool = False,
+    parameterisation: str = "reward",
+    value_jacobian: bool = True,
     progress_bar: bool = False,
 ) -> Posterior:
     """Fit the BIRL posterior over the reward.
@@ -89,6 +95,12 @@ def fit(
             :class:`PolicyWalk` e.g. ``step_size``).
         num_restarts, map_steps: for ``"map"``.
         record: keep deterministic ``q_values`` and ``policy`` sites (NUTS and MH).
+        parameterisation: ``"reward"`` samples ``r`` (value iteration inside the
+            likelihood); ``"values"`` samples the optimal values ``V`` and recovers ``r``
+            by the Bellman equation (:mod:`models.value_space`; NUTS and MH, state
+            rewards, unbounded priors). Both report the ``reward`` draws.
+        value_jacobian: with ``"values"``, include ``log det(I - gamma P_pi)`` so that
+            the reward posterior is the stated one.
         progress_bar: show NumPyro's progress bar.
 
     Returns:
@@ -96,6 +108,12 @@ def fit(
     """
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    if parameterisation not in PARAMETERISATIONS:
+        raise ValueError(
+            f"parameterisation must be one of {PARAMETERISATIONS}, got {parameterisation!r}"
+        )
+    if parameterisation == "values" and method not in ("nuts", "mh"):
+        raise ValueError(f"parameterisation='values' runs with nuts or mh, not {method!r}")
     _check_positive_int("num_samples", num_samples)
     _check_positive_int("num_chains", num_chains)
     _check_positive_int("num_warmup", num_warmup, minimum=0)
@@ -123,15 +141,20 @@ def fit(
             ]
         return Posterior(problem, method, samples, _map_params=params)
 
+    if parameterisation == "values":
+        check_value_space(problem)
+        model, model_kwargs = value_space_model, {"jacobian": value_jacobian}
+    else:
+        model, model_kwargs = birl_model, {"record": record}
     mcmc = MCMC(
-        _kernel(method, kernel_kwargs or {}),
+        _kernel(method, model, kernel_kwargs or {}),
         num_warmup=num_warmup,
         num_samples=num_samples,
         num_chains=num_chains,
         chain_method=_chain_method(num_chains),
         progress_bar=progress_bar,
     )
-    mcmc.run(key, problem, record=record, extra_fields=_EXTRA_FIELDS[method])
+    mcmc.run(key, problem, extra_fields=_EXTRA_FIELDS[method], **model_kwargs)
     samples = {k: np.asarray(v) for k, v in mcmc.get_samples(group_by_chain=True).items()}
     idata = _to_datatree(mcmc, problem)
     return Posterior(problem, method, samples, idata=idata, mcmc=mcmc)
@@ -147,6 +170,8 @@ def _to_datatree(mcmc: MCMC, problem: BIRLProblem):
         coords["state"] = list(mdp.state_labels)
         if problem.reward_model.param_shape == (mdp.num_states,):
             dims[problem.param_site] = ["state"]
-        if "reward" not in dims:
+        reward_shape = problem.reward(jnp.zeros(problem.reward_model.param_shape)).shape
+        if reward_shape == (mdp.num_states,):
             dims["reward"] = ["state"]
+        dims["values"] = ["state"]
     return az.from_numpyro(mcmc, log_likelihood=True, coords=coords, dims=dims)

@@ -1,0 +1,121 @@
+"""The value-space parameterisation samples the same reward posterior."""
+
+import arviz as az
+import jax
+import jax.numpy as jnp
+import numpy as np
+import numpyro.distributions as dist
+import pytest
+from conftest import random_mdp_arrays
+
+from inference import fit
+from models import MDP, BIRLProblem, Demonstration
+from models.planning import value_iteration
+from models.value_space import log_abs_det_jacobian, q_from_values, reward_from_values
+
+Z = 4.0
+
+
+@pytest.mark.parametrize("backup_kind", ["hard", "soft"])
+def test_values_to_reward_inverts_value_iteration(rng, backup_kind):
+    mdp = MDP(random_mdp_arrays(rng, 6, 3), 0.9)
+    reward = rng.normal(size=6)
+    sol = value_iteration(mdp, reward, backup_kind=backup_kind)
+    recovered, q = q_from_values(mdp, sol.values, backup_kind)
+    np.testing.assert_allclose(recovered, reward, atol=1e-8)
+    np.testing.assert_allclose(q, sol.q_values, atol=1e-8)
+
+
+@pytest.mark.parametrize("backup_kind", ["hard", "soft"])
+def test_jacobian_matches_autodiff(rng, backup_kind):
+    mdp = MDP(random_mdp_arrays(rng, 5, 2), 0.8)
+    values = jnp.asarray(rng.normal(size=5))
+    jac = jax.jacfwd(lambda v: reward_from_values(mdp, v, backup_kind))(values)
+    expected = np.linalg.slogdet(np.asarray(jac))
+    assert expected[0] > 0
+    np.testing.assert_allclose(
+        log_abs_det_jacobian(mdp, values, backup_kind), expected[1], rtol=1e-10
+    )
+
+
+def test_value_space_nuts_matches_exact_posterior():
+    """3 states, Normal(0, 1) prior: exact moments by a grid over [-5, 5]^3."""
+    transitions = np.array(
+        [
+            [[0.9, 0.1, 0.0], [0.0, 0.9, 0.1], [0.1, 0.0, 0.9]],
+            [[0.1, 0.9, 0.0], [0.0, 0.1, 0.9], [0.9, 0.0, 0.1]],
+        ]
+    )
+    mdp = MDP(transitions, discount=0.9)
+    demo = Demonstration(mdp, [0, 1, 1, 2], [1, 1, 1, 0])
+    prior = dist.Normal(0.0, 1.0)
+    problem = BIRLProblem(mdp, demo, prior, eta=1.0)
+    axis = -5 + (np.arange(50) + 0.5) * 0.2
+    mesh = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3)
+    log_joint = jax.jit(jax.vmap(lambda r: problem.log_joint({"reward": r})))
+    logp = np.concatenate([np.asarray(log_joint(jnp.asarray(c))) for c in np.array_split(mesh, 5)])
+    # without the Jacobian, r has density p(r | H) / det(I - gamma P_pi(r))
+    log_det = jax.jit(jax.vmap(lambda r: log_abs_det_jacobian(mdp, value_iteration(mdp, r).values)))
+    logdet = np.concatenate([np.asarray(log_det(jnp.asarray(c))) for c in np.array_split(mesh, 5)])
+
+    def moments(logw):
+        w = np.exp(logw - logw.max())
+        return (w / w.sum()) @ mesh
+
+    exact_mean, exact_mean_no_jacobian = moments(logp), moments(logp - logdet)
+    assert np.max(np.abs(exact_mean - exact_mean_no_jacobian)) > 0.05  # a real difference
+    post = fit(
+        mdp,
+        demo,
+        prior,
+        eta=1.0,
+        method="nuts",
+        parameterisation="values",
+        num_warmup=500,
+        num_samples=2000,
+        num_chains=2,
+        seed=0,
+    )
+    assert post.diagnostics().max_rhat < 1.01
+    assert_matches(post, exact_mean)
+    biased = fit(
+        mdp,
+        demo,
+        prior,
+        eta=1.0,
+        method="nuts",
+        parameterisation="values",
+        value_jacobian=False,
+        num_warmup=500,
+        num_samples=2000,
+        num_chains=2,
+        seed=0,
+    )
+    assert_matches(biased, exact_mean_no_jacobian)
+
+
+def assert_matches(post, exact_mean):
+    draws = post.samples["reward"]
+    mcse = np.asarray(az.mcse(az.from_dict({"posterior": {"r": draws}}), method="mean")["r"])
+    estimate = draws.reshape(-1, 3).mean(0)
+    # 2e-3: the grid's truncation and quadrature error
+    assert np.all(np.abs(estimate - exact_mean) <= Z * mcse + 2e-3), (estimate, exact_mean)
+
+
+def test_value_space_rejects_what_it_cannot_do():
+    mdp = MDP(np.ones((2, 2, 2)) / 2, 0.5)
+    demo = Demonstration(mdp, [0], [1])
+    with pytest.raises(ValueError, match="unbounded support"):
+        fit(mdp, demo, dist.Uniform(-1.0, 1.0), parameterisation="values")
+    with pytest.raises(ValueError, match="nuts or mh"):
+        fit(mdp, demo, dist.Normal(0.0, 1.0), method="policywalk", parameterisation="values")
+    from models import StateActionReward
+
+    with pytest.raises(ValueError, match="state reward"):
+        fit(
+            mdp,
+            demo,
+            dist.Normal(0.0, 1.0),
+            reward_model=StateActionReward(2, 2),
+            parameterisation="values",
+        )
