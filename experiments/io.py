@@ -21,6 +21,7 @@ def atomic_write_bytes(path, data: bytes) -> Path:
             handle.write(data)
             handle.flush()
             os.fsync(handle.fileno())
+        os.chmod(tmp, 0o644)  # mkstemp makes it owner-only; results are for everyone
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

@@ -35,6 +35,9 @@ class MAPResult(NamedTuple):
     """``log p(params, H)`` at ``params``."""
     restart_log_joints: jax.Array
     """``[num_restarts]`` final log joint of every restart."""
+    nonfinite_steps: jax.Array
+    """``[num_restarts]`` steps whose gradient had NaN/inf entries (zeroed): a stalled
+    search shows up here instead of passing silently."""
 
 
 def _box(support):
@@ -130,6 +133,7 @@ def find_map(
             z, m, v = carry
             value, grad = jax.value_and_grad(loss)(z)
             # a NaN gradient (e.g. at a non-finite start) would poison the moments
+            finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(g)) for g in jax.tree.leaves(grad)]))
             grad = jax.tree.map(lambda g: jnp.where(jnp.isfinite(g), g, 0.0), grad)
             m = jax.tree.map(lambda m, g: _BETA1 * m + (1 - _BETA1) * g, m, grad)
             v = jax.tree.map(lambda v, g: _BETA2 * v + (1 - _BETA2) * g**2, v, grad)
@@ -138,16 +142,16 @@ def find_map(
                 name: sites[name].project(z[name] - scale * m[name] / (jnp.sqrt(v[name]) + _EPS))
                 for name in z
             }
-            return (z, m, v), value
+            return (z, m, v), ~finite
 
         zeros = jax.tree.map(jnp.zeros_like, z0)
         steps = jnp.arange(1, num_steps + 1, dtype=jnp.result_type(float))
-        (z, _, _), _ = lax.scan(step, (z0, zeros, zeros), steps)
-        return z, -loss(z)
+        (z, _, _), nonfinite = lax.scan(step, (z0, zeros, zeros), steps)
+        return z, -loss(z), jnp.sum(nonfinite)
 
     z0 = _initial(key, problem, sites, num_restarts)
-    z_final, log_joints = jax.vmap(run_one)(z0)
+    z_final, log_joints, nonfinite = jax.vmap(run_one)(z0)
     log_joints = jnp.where(jnp.isnan(log_joints), -jnp.inf, log_joints)
     best = jnp.argmax(log_joints)
     params = constrain(jax.tree.map(lambda v: v[best], z_final))
-    return MAPResult(params, log_joints[best], log_joints)
+    return MAPResult(params, log_joints[best], log_joints, nonfinite)

@@ -99,12 +99,17 @@ def backup(q_values, kind: str = "hard", temperature: float = 1.0):
 def backup_policy(q_values, kind: str = "hard", temperature: float = 1.0):
     """``d backup / d Q``: the policy that the backup follows, ``[S, A]``.
 
-    The hard backup's derivative is the uniform distribution over the maximising
-    actions (the same convention as ``jnp.max``'s gradient at ties).
+    For the hard backup it is the greedy policy, one-hot on ``argmax`` (the first
+    maximiser at ties, where the backup has no derivative and any greedy choice is a
+    valid subgradient).
     """
     if kind == "hard":
-        is_max = q_values == jnp.max(q_values, axis=-1, keepdims=True)
-        return is_max / jnp.sum(is_max, axis=-1, keepdims=True)
+        # Not ``q == max(q)``: under jit(vmap(grad)) XLA may fuse the comparison with a
+        # recomputation of q that rounds differently, leave no action equal to the max,
+        # and divide 0 by 0. A single argmax reduction cannot miss.
+        return jax.nn.one_hot(
+            jnp.argmax(q_values, axis=-1), q_values.shape[-1], dtype=q_values.dtype
+        )
     return jax.nn.softmax(q_values / temperature, axis=-1)
 
 

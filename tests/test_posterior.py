@@ -189,3 +189,22 @@ def test_idata_and_diagnostics(problem):
     np.testing.assert_allclose(
         np.asarray(ll[0, 0]), problem.pointwise_log_likelihood(draw), rtol=1e-10
     )
+
+
+def test_batched_map_gradients_stay_finite():
+    """jit(vmap) over many demonstrations: no step may see a non-finite gradient."""
+    from inference import find_map
+    from models.gridworld import gridworld
+
+    mdp = gridworld(3)
+    demo = Demonstration(mdp, np.arange(9), np.zeros(9, int))
+    problem = BIRLProblem(mdp, demo, dist.Uniform(-1.0, 1.0), eta=2.0)
+    actions = jax.random.randint(jax.random.key(0), (64, 9), 0, 5)
+    batched = jax.jit(
+        jax.vmap(
+            lambda a: find_map(problem, jax.random.key(1), num_restarts=2, num_steps=20, actions=a)
+        )
+    )
+    result = batched(actions)
+    assert int(result.nonfinite_steps.sum()) == 0
+    assert np.all(np.isfinite(result.log_joint))

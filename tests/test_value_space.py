@@ -71,8 +71,8 @@ def test_value_space_nuts_matches_exact_posterior():
         eta=1.0,
         method="nuts",
         parameterisation="values",
-        num_warmup=500,
-        num_samples=2000,
+        num_warmup=1000,
+        num_samples=4000,
         num_chains=2,
         seed=0,
     )
@@ -117,5 +117,33 @@ def test_value_space_rejects_what_it_cannot_do():
             demo,
             dist.Normal(0.0, 1.0),
             reward_model=StateActionReward(2, 2),
+            parameterisation="values",
+        )
+
+
+def test_partial_reward_with_absorbing_state_in_value_space():
+    """Fixed absorbing reward: value-space and reward-space NUTS agree within MCSE."""
+    from models import PartialStateReward
+    from models.gridworld import gridworld
+
+    mdp = gridworld(2, absorbing_goal=1, discount=0.9)  # 4 cells + absorbing state 4
+    demo = Demonstration(mdp, [0, 0, 2, 3, 1], [2, 2, 3, 3, 0])
+    model = PartialStateReward(5, {4: 0.0})
+    kwargs = dict(eta=1.0, reward_model=model, num_warmup=500, num_samples=2000, num_chains=2)
+    prior = dist.Normal(0.0, 3.0)
+    by_values = fit(mdp, demo, prior, parameterisation="values", seed=0, **kwargs)
+    by_reward = fit(mdp, demo, prior, seed=1, **kwargs)
+    assert np.all(by_values.reward_samples()[:, 4] == 0.0)
+    a, b = by_values.samples["theta"], by_reward.samples["theta"]
+    mcse_a = np.asarray(az.mcse(az.from_dict({"posterior": {"t": a}}), method="mean")["t"])
+    mcse_b = np.asarray(az.mcse(az.from_dict({"posterior": {"t": b}}), method="mean")["t"])
+    diff = np.abs(a.reshape(-1, 4).mean(0) - b.reshape(-1, 4).mean(0))
+    assert np.all(diff <= Z * np.hypot(mcse_a, mcse_b)), diff
+    with pytest.raises(ValueError, match="absorbing"):
+        fit(
+            mdp,
+            demo,
+            prior,
+            reward_model=PartialStateReward(5, {0: 0.0}),
             parameterisation="values",
         )
