@@ -1,0 +1,269 @@
+"""Table 1 of the paper: imitation in the recycling game from two demonstrations.
+
+Run as ``python -m experiments.recycling --out DIR [--seed S]``.
+
+The world is :func:`models.recycling.recycling_world` (its docstring derives the
+transition model and the task reward). The learner knows that world model (the
+teacher's and its own are the same here) and infers the reward from a
+demonstration by Bayesian IRL:
+
+* reward ``r(x) = theta[x]`` for the 17 states, prior uniform on ``[-1, 1]^17``
+  (the paper's box);
+* Boltzmann likelihood ``L_r(x, a) = softmax_a(eta Q_r(x, a))`` with fixed
+  ``eta = 2`` (:data:`ETA`). Both Table 1 demonstrations are recovered for any
+  ``eta`` in ``[0.5, 10]`` that we tried, and Fig. 5 barely changes over ``[1, 5]``;
+  2 is a middle value;
+* the paper's *MAP selection*: the reward of highest posterior density, found
+  by :func:`inference.map.find_map` (Adam from several random starts, the best one
+  kept). The learned policy is greedy on ``Q`` of that reward, replanned to full
+  precision.
+
+Demonstrations (:data:`DEMO1`, :data:`DEMO2`):
+
+* Demo 1 is error free: in each of the 15 non-terminal valid states every optimal
+  action is shown once (both in states where two are optimal): 21 pairs.
+* Demo 2 is incomplete and inaccurate: ``(∅, Ball)`` is not shown and
+  ``(Ball, Ball)`` is shown with the wrong ``GrR``; in the states with two optimal
+  actions one of them is shown, as in the paper's table: 14 pairs.
+
+Outputs, written atomically into ``--out``: ``table1.csv`` (columns ``state, demo1,
+learned1, demo2, learned2``; several actions are joined by ``|``, an empty cell is
+a state not demonstrated) and ``table1.md``, the same table in markdown. A learned
+cell lists every action whose ``Q`` is within :data:`TIE_TOLERANCE` (relative) of
+the best, i.e. the ties of the learned greedy policy up to numerical precision.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from experiments.io import atomic_write_text, markdown_table, write_csv
+from inference.map import find_map
+from models.birl import BIRLProblem
+from models.demonstration import Demonstration
+from models.mdp import MDP
+from models.planning import optimal_actions, value_iteration
+from models.priors import uniform_box
+from models.recycling import ACTIONS, TABLE_STATES, recycling_world
+
+__all__ = [
+    "ETA",
+    "PRIOR_LOW",
+    "PRIOR_HIGH",
+    "MAP_RESTARTS",
+    "MAP_STEPS",
+    "MAP_LEARNING_RATE",
+    "MAP_PLANNING",
+    "TIE_TOLERANCE",
+    "DEMO1",
+    "DEMO2",
+    "CSV_COLUMNS",
+    "table_demonstration",
+    "birl_problem",
+    "learned_q_values",
+    "learned_actions",
+    "run_table1",
+    "main",
+]
+
+ETA = 2.0
+"""Confidence ``eta`` of the Boltzmann likelihood."""
+PRIOR_LOW, PRIOR_HIGH = -1.0, 1.0
+"""The uniform reward prior's box."""
+MAP_RESTARTS = 2
+"""Random starts of the MAP search; the best is kept."""
+MAP_STEPS = 150
+"""Adam steps per start (the log joint stops changing the policy well before)."""
+MAP_LEARNING_RATE = 0.2
+"""Adam step size (projected onto the prior's box)."""
+MAP_PLANNING = {"tolerance": 1e-4}
+"""Value-iteration options inside the MAP search.
+
+A relative tolerance of 1e-4 is plenty for a gradient step (the learned policy is
+read off a full-precision solve afterwards).
+"""
+TIE_TOLERANCE = 1e-4
+"""Relative tolerance (times ``max |Q|``) under which learned actions count as tied."""
+
+CSV_COLUMNS = ("state", "demo1", "learned1", "demo2", "learned2")
+
+DEMO1: dict[str, tuple[str, ...]] = {
+    "(∅, Ball)": ("TcR",),
+    "(∅, Box)": ("GrR",),
+    "(∅, ball)": ("TpR",),
+    "(Ball, ∅)": ("TcL",),
+    "(Ball, Ball)": ("TcL", "TcR"),
+    "(Ball, Box)": ("TcL", "GrR"),
+    "(Ball, ball)": ("TcL",),
+    "(Box, ∅)": ("GrL",),
+    "(Box, Ball)": ("GrL", "TcR"),
+    "(Box, Box)": ("GrL", "GrR"),
+    "(Box, ball)": ("GrL",),
+    "(ball, ∅)": ("TpL",),
+    "(ball, Ball)": ("TpL", "TcR"),
+    "(ball, Box)": ("TpL", "GrR"),
+    "(ball, ball)": ("TpL",),
+}
+"""Table 1, column "Demo 1": every optimal action of each non-terminal valid state."""
+
+DEMO2: dict[str, tuple[str, ...]] = {
+    **DEMO1,
+    "(∅, Ball)": (),  # not demonstrated
+    "(Ball, Ball)": ("GrR",),  # demonstrated wrongly
+    "(Ball, Box)": ("TcL",),
+    "(Box, Ball)": ("GrL",),
+    "(Box, Box)": ("GrL",),
+    "(ball, Ball)": ("TpL",),
+    "(ball, Box)": ("TpL",),
+}
+"""Table 1, column "Demo 2": incomplete (``(∅, Ball)``) and inaccurate (``(Ball, Ball)``)."""
+
+
+def table_demonstration(mdp: MDP, table: dict[str, tuple[str, ...]]) -> Demonstration:
+    """The demonstration ``H`` of a table column: one pair per (state, listed action).
+
+    Args:
+        mdp: the recycling world (for the labels).
+        table: ``{state label: (action labels, ...)}``; an empty tuple is a state
+            not demonstrated.
+
+    Returns:
+        a :class:`Demonstration` with ``sum_x |table[x]|`` pairs in table order.
+    """
+    if not isinstance(table, dict):
+        raise ValueError(f"table must map state labels to action tuples, got {type(table)}")
+    pairs = []
+    for state, actions in table.items():
+        if isinstance(actions, str):
+            raise ValueError(f"the actions of {state!r} must be a tuple of labels, got {actions!r}")
+        pairs.extend((state, action) for action in actions)
+    return Demonstration.from_pairs(mdp, pairs)
+
+
+def birl_problem(mdp: MDP, demonstration: Demonstration, eta: float = ETA) -> BIRLProblem:
+    """The BIRL posterior of the recycling experiments (uniform box prior, fixed ``eta``)."""
+    return BIRLProblem(
+        mdp,
+        demonstration,
+        uniform_box(PRIOR_LOW, PRIOR_HIGH),
+        eta=eta,
+        planning=dict(MAP_PLANNING),
+    )
+
+
+def learned_q_values(
+    problem: BIRLProblem,
+    key,
+    actions=None,
+    *,
+    num_restarts: int = MAP_RESTARTS,
+    num_steps: int = MAP_STEPS,
+    learning_rate: float = MAP_LEARNING_RATE,
+):
+    """``Q`` of the MAP reward, replanned at full precision; pure (``jit``/``vmap`` it).
+
+    Args:
+        problem: the posterior (its states are the demonstrated ones).
+        key: PRNG key of the MAP restarts.
+        actions: optional ``[n]`` actions replacing the demonstration's.
+        num_restarts, num_steps, learning_rate: the MAP search.
+
+    Returns:
+        ``(q_values [S, A], reward [S], log_joint [])``.
+    """
+    result = find_map(
+        problem,
+        key,
+        num_restarts=num_restarts,
+        num_steps=num_steps,
+        learning_rate=learning_rate,
+        actions=actions,
+    )
+    reward = result.params[problem.param_site]
+    q_values = value_iteration(problem.mdp, problem.reward(reward)).q_values
+    return q_values, reward, result.log_joint
+
+
+def learned_actions(q_values, tolerance: float = TIE_TOLERANCE) -> np.ndarray:
+    """``[S, A]`` mask of the greedy actions of ``q_values`` (ties within ``tolerance``).
+
+    Args:
+        q_values: ``[S, A]``.
+        tolerance: relative to ``max |Q|`` (at least 1).
+    """
+    q_values = np.asarray(q_values)
+    if q_values.ndim != 2:
+        raise ValueError(f"q_values must be [S, A], got shape {q_values.shape}")
+    atol = tolerance * max(1.0, float(np.max(np.abs(q_values))))
+    return np.asarray(optimal_actions(q_values, atol))
+
+
+def _cell(actions) -> str:
+    return "|".join(actions)
+
+
+def run_table1(seed: int = 0, *, mdp: MDP | None = None, eta: float = ETA) -> list[dict]:
+    """Fit both demonstrations and assemble Table 1.
+
+    Args:
+        seed: PRNG seed of the MAP restarts.
+        mdp: the world (default :func:`recycling_world`).
+        eta: likelihood confidence.
+
+    Returns:
+        15 rows ``{state, demo1, learned1, demo2, learned2}`` in the paper's order,
+        actions joined by ``|``.
+    """
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    mdp = recycling_world() if mdp is None else mdp
+    fit = jax.jit(lambda problem, key: learned_q_values(problem, key)[0], static_argnums=0)
+    keys = jax.random.split(jax.random.key(int(seed)), 2)
+    learned = {}
+    for column, table, key in (("learned1", DEMO1, keys[0]), ("learned2", DEMO2, keys[1])):
+        problem = birl_problem(mdp, table_demonstration(mdp, table), eta)
+        learned[column] = learned_actions(fit(problem, key))
+    rows = []
+    for state in TABLE_STATES:
+        x = mdp.state_index(state)
+        row = {"state": state, "demo1": _cell(DEMO1[state]), "demo2": _cell(DEMO2[state])}
+        for column, mask in learned.items():
+            row[column] = _cell(ACTIONS[a] for a in np.flatnonzero(mask[x]))
+        rows.append(row)
+    return rows
+
+
+def _markdown(rows: list[dict]) -> str:
+    shown = [{c: (row[c] or "—").replace("|", ", ") for c in CSV_COLUMNS} for row in rows]
+    header = (
+        "Table 1 (recycling game): demonstrated and learned actions. Demo 2 leaves "
+        "(∅, Ball) out (—) and shows GrR in (Ball, Ball).\n\n"
+    )
+    return header + markdown_table(shown, list(CSV_COLUMNS)) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", required=True, type=Path, help="output directory")
+    parser.add_argument("--seed", type=int, default=0, help="PRNG seed (default 0)")
+    args = parser.parse_args(argv)
+    if args.seed < 0:
+        parser.error(f"--seed must be non-negative, got {args.seed}")
+    start = time.perf_counter()
+    rows = run_table1(args.seed)
+    args.out.mkdir(parents=True, exist_ok=True)
+    write_csv(args.out / "table1.csv", rows, list(CSV_COLUMNS))
+    atomic_write_text(args.out / "table1.md", _markdown(rows))
+    print(_markdown(rows))
+    print(f"wrote {args.out / 'table1.csv'} and table1.md in {time.perf_counter() - start:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
