@@ -170,8 +170,8 @@ def _to_datatree(mcmc: MCMC, problem: BIRLProblem):
         coords["state"] = list(mdp.state_labels)
         if problem.reward_model.param_shape == (mdp.num_states,):
             dims[problem.param_site] = ["state"]
+            dims["values"] = ["state"]
         reward_shape = problem.reward(jnp.zeros(problem.reward_model.param_shape)).shape
         if reward_shape == (mdp.num_states,):
             dims["reward"] = ["state"]
-        dims["values"] = ["state"]
     return az.from_numpyro(mcmc, log_likelihood=True, coords=coords, dims=dims)

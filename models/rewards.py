@@ -5,6 +5,8 @@ accepts (``[S]`` or ``[S, A]``):
 
 * :class:`StateReward` -- ``r(x) = theta[x]``, the paper's choice;
 * :class:`StateActionReward` -- ``r(x, a) = theta[x, a]``;
+* :class:`PartialStateReward` -- ``r(x) = theta`` on the free states, known values
+  on the others (e.g. an absorbing state whose reward is fixed at 0);
 * :class:`LinearReward` -- ``r = Phi theta`` for features ``Phi`` of shape
   ``[S, F]`` (state features) or ``[S, A, F]`` (state-action features).
 """
@@ -16,7 +18,7 @@ from dataclasses import dataclass, field
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["RewardModel", "StateReward", "StateActionReward", "LinearReward"]
+__all__ = ["RewardModel", "StateReward", "StateActionReward", "LinearReward", "PartialStateReward"]
 
 
 class RewardModel:
@@ -78,3 +80,47 @@ class LinearReward(RewardModel):
 
     def __call__(self, theta):
         return jnp.asarray(self.features) @ theta
+
+
+@dataclass(frozen=True, eq=False)
+class PartialStateReward(RewardModel):
+    """State reward with some states' rewards known: ``r[free] = theta``, ``r[x] = fixed[x]``.
+
+    Args:
+        num_states: ``S``.
+        fixed: ``{state: reward}`` for the states that are not inferred.
+    """
+
+    num_states: int
+    fixed: dict
+    is_identity = False
+
+    def __post_init__(self):
+        fixed = {int(k): float(v) for k, v in dict(self.fixed).items()}
+        if not fixed:
+            raise ValueError("PartialStateReward needs at least one fixed state (else StateReward)")
+        for state, value in fixed.items():
+            if not 0 <= state < self.num_states:
+                raise ValueError(f"fixed state {state} is out of range [0, {self.num_states})")
+            if not np.isfinite(value):
+                raise ValueError(f"fixed reward of state {state} is not finite ({value})")
+        if len(fixed) == self.num_states:
+            raise ValueError("every state is fixed: nothing is left to infer")
+        object.__setattr__(self, "fixed", fixed)
+
+    @property
+    def fixed_states(self) -> np.ndarray:
+        return np.array(sorted(self.fixed), dtype=np.int32)
+
+    @property
+    def free_states(self) -> np.ndarray:
+        return np.setdiff1d(np.arange(self.num_states), self.fixed_states).astype(np.int32)
+
+    @property
+    def param_shape(self):
+        return (self.num_states - len(self.fixed),)
+
+    def __call__(self, theta):
+        base = np.zeros(self.num_states)
+        base[self.fixed_states] = [self.fixed[s] for s in self.fixed_states]
+        return jnp.asarray(base, theta.dtype).at[self.free_states].set(theta)

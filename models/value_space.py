@@ -24,12 +24,16 @@ constant in ``V`` (it changes only where the greedy policy does). ``jacobian=Fal
 drops it: cheaper on large MDPs, but then the implied prior on ``r`` is no longer
 the stated one.
 
-Only state rewards (``StateReward``) and priors with unbounded support qualify.
+Only state rewards qualify (``StateReward``, or ``PartialStateReward`` whose fixed
+states are absorbing: there ``V(x) = r(x) / (1 - gamma)`` is known, only the free
+states' values are sampled and the Jacobian is the free-by-free block), with priors
+of unbounded support.
 """
 
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
 import numpyro
 import numpyro.distributions as dist
 from numpyro.distributions import constraints
@@ -37,7 +41,7 @@ from numpyro.distributions import constraints
 from models.birl import BIRLProblem
 from models.mdp import MDP
 from models.planning import backup, backup_policy, bellman_q
-from models.rewards import StateReward
+from models.rewards import PartialStateReward, StateReward
 
 __all__ = [
     "reward_from_values",
@@ -60,20 +64,48 @@ def q_from_values(mdp: MDP, values, backup_kind: str = "hard", temperature: floa
     return reward, bellman_q(mdp, reward[:, None], values)
 
 
-def log_abs_det_jacobian(mdp: MDP, values, backup_kind: str = "hard", temperature: float = 1.0):
-    """``log det(I - gamma P_pi)``, the log Jacobian of ``V -> r`` (dense ``O(S^3)``)."""
+def log_abs_det_jacobian(
+    mdp: MDP, values, backup_kind: str = "hard", temperature: float = 1.0, free_states=None
+):
+    """``log det(I - gamma P_pi)``, the log Jacobian of ``V -> r`` (dense ``O(S^3)``).
+
+    With ``free_states`` only that block: the Jacobian of ``V[free] -> r[free]``.
+    """
     continuation = mdp.discount * mdp.expected_next(values)
     policy = backup_policy(continuation, backup_kind, temperature)
     identity = jnp.eye(mdp.num_states, dtype=values.dtype)
-    return jnp.linalg.slogdet(identity - mdp.discount * mdp.policy_transitions(policy))[1]
+    matrix = identity - mdp.discount * mdp.policy_transitions(policy)
+    if free_states is not None:
+        matrix = matrix[jnp.ix_(free_states, free_states)]
+    return jnp.linalg.slogdet(matrix)[1]
+
+
+def full_values(problem: BIRLProblem, free_values):
+    """``V [S]`` from the sampled values: absorbing fixed states get ``r / (1 - gamma)``."""
+    model = problem.reward_model
+    if not isinstance(model, PartialStateReward):
+        return free_values
+    fixed = np.array([model.fixed[s] for s in model.fixed_states])
+    values = jnp.zeros(model.num_states, free_values.dtype)
+    values = values.at[model.fixed_states].set(fixed / (1 - problem.mdp.discount))
+    return values.at[model.free_states].set(free_values)
 
 
 def check_value_space(problem: BIRLProblem) -> None:
     """Raise ``ValueError`` unless ``problem`` can be sampled in value space."""
-    if not isinstance(problem.reward_model, StateReward):
+    model = problem.reward_model
+    if not isinstance(model, (StateReward, PartialStateReward)):
         raise ValueError(
             "value-space sampling needs a state reward r(x): only then is V -> r a bijection"
         )
+    if isinstance(model, PartialStateReward):
+        dense = np.asarray(problem.mdp.dense_transitions())
+        for state in model.fixed_states:
+            if not np.allclose(dense[:, state, state], 1.0):
+                raise ValueError(
+                    f"value-space sampling needs fixed-reward states to be absorbing; state "
+                    f"{state} is left with probability {1 - dense[:, state, state].min():.3g}"
+                )
     support = problem.prior.support
     unbounded = support is constraints.real_vector or (
         getattr(support, "base_constraint", None) is constraints.real
@@ -96,14 +128,23 @@ def value_space_model(problem: BIRLProblem, actions=None, jacobian: bool = True)
     temperature = problem.planning.get("temperature", 1.0)
     mdp = problem.mdp
     actions = problem.demonstration.actions if actions is None else actions
-    values = numpyro.sample(
-        "values", dist.ImproperUniform(constraints.real_vector, (), (mdp.num_states,))
+    free = problem.reward_model.param_shape[0]
+    free_values = numpyro.sample(
+        "values", dist.ImproperUniform(constraints.real_vector, (), (free,))
     )
+    values = full_values(problem, free_values)
     reward, q_values = q_from_values(mdp, values, kind, temperature)
     numpyro.deterministic("reward", reward)
-    numpyro.factor("reward_prior", problem.prior.log_prob(reward))
+    partial = isinstance(problem.reward_model, PartialStateReward)
+    free_states = problem.reward_model.free_states if partial else None
+    theta = reward[free_states] if partial else reward
+    if partial:
+        numpyro.deterministic("theta", theta)
+    numpyro.factor("reward_prior", problem.prior.log_prob(theta))
     if jacobian:
-        numpyro.factor("jacobian", log_abs_det_jacobian(mdp, values, kind, temperature))
+        numpyro.factor(
+            "jacobian", log_abs_det_jacobian(mdp, values, kind, temperature, free_states)
+        )
     eta = numpyro.sample("eta", problem.eta_prior) if problem.latent_eta else problem.eta
     states = problem.demonstration.states
     with numpyro.plate("pairs", states.shape[0]):

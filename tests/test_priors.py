@@ -56,8 +56,17 @@ def test_goal_prior_runs_under_mcmc():
 
     mdp = gridworld(2)
     demo = Demonstration(mdp, [0, 1, 2, 3], [2, 1, 2, 0])  # heading for cell 3
-    post = fit(mdp, demo, goal_prior(4, scale=1.0, concentration=0.2), eta=10.0,
-               method="mh", num_warmup=1000, num_samples=2000, num_chains=2, seed=0)
+    post = fit(
+        mdp,
+        demo,
+        goal_prior(4, scale=1.0, concentration=0.2),
+        eta=10.0,
+        method="mh",
+        num_warmup=1000,
+        num_samples=2000,
+        num_chains=2,
+        seed=0,
+    )
     rewards = post.reward_samples()
     np.testing.assert_allclose(rewards.sum(-1), 1.0, rtol=1e-6)
     assert np.argmax(rewards.mean(0)) == 3
