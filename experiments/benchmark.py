@@ -1,32 +1,56 @@
 """Speed of posterior sampling and planning on N x N gridworlds (a benchmark, not a test).
 
-Task: the gridworld of :mod:`models.gridworld` (five actions, a move succeeds with
-probability 0.9, otherwise one of the five action targets uniformly), stored as
-sparse successor lists, discount 0.9, the goal in the top-right cell with reward
-+1 and 0 elsewhere. 50 demonstration pairs: episodes of length 2N from the
-top-left cell under the Boltzmann policy ``softmax(eta * Q)`` of the true reward.
-Posterior: uniform box prior on ``[-1, 1]`` for every cell, the same ``eta``.
+Two tasks on the gridworld of :mod:`models.gridworld` (five actions stay, down,
+right, up, left; the intended cell with probability 0.9, and each of the five
+action targets another 0.02), stored as sparse successor lists, discount 0.9:
 
-For each size and sampler it reports the wall time (compilation included,
-results materialised), the minimum bulk ESS over the reward components, seconds
-per effective sample, and the maximum rank-normalised R-hat over the chains; and
-for each size the time of one forward value iteration and one gradient, and the
-bytes per second of one Bellman sweep next to a NumPy matrix-vector product.
+``goal``
+    The goal in the top-right cell with reward +1, 0 elsewhere. 50 demonstration
+    pairs: episodes of length 2N from the top-left cell under ``softmax(eta Q)`` of
+    the true reward. Posterior: uniform box prior on ``[-1, 1]`` per cell, the same
+    ``eta = 5``. Default 500 warm-up and 1000 draws per chain.
+``valuewalk``
+    ValueWalk's benchmark (Bajgar et al., UAI 2024): N^2 cells plus one absorbing
+    state entered from the top-right goal cell, whose reward is fixed at 0 (not
+    inferred); true reward +10 at the goal, -30 on an obstacle in column N//2, rows
+    0 .. N//2 - 1, and -1 elsewhere. 50 pairs from whole episodes from the top-left
+    cell under the Boltzmann policy with beta = 1, truncated at 50. Likelihood
+    ``eta = 1``, prior ``N(0, 10^2)`` per cell reward. Default 100 warm-up and
+    1000 draws per chain.
+
+Kernels: ``nuts`` and ``mh`` sample the rewards (value iteration inside the
+likelihood); ``nuts-values`` and ``mh-values`` sample the optimal values
+(:mod:`models.value_space`, Jacobian included; add ``-nojac`` to drop it, which is
+ValueWalk's default); ``policywalk`` walks the reward lattice.
+
+Each (size, kernel) runs in a fresh process, so ``peak_memory_mb`` is that run's
+own peak resident memory and compilation is counted in ``wall_s`` (results
+materialised before the clock stops). Chains run in parallel, one per CPU core;
+``s_per_ess`` is wall seconds over the minimum bulk ESS of the pooled chains, and
+``max_rhat`` the rank-normalised R-hat over them. Per size also: one forward value
+iteration and one gradient, and the bytes per second of one Bellman sweep next to
+a NumPy matrix-vector product over a matrix of the same number of rows.
 
     python -m experiments.benchmark --sizes 3 6 12 32 --methods nuts mh policywalk --out DIR
+    python -m experiments.benchmark --task valuewalk --sizes 3 6 12 32 --out DIR
 """
 
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
 COLUMNS = [
+    "task",
     "states",
     "method",
+    "kernel",
+    "mass_matrix",
     "warmup",
     "samples",
     "chains",
@@ -34,6 +58,7 @@ COLUMNS = [
     "min_ess",
     "s_per_ess",
     "max_rhat",
+    "peak_memory_mb",
     "forward_s",
     "gradient_s",
     "gradient_over_forward",
@@ -41,17 +66,42 @@ COLUMNS = [
     "numpy_matvec_gb_s",
 ]
 TABLE_COLUMNS = [
+    "task",
     "states",
-    "method",
+    "kernel",
     "wall_s",
     "min_ess",
     "s_per_ess",
     "max_rhat",
+    "peak_memory_mb",
     "forward_s",
     "gradient_s",
     "sweep_gb_s",
     "numpy_matvec_gb_s",
 ]
+KERNELS = (
+    "nuts",
+    "mh",
+    "policywalk",
+    "nuts-values",
+    "mh-values",
+    "nuts-values-nojac",
+    "mh-values-nojac",
+)
+TASK_DEFAULTS = {
+    "goal": {
+        "warmup": 500,
+        "samples": 1000,
+        "methods": ["nuts", "mh", "policywalk"],
+        "policywalk_step": 0.1,
+    },
+    "valuewalk": {
+        "warmup": 100,
+        "samples": 1000,
+        "methods": ["nuts", "nuts-values", "nuts-values-nojac", "policywalk"],
+        "policywalk_step": 1.0,
+    },
+}
 
 
 def _best_time(fn, repeats: int = 5) -> float:
@@ -65,20 +115,63 @@ def _best_time(fn, repeats: int = 5) -> float:
     return min(times)
 
 
-def task(size: int, eta: float, seed: int):
-    """``(mdp, demonstration)`` of the benchmark gridworld of side ``size``."""
+def goal_task(size: int, seed: int):
+    """``(mdp, demonstration, fit options)`` of the goal gridworld of side ``size``."""
     import jax
 
     from models.gridworld import goal_reward, gridworld, sample_demonstration
     from models.planning import value_iteration
+    from models.priors import uniform_box
 
+    eta = 5.0
     mdp = gridworld(size, sparse=True, discount=0.9)
-    goal = size - 1  # top-right cell
-    q = value_iteration(mdp, goal_reward(mdp.num_states, goal)).q_values
+    q = value_iteration(mdp, goal_reward(mdp.num_states, size - 1)).q_values
     demo = sample_demonstration(
         jax.random.key(seed), mdp, q, eta, start=0, num_pairs=50, episode_length=2 * size
     )
-    return mdp, demo
+    return mdp, demo, {"prior": uniform_box(-1.0, 1.0), "eta": eta}
+
+
+def valuewalk_reward(size: int) -> np.ndarray:
+    """``[N^2 + 1]`` true reward of ValueWalk's task (the absorbing state last, 0)."""
+    reward = -np.ones(size * size + 1)
+    reward[[row * size + size // 2 for row in range(size // 2)]] = -30.0
+    reward[size - 1] = 10.0
+    reward[-1] = 0.0
+    return reward
+
+
+def valuewalk_task(size: int, seed: int):
+    """``(mdp, demonstration, fit options)`` of ValueWalk's gridworld of side ``size``."""
+    import jax
+    import numpyro.distributions as dist
+
+    from models.gridworld import gridworld, sample_demonstration
+    from models.planning import value_iteration
+    from models.rewards import PartialStateReward
+
+    mdp = gridworld(size, sparse=True, discount=0.9, absorbing_goal=size - 1)
+    absorbing = size * size
+    q = value_iteration(mdp, valuewalk_reward(size)).q_values
+    demo = sample_demonstration(
+        jax.random.key(seed),
+        mdp,
+        q,
+        1.0,
+        start=0,
+        num_pairs=50,
+        episode_length=10 * size * size,
+        terminal=absorbing,
+    )
+    options = {
+        "prior": dist.Normal(0.0, 10.0),
+        "eta": 1.0,
+        "reward_model": PartialStateReward(absorbing + 1, {absorbing: 0.0}),
+    }
+    return mdp, demo, options
+
+
+TASKS = {"goal": goal_task, "valuewalk": valuewalk_task}
 
 
 def planning_speed(mdp) -> dict:
@@ -122,29 +215,50 @@ def planning_speed(mdp) -> dict:
     }
 
 
-def sample_speed(mdp, demo, method, *, eta, warmup, samples, chains, seed) -> dict:
-    import warnings
+def _fit_options(kernel: str, dense_mass: bool, policywalk_step: float) -> dict:
+    method = kernel.split("-")[0]
+    options = {"method": method}
+    if "values" in kernel:
+        options["parameterisation"] = "values"
+        options["value_jacobian"] = not kernel.endswith("-nojac")
+    if method == "policywalk":
+        options["kernel_kwargs"] = {"step_size": policywalk_step}
+    elif dense_mass:
+        options["kernel_kwargs"] = {"dense_mass": True}
+    return options
 
+
+def sample_speed(
+    mdp,
+    demo,
+    task_options,
+    kernel,
+    *,
+    warmup,
+    samples,
+    chains,
+    seed,
+    dense_mass=False,
+    policywalk_step=0.1,
+) -> dict:
+    """Fit once and report wall time, ESS, R-hat (the caller times nothing else)."""
     from inference import fit
-    from models.priors import uniform_box
 
+    options = _fit_options(kernel, dense_mass, policywalk_step)
     start = time.perf_counter()
     post = fit(
         mdp,
         demo,
-        uniform_box(-1.0, 1.0),
-        eta=eta,
-        method=method,
         num_warmup=warmup,
         num_samples=samples,
         num_chains=chains,
         seed=seed,
+        **task_options,
+        **options,
     )
-    np.asarray(post.samples["reward"])  # materialised before the clock stops
+    np.asarray(post.reward_samples())  # materialised before the clock stops
     wall = time.perf_counter() - start
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        diagnostics = post.diagnostics(warn=False)
+    diagnostics = post.diagnostics(warn=False)
     return {
         "wall_s": wall,
         "min_ess": diagnostics.min_ess_bulk,
@@ -153,53 +267,96 @@ def sample_speed(mdp, demo, method, *, eta, warmup, samples, chains, seed) -> di
     }
 
 
+def _peak_memory_mb() -> float:
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KiB on Linux
+
+
+def _measure(task: str, size: int, kernel: str, settings: dict) -> dict:
+    """One benchmark row, in a fresh process (so that memory and compilation are its own)."""
+    from inference import use_cpu_cores
+
+    use_cpu_cores(settings["chains"])
+    mdp, demo, task_options = TASKS[task](size, settings["seed"])
+    row = {
+        "task": task,
+        "states": mdp.num_states,
+        "method": kernel.split("-")[0],
+        "kernel": kernel,
+        "warmup": settings["warmup"],
+        "samples": settings["samples"],
+        "chains": settings["chains"],
+        "mass_matrix": "dense"
+        if settings["dense_mass"] and "policywalk" not in kernel
+        else "diagonal",
+        **planning_speed(mdp),
+    }
+    if kernel == "policywalk" and mdp.num_states > settings["max_policywalk_states"]:
+        row.update(wall_s="skipped", min_ess="", s_per_ess="", max_rhat="")
+    else:
+        row.update(
+            sample_speed(
+                mdp,
+                demo,
+                task_options,
+                kernel,
+                warmup=settings["warmup"],
+                samples=settings["samples"],
+                chains=settings["chains"],
+                seed=settings["seed"],
+                dense_mass=settings["dense_mass"],
+                policywalk_step=settings["policywalk_step"],
+            )
+        )
+    row["peak_memory_mb"] = _peak_memory_mb()
+    return row
+
+
 def run(
     sizes,
-    methods,
-    out,
+    methods=None,
+    out="results/benchmark",
     *,
-    eta=5.0,
-    warmup=500,
-    samples=1000,
+    task="goal",
+    warmup=None,
+    samples=None,
     chains=2,
     seed=0,
+    dense_mass=False,
+    policywalk_step=None,
     max_policywalk_states=144,
 ) -> list[dict]:
+    """Run every (size, kernel), writing ``benchmark.csv`` after each and ``benchmark.md``."""
     from experiments.io import atomic_write_text, markdown_table, write_csv
 
+    if task not in TASKS:
+        raise ValueError(f"task must be one of {sorted(TASKS)}, got {task!r}")
+    defaults = TASK_DEFAULTS[task]
+    methods = list(methods or defaults["methods"])
+    unknown = [m for m in methods if m not in KERNELS]
+    if unknown:
+        raise ValueError(f"unknown kernels {unknown}; choose from {list(KERNELS)}")
+    settings = {
+        "warmup": defaults["warmup"] if warmup is None else warmup,
+        "samples": defaults["samples"] if samples is None else samples,
+        "chains": chains,
+        "seed": seed,
+        "dense_mass": dense_mass,
+        "policywalk_step": policywalk_step or defaults["policywalk_step"],
+        "max_policywalk_states": max_policywalk_states,
+    }
     out = Path(out)
     rows = []
+    context = multiprocessing.get_context("spawn")
     for size in sizes:
-        mdp, demo = task(size, eta, seed)
-        planning = planning_speed(mdp)
-        for method in methods:
-            row = {
-                "states": mdp.num_states,
-                "method": method,
-                "warmup": warmup,
-                "samples": samples,
-                "chains": chains,
-                **planning,
-            }
-            if method == "policywalk" and mdp.num_states > max_policywalk_states:
-                row.update(wall_s="skipped", min_ess="", s_per_ess="", max_rhat="")
-            else:
-                row.update(
-                    sample_speed(
-                        mdp,
-                        demo,
-                        method,
-                        eta=eta,
-                        warmup=warmup,
-                        samples=samples,
-                        chains=chains,
-                        seed=seed,
-                    )
-                )
+        for kernel in methods:
+            with ProcessPoolExecutor(max_workers=1, mp_context=context) as pool:
+                row = pool.submit(_measure, task, size, kernel, settings).result()
             rows.append(row)
             # every finished row is on disk before the next one starts
             write_csv(out / "benchmark.csv", rows, COLUMNS)
-            print(f"done: {mdp.num_states} states, {method}: {row['wall_s']}", flush=True)
+            print(f"done: {task} {row['states']} states, {kernel}: {row['wall_s']}", flush=True)
     table = markdown_table(rows, TABLE_COLUMNS)
     atomic_write_text(out / "benchmark.md", table + "\n")
     print(table)
@@ -208,34 +365,39 @@ def run(
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--task", choices=sorted(TASKS), default="goal")
     parser.add_argument("--sizes", type=int, nargs="+", default=[3, 6, 12])
     parser.add_argument(
         "--methods",
         nargs="+",
-        default=["nuts", "mh", "policywalk"],
-        choices=["nuts", "mh", "policywalk"],
+        choices=KERNELS,
+        default=None,
+        help="kernels to run (default depends on the task)",
     )
     parser.add_argument("--out", type=Path, default=Path("results/benchmark"))
-    parser.add_argument("--eta", type=float, default=5.0)
-    parser.add_argument("--warmup", type=int, default=500)
-    parser.add_argument("--samples", type=int, default=1000)
+    parser.add_argument("--warmup", type=int, default=None)
+    parser.add_argument("--samples", type=int, default=None)
     parser.add_argument("--chains", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--dense-mass",
+        action="store_true",
+        help="dense mass matrix / proposal covariance for NUTS and MH",
+    )
+    parser.add_argument("--policywalk-step", type=float, default=None)
     parser.add_argument("--max-policywalk-states", type=int, default=144)
     args = parser.parse_args(argv)
-
-    from inference import use_cpu_cores
-
-    use_cpu_cores(args.chains)
     run(
         args.sizes,
         args.methods,
         args.out,
-        eta=args.eta,
+        task=args.task,
         warmup=args.warmup,
         samples=args.samples,
         chains=args.chains,
         seed=args.seed,
+        dense_mass=args.dense_mass,
+        policywalk_step=args.policywalk_step,
         max_policywalk_states=args.max_policywalk_states,
     )
 

@@ -2,13 +2,14 @@
 
 from inference.cores import use_cpu_cores
 from inference.diagnostics import ConvergenceWarning, Diagnostics, diagnose
-from inference.fit import METHODS, fit
+from inference.fit import METHODS, BatchMAP, fit, fit_batch
 from inference.map import MAPResult, find_map
 from inference.mh import RandomWalkMH
 from inference.policywalk import PolicyWalk
 from inference.posterior import Posterior
 
 __all__ = [
+    "BatchMAP",
     "ConvergenceWarning",
     "Diagnostics",
     "MAPResult",
@@ -19,5 +20,6 @@ __all__ = [
     "diagnose",
     "find_map",
     "fit",
+    "fit_batch",
     "use_cpu_cores",
 ]

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -18,7 +21,7 @@ from models.mdp import MDP
 from models.rewards import RewardModel
 from models.value_space import check_value_space, value_space_model
 
-__all__ = ["fit", "METHODS"]
+__all__ = ["fit", "fit_batch", "BatchMAP", "METHODS"]
 
 METHODS = ("nuts", "mh", "policywalk", "map")
 
@@ -175,3 +178,91 @@ def _to_datatree(mcmc: MCMC, problem: BIRLProblem):
         if reward_shape == (mdp.num_states,):
             dims["reward"] = ["state"]
     return az.from_numpyro(mcmc, log_likelihood=True, coords=coords, dims=dims)
+
+
+class BatchMAP(NamedTuple):
+    """MAP fits of a batch of ``B`` demonstrations (one problem, vmapped)."""
+
+    rewards: np.ndarray
+    """``[B, S]`` (or ``[B, S, A]``) MAP rewards."""
+    policies: np.ndarray
+    """``[B, S]`` greedy actions of each MAP reward, in the fitted world model."""
+    log_joints: np.ndarray
+    """``[B]`` log joint density at each optimum."""
+    params: dict
+    """``{site: [B, ...]}`` MAP parameters."""
+
+
+def fit_batch(
+    mdp: MDP,
+    demonstrations: Sequence[Demonstration],
+    prior: dist.Distribution | None = None,
+    *,
+    eta: float = 1.0,
+    eta_prior: dist.Distribution | None = None,
+    reward_model: RewardModel | None = None,
+    seed: int = 0,
+    backup_kind: str = "hard",
+    temperature: float = 1.0,
+    planning: dict | None = None,
+    num_restarts: int = 8,
+    map_steps: int = 500,
+    learning_rate: float = 0.05,
+) -> BatchMAP:
+    """MAP rewards of many demonstrations at once: one ``jit(vmap(find_map))``.
+
+    All demonstrations must have the same number of pairs (their states may differ).
+    Each gets its own restart points (keys split from ``seed``).
+    """
+    demonstrations = list(demonstrations)
+    if not demonstrations:
+        raise ValueError("fit_batch needs at least one demonstration")
+    lengths = {len(d) for d in demonstrations}
+    if len(lengths) != 1:
+        raise ValueError(f"all demonstrations must have the same length, got {sorted(lengths)}")
+    _check_positive_int("seed", seed, minimum=0)
+    planning = {"backup_kind": backup_kind, "temperature": temperature, **(planning or {})}
+    problem = BIRLProblem(
+        mdp,
+        demonstrations[0],
+        dist.Uniform(-1.0, 1.0) if prior is None else prior,
+        eta=eta,
+        eta_prior=eta_prior,
+        reward_model=reward_model,
+        planning=planning,
+    )
+    for demo in demonstrations[1:]:
+        BIRLProblem(
+            mdp,
+            demo,
+            problem.prior,
+            eta=eta,
+            eta_prior=eta_prior,
+            reward_model=problem.reward_model,
+        )  # validates each against the MDP
+    states = jnp.stack([d.states for d in demonstrations])
+    actions = jnp.stack([d.actions for d in demonstrations])
+    keys = jax.random.split(jax.random.key(seed), len(demonstrations))
+
+    def one(key, s, a):
+        result = find_map(
+            problem,
+            key,
+            num_restarts=num_restarts,
+            num_steps=map_steps,
+            learning_rate=learning_rate,
+            actions=a,
+            states=s,
+        )
+        theta = result.params[problem.param_site]
+        reward = problem.reward(theta)
+        policy = jnp.argmax(problem.solve(theta).q_values, axis=-1)
+        return reward, policy, result.log_joint, result.params
+
+    rewards, policies, log_joints, params = jax.jit(jax.vmap(one))(keys, states, actions)
+    return BatchMAP(
+        np.asarray(rewards),
+        np.asarray(policies),
+        np.asarray(log_joints),
+        {k: np.asarray(v) for k, v in params.items()},
+    )

@@ -104,6 +104,7 @@ def find_map(
     num_steps: int = 500,
     learning_rate: float = 0.05,
     actions=None,
+    states=None,
 ) -> MAPResult:
     """MAP estimate of the reward (and ``eta`` when latent) by Adam from several starts.
 
@@ -113,8 +114,8 @@ def find_map(
         num_restarts: independent starts; the best final point is returned.
         num_steps: Adam steps per start.
         learning_rate: Adam step size (in the box, or in unconstrained space).
-        actions: ``[n]`` actions replacing the demonstration's (vmap over this to fit
-            many demonstrations of the same states).
+        actions, states: ``[n]`` pairs replacing the demonstration's (vmap over them to
+            fit many demonstrations at once; see :func:`inference.fit_batch`).
 
     Returns:
         a :class:`MAPResult`.
@@ -125,7 +126,7 @@ def find_map(
         return {name: sites[name].constrain(value) for name, value in z.items()}
 
     def loss(z):
-        return -problem.log_joint(constrain(z), actions=actions)
+        return -problem.log_joint(constrain(z), actions=actions, states=states)
 
     def run_one(z0):
         # Adam (Kingma & Ba) written out: a projection step must follow every update

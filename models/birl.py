@@ -21,7 +21,7 @@ import numpyro
 import numpyro.distributions as dist
 
 from models.demonstration import Demonstration
-from models.likelihood import log_likelihood, pointwise_log_likelihood
+from models.likelihood import pointwise_log_likelihood
 from models.mdp import MDP
 from models.planning import optimal_actions, value_iteration
 from models.priors import prior_for_shape
@@ -129,20 +129,22 @@ class BIRLProblem:
             )
         return lp
 
-    def pointwise_log_likelihood(self, params, actions=None):
-        """``[n]`` log-likelihood of each demonstrated pair (``actions`` may replace H's)."""
+    def pointwise_log_likelihood(self, params, actions=None, states=None):
+        """``[n]`` log-likelihood of each pair; ``actions``/``states`` may replace H's."""
         actions = self.demonstration.actions if actions is None else actions
+        states = self.demonstration.states if states is None else states
         q_values = self.solve(params[self.param_site]).q_values
-        return pointwise_log_likelihood(
-            q_values, self.eta_of(params), self.demonstration.states, actions
-        )
+        return pointwise_log_likelihood(q_values, self.eta_of(params), states, actions)
 
-    def log_joint(self, params, actions=None):
-        """``log p(theta, eta) + log L_r(H)`` in the constrained space (no Jacobian)."""
-        actions = self.demonstration.actions if actions is None else actions
-        q_values = self.solve(params[self.param_site]).q_values
-        ll = log_likelihood(q_values, self.eta_of(params), self.demonstration.states, actions)
-        return self.log_prior(params) + ll
+    def log_joint(self, params, actions=None, states=None):
+        """``log p(theta, eta) + log L_r(H)`` in the constrained space (no Jacobian).
+
+        ``actions`` and ``states`` (``[n]`` each) replace the demonstration's, so one
+        problem can be ``vmap``-ed over many demonstrations of the same length.
+        """
+        return self.log_prior(params) + jnp.sum(
+            self.pointwise_log_likelihood(params, actions, states)
+        )
 
     def greedy_policy(self, theta, mdp: MDP | None = None):
         """``[S]`` argmax action of ``Q_r`` (the first among ties)."""

@@ -158,3 +158,26 @@ def test_latent_eta_and_linear_reward(world):
     # the goal feature is the one the expert seeks
     assert np.mean(theta[:, 1] > theta[:, 0]) > 0.9
     jax.clear_caches()
+
+
+def test_fit_batch_matches_one_at_a_time():
+    from inference import fit_batch
+
+    mdp = gridworld(3, discount=0.9)
+    rng = np.random.default_rng(0)
+    demos = [Demonstration(mdp, rng.integers(0, 9, 12), rng.integers(0, 5, 12)) for _ in range(3)]
+    batch = fit_batch(
+        mdp, demos, dist.Uniform(-1.0, 1.0), eta=3.0, seed=0, num_restarts=2, map_steps=300
+    )
+    assert batch.rewards.shape == (3, 9) and batch.policies.shape == (3, 9)
+    keys = jax.random.split(jax.random.key(0), 3)
+    from inference import find_map
+    from models import BIRLProblem
+
+    for i, demo in enumerate(demos):
+        problem = BIRLProblem(mdp, demo, dist.Uniform(-1.0, 1.0), eta=3.0)
+        single = find_map(problem, keys[i], num_restarts=2, num_steps=300)
+        np.testing.assert_allclose(batch.log_joints[i], single.log_joint, rtol=1e-6)
+        np.testing.assert_allclose(batch.rewards[i], single.params["reward"], atol=1e-6)
+    with pytest.raises(ValueError, match="same length"):
+        fit_batch(mdp, [demos[0], Demonstration(mdp, [0], [0])])

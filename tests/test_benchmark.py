@@ -1,0 +1,31 @@
+"""The benchmark writes the columns it promises (tiny settings; no timing is asserted)."""
+
+import csv
+
+import numpy as np
+
+from experiments.benchmark import COLUMNS, run, valuewalk_reward, valuewalk_task
+
+
+def test_valuewalk_task_matches_its_specification():
+    reward = valuewalk_reward(6)
+    grid = reward[:36].reshape(6, 6)
+    assert grid[0, 5] == 10.0 and reward[36] == 0.0
+    np.testing.assert_array_equal(grid[:3, 3], -30.0)
+    assert grid[3, 3] == -1.0 and (grid == -1.0).sum() == 36 - 4
+    mdp, demo, options = valuewalk_task(6, seed=0)
+    assert mdp.num_states == 37 and len(demo) == 50
+    assert int(demo.states[0]) == 0 and 36 not in np.asarray(demo.states)
+    assert options["reward_model"].param_shape == (36,)
+
+
+def test_benchmark_writes_csv(tmp_path):
+    rows = run([2], ["nuts", "nuts-values-nojac"], tmp_path, task="valuewalk", warmup=20,
+               samples=20)
+    assert len(rows) == 2
+    with open(tmp_path / "benchmark.csv") as handle:
+        written = list(csv.DictReader(handle))
+    assert list(written[0]) == COLUMNS
+    assert {r["kernel"] for r in written} == {"nuts", "nuts-values-nojac"}
+    assert all(float(r["peak_memory_mb"]) > 0 and float(r["wall_s"]) > 0 for r in written)
+    assert (tmp_path / "benchmark.md").read_text().startswith("| task | states | kernel")
