@@ -40,6 +40,7 @@ from __future__ import annotations
 import argparse
 import multiprocessing
 import time
+import warnings
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -258,7 +259,11 @@ def sample_speed(
     )
     np.asarray(post.reward_samples())  # materialised before the clock stops
     wall = time.perf_counter() - start
-    diagnostics = post.diagnostics(warn=False)
+    with warnings.catch_warnings():
+        # a chain stuck at one point has zero variance: ArviZ warns and R-hat is inf,
+        # which the row reports
+        warnings.simplefilter("ignore", RuntimeWarning)
+        diagnostics = post.diagnostics(warn=False)
     return {
         "wall_s": wall,
         "min_ess": diagnostics.min_ess_bulk,

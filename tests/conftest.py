@@ -30,3 +30,20 @@ def random_mdp_arrays(rng, num_states: int, num_actions: int, sparsity: float = 
         probs = np.where(mask, 0.0, probs)
         probs /= probs.sum(-1, keepdims=True)
     return probs
+
+
+def mean_and_mcse(draws):
+    """Posterior mean and its Monte Carlo standard error (ArviZ, from the ESS).
+
+    Args:
+        draws: ``[chains, draws, ...]``.
+
+    Returns:
+        ``(mean [...], mcse [...])``.
+    """
+    import arviz as az
+
+    draws = np.asarray(draws)
+    idata = az.from_dict({"posterior": {"x": draws}})
+    mcse = np.asarray(az.mcse(idata, method="mean")["x"])
+    return draws.reshape((-1,) + draws.shape[2:]).mean(0), mcse

@@ -1,10 +1,10 @@
 """NUTS, MH and PolicyWalk agree on a small gridworld; MAP recovers the expert's policy."""
 
-import arviz as az
 import jax
 import numpy as np
 import numpyro.distributions as dist
 import pytest
+from conftest import mean_and_mcse
 
 from inference import fit
 from models import Demonstration
@@ -23,11 +23,7 @@ def world():
 
 
 def _mean_and_mcse(post):
-    draws = post.samples["reward"]
-    idata = az.from_dict({"posterior": {"reward": draws}})
-    return draws.reshape(-1, draws.shape[-1]).mean(0), np.asarray(
-        az.mcse(idata, method="mean")["reward"]
-    )
+    return mean_and_mcse(post.samples["reward"])
 
 
 @pytest.fixture(scope="module")

@@ -5,12 +5,12 @@ Every sampler is compared with the exact posterior mean; the tolerance is
 quadrature error of the grid, which is orders of magnitude smaller.
 """
 
-import arviz as az
 import jax
 import jax.numpy as jnp
 import numpy as np
 import numpyro.distributions as dist
 import pytest
+from conftest import mean_and_mcse
 
 from inference import ConvergenceWarning, fit
 from models import MDP, BIRLProblem, Demonstration
@@ -56,10 +56,7 @@ def exact(problem):
 
 
 def assert_mean_matches(post, mean, quadrature_error):
-    draws = post.samples["reward"]
-    idata = az.from_dict({"posterior": {"reward": draws}})
-    mcse = np.asarray(az.mcse(idata, method="mean")["reward"])
-    estimate = draws.reshape(-1, 3).mean(0)
+    estimate, mcse = mean_and_mcse(post.samples["reward"])
     tolerance = Z * mcse + quadrature_error
     assert np.all(np.abs(estimate - mean) <= tolerance), (estimate, mean, tolerance)
 

@@ -1,12 +1,11 @@
 """The value-space parameterisation samples the same reward posterior."""
 
-import arviz as az
 import jax
 import jax.numpy as jnp
 import numpy as np
 import numpyro.distributions as dist
 import pytest
-from conftest import random_mdp_arrays
+from conftest import mean_and_mcse, random_mdp_arrays
 
 from inference import fit
 from models import MDP, BIRLProblem, Demonstration
@@ -95,9 +94,7 @@ def test_value_space_nuts_matches_exact_posterior():
 
 
 def assert_matches(post, exact_mean):
-    draws = post.samples["reward"]
-    mcse = np.asarray(az.mcse(az.from_dict({"posterior": {"r": draws}}), method="mean")["r"])
-    estimate = draws.reshape(-1, 3).mean(0)
+    estimate, mcse = mean_and_mcse(post.samples["reward"])
     # 2e-3: the grid's truncation and quadrature error
     assert np.all(np.abs(estimate - exact_mean) <= Z * mcse + 2e-3), (estimate, exact_mean)
 
@@ -134,10 +131,9 @@ def test_partial_reward_with_absorbing_state_in_value_space():
     by_values = fit(mdp, demo, prior, parameterisation="values", seed=0, **kwargs)
     by_reward = fit(mdp, demo, prior, seed=1, **kwargs)
     assert np.all(by_values.reward_samples()[:, 4] == 0.0)
-    a, b = by_values.samples["theta"], by_reward.samples["theta"]
-    mcse_a = np.asarray(az.mcse(az.from_dict({"posterior": {"t": a}}), method="mean")["t"])
-    mcse_b = np.asarray(az.mcse(az.from_dict({"posterior": {"t": b}}), method="mean")["t"])
-    diff = np.abs(a.reshape(-1, 4).mean(0) - b.reshape(-1, 4).mean(0))
+    mean_a, mcse_a = mean_and_mcse(by_values.samples["theta"])
+    mean_b, mcse_b = mean_and_mcse(by_reward.samples["theta"])
+    diff = np.abs(mean_a - mean_b)
     assert np.all(diff <= Z * np.hypot(mcse_a, mcse_b)), diff
     with pytest.raises(ValueError, match="absorbing"):
         fit(
