@@ -47,7 +47,6 @@ from experiments.light_box import (
     derive_seeds,
     fit_goal_posteriors,
     learner_utilities,
-    wilson_interval,
     write_csv,
 )
 
@@ -60,6 +59,7 @@ __all__ = [
     "build_data",
     "run_fit",
     "plot_fit",
+    "summary_csv",
     "main",
 ]
 
@@ -192,87 +192,19 @@ def run_fit(
     return WeightFit(rows, summary, idata, samples, predictive)
 
 
-def _summary_csv(summary) -> bytes:
+def summary_csv(summary) -> bytes:
+    """The ArviZ summary table as CSV bytes (index column ``parameter``)."""
     buffer = io.StringIO()
     summary.to_csv(buffer, index=True, index_label="parameter")
     return buffer.getvalue().encode()
 
 
-def plot_fit(path: Path, result: WeightFit) -> None:
+def plot_fit(path: Path, result: WeightFit) -> Path:
     """Predictive vs observed proportions, the ``lambda`` posterior on the simplex, and
-    the temperature posterior."""
-    import matplotlib
+    the temperature posterior (:func:`experiments.plots.fit_weights_figure`), as PNG."""
+    from experiments import plots
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    rows = result.rows
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.6), gridspec_kw={"width_ratios": [1, 1.1, 1]})
-
-    ax = axes[0]
-    x = np.arange(len(rows))
-    pred = np.array([r["predicted_p_head"] for r in rows])
-    err = np.array([pred - [r["ci_low"] for r in rows], [r["ci_high"] for r in rows] - pred])
-    ax.bar(x, pred, 0.5, color="#9ecae1", label="posterior predictive (95% interval)")
-    ax.errorbar(x, pred, yerr=err, fmt="none", ecolor="#08519c", capsize=5)
-    p_low = np.quantile(result.samples["p_head"], 0.025, axis=0)
-    p_high = np.quantile(result.samples["p_head"], 0.975, axis=0)
-    ax.vlines(x + 0.08, p_low, p_high, color="#6a51a3", lw=3, label=r"$p_{head}$ 95% interval")
-    obs = np.array([r["observed_p_head"] for r in rows])
-    o_low, o_high = wilson_interval([r["head"] for r in rows], [r["trials"] for r in rows])
-    ax.errorbar(
-        x - 0.12,
-        obs,
-        yerr=[obs - o_low, o_high - obs],
-        fmt="o",
-        color="black",
-        capsize=4,
-        label="observed (95% Wilson)",
-    )
-    ax.set_xticks(
-        x, [f"{r['condition'].replace('_', ' ')}\n{r['head']}/{r['trials']}" for r in rows]
-    )
-    ax.set_ylim(0, 1)
-    ax.set_ylabel("proportion using the head")
-    ax.set_title("Head use: data vs fitted model")
-    ax.legend(fontsize=8, loc="upper right")
-
-    ax = axes[1]
-    lam = result.samples["lambda"]  # [draws, 3] (action, effect, goal)
-    corners = np.array([[0.0, 0.0], [1.0, 0.0], [0.5, np.sqrt(3) / 2]])
-    xy = lam @ corners
-    ax.plot(*np.vstack([corners, corners[:1]]).T, color="black", lw=1)
-    ax.scatter(xy[:, 0], xy[:, 1], s=3, alpha=0.25, color="#08519c")
-    mean_xy = lam.mean(axis=0) @ corners
-    ax.plot(*mean_xy, marker="*", ms=14, color="#e6550d", label="posterior mean")
-    for (cx, cy), name, dy in zip(
-        corners, (r"$\lambda_A$ = 1", r"$\lambda_E$ = 1", r"$\lambda_G$ = 1"), (-0.07, -0.07, 0.03)
-    ):
-        ax.text(cx, cy + dy, name, ha="center", fontsize=10)
-    ax.set_xlim(-0.12, 1.12)
-    ax.set_ylim(-0.12, 0.97)
-    ax.set_aspect("equal")
-    ax.axis("off")
-    ax.legend(fontsize=8, loc="upper left")
-    ax.set_title(r"Posterior of $\lambda$ on the simplex")
-
-    ax = axes[2]
-    if "temperature" in result.samples:
-        temperature = result.samples["temperature"]
-        bins = np.geomspace(temperature.min(), temperature.max(), 40)
-        ax.hist(temperature, bins=bins, color="#9ecae1", edgecolor="#08519c")
-        ax.set_xscale("log")
-        ax.set_xlabel("temperature (units of the normalised utilities)")
-        ax.set_ylabel("posterior draws")
-        ax.set_title("Posterior of the choice temperature")
-    else:
-        ax.axis("off")
-        ax.set_title("temperature fixed")
-    fig.tight_layout()
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=120)
-    plt.close(fig)
-    atomic_write_bytes(path, buffer.getvalue())
+    return plots.save_figure(plots.fit_weights_figure(result), path)
 
 
 def _parse(argv):
@@ -355,7 +287,7 @@ def main(argv=None) -> WeightFit:
         num_chains=args.num_chains,
         temperature=args.temperature,
     )
-    atomic_write_bytes(args.out / "fit_weights_summary.csv", _summary_csv(result.summary))
+    atomic_write_bytes(args.out / "fit_weights_summary.csv", summary_csv(result.summary))
     write_csv(args.out / "fit_weights.csv", result.rows, FIT_COLUMNS)
     plot_fit(args.out / "fit_weights.png", result)
     divergences = int(np.asarray(result.idata["sample_stats"]["diverging"]).sum())
@@ -371,4 +303,7 @@ def main(argv=None) -> WeightFit:
 
 
 if __name__ == "__main__":
+    import matplotlib
+
+    matplotlib.use("Agg")
     main(sys.argv[1:])

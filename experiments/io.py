@@ -2,36 +2,65 @@
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import os
 import tempfile
 from pathlib import Path
 
-__all__ = ["atomic_write_bytes", "atomic_write_text", "write_csv", "markdown_table"]
+__all__ = [
+    "atomic_write_bytes",
+    "atomic_write_text",
+    "atomic_write_netcdf",
+    "write_csv",
+    "markdown_table",
+]
 
 
-def atomic_write_bytes(path, data: bytes) -> Path:
-    """Write ``data`` to a temporary file beside ``path``, then rename it into place."""
+@contextlib.contextmanager
+def _atomic_path(path):
+    """Yield a temporary path beside ``path``; on success rename it into place.
+
+    On any failure (Ctrl-C included) the temporary file is removed, so ``path`` is
+    either absent, the old file, or the complete new one.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
     try:
-        with os.fdopen(fd, "wb") as handle:
-            handle.write(data)
-            handle.flush()
-            os.fsync(handle.fileno())
+        yield tmp
         os.chmod(tmp, 0o644)  # mkstemp makes it owner-only; results are for everyone
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
-    return path
+
+
+def atomic_write_bytes(path, data: bytes) -> Path:
+    """Write ``data`` to a temporary file beside ``path``, then rename it into place."""
+    with _atomic_path(path) as tmp:
+        with open(tmp, "wb") as handle:
+            handle.write(data)
+            handle.flush()
+            os.fsync(handle.fileno())
+    return Path(path)
 
 
 def atomic_write_text(path, text: str) -> Path:
     return atomic_write_bytes(path, text.encode())
+
+
+def atomic_write_netcdf(path, tree) -> Path:
+    """Write an ArviZ ``DataTree`` (or xarray ``Dataset``) as netCDF, atomically.
+
+    Read it back with ``arviz.from_netcdf(path)``.
+    """
+    with _atomic_path(path) as tmp:
+        tree.to_netcdf(tmp)
+    return Path(path)
 
 
 def write_csv(path, rows: list[dict], columns: list[str] | None = None) -> Path:

@@ -68,6 +68,7 @@ __all__ = [
     "panel_weights",
     "fit_goal_posteriors",
     "goal_posterior_diagnostics",
+    "goal_posterior_idata",
     "learner_utilities",
     "run_experiment",
     "switch_lambda",
@@ -182,14 +183,21 @@ def fit_goal_posteriors(config: LightBoxConfig, seed: int) -> dict[str, np.ndarr
     """
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
-    draws, _ = _fit_goal_posteriors(config, int(seed))
+    draws, _, _ = _fit_goal_posteriors(config, int(seed))
     return {teacher: d.copy() for teacher, d in zip(TEACHERS, draws)}
 
 
 def goal_posterior_diagnostics(config: LightBoxConfig, seed: int) -> dict[str, str]:
     """``{teacher: one-line R-hat / ESS / divergence report}`` of the (cached) fits."""
-    _, diagnostics = _fit_goal_posteriors(config, int(seed))
+    _, diagnostics, _ = _fit_goal_posteriors(config, int(seed))
     return dict(zip(TEACHERS, diagnostics))
+
+
+def goal_posterior_idata(config: LightBoxConfig, seed: int) -> dict:
+    """``{teacher: ArviZ DataTree}`` of the (cached) fits: posterior, log likelihood,
+    sample stats and observed data, as :func:`inference.fit` returns them."""
+    _, _, trees = _fit_goal_posteriors(config, int(seed))
+    return dict(zip(TEACHERS, trees))
 
 
 @functools.lru_cache(maxsize=8)
@@ -205,7 +213,7 @@ def _fit_goal_posteriors(config: LightBoxConfig, seed: int):
         discount=config.discount,
     )
     seeds = derive_seeds(seed, len(TEACHERS))
-    draws, diagnostics = [], []
+    draws, diagnostics, trees = [], [], []
     for teacher, teacher_seed in zip(TEACHERS, seeds):
         mdp = light_box.teacher_world(teacher, discount=config.discount)
         check_same_spaces(mdp, learner)
@@ -222,12 +230,13 @@ def _fit_goal_posteriors(config: LightBoxConfig, seed: int):
             kernel_kwargs={"target_accept_prob": config.target_accept_prob},
         )
         draws.append(np.asarray(posterior.reward_samples()))
+        trees.append(posterior.idata)
         d = posterior.diagnostics(warn=False)
         diagnostics.append(
             f"max R-hat {d.max_rhat:.3f}, min bulk ESS {d.min_ess_bulk:.0f}, "
             f"{d.num_divergences} divergences, {d.num_chains}x{d.num_draws} draws"
         )
-    return tuple(draws), tuple(diagnostics)
+    return tuple(draws), tuple(diagnostics), tuple(trees)
 
 
 def learner_utilities(config: LightBoxConfig, reward_samples: np.ndarray):
@@ -370,68 +379,11 @@ def write_csv(path: Path, rows: list[dict], columns=CSV_COLUMNS) -> None:
     atomic_write_bytes(path, buffer.getvalue().encode())
 
 
-def plot_figure(path: Path, rows: list[dict]) -> None:
-    """Two-panel bar chart like Fig. 2: ``p_head`` per ``lambda`` and teacher, with CIs."""
-    import matplotlib
+def plot_figure(path: Path, rows: list[dict]) -> Path:
+    """Two-panel bar chart like Fig. 2 (:func:`experiments.plots.light_box_figure`), as PNG."""
+    from experiments import plots
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    colours = {"unrestricted": "#1f77b4", "restricted": "#d62728"}
-    names = {
-        "unrestricted": "hands free (unrestricted)",
-        "restricted": "hands occupied (restricted)",
-    }
-    titles = {
-        "effect": r"$\lambda_A = 0$, $\lambda_G = 1 - \lambda_E$",
-        "goal": r"$\lambda_E = 0$, $\lambda_A = 1 - \lambda_G$",
-    }
-    xlabels = {
-        "effect": r"$\lambda_E$ (weight on replicating the effect)",
-        "goal": r"$\lambda_G$ (weight on the inferred goal)",
-    }
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.6), sharey=True)
-    width = 0.38
-    for ax, panel in zip(axes, PANELS):
-        for k, teacher in enumerate(("unrestricted", "restricted")):
-            sel = sorted(
-                (r for r in rows if r["panel"] == panel and r["teacher"] == teacher),
-                key=lambda r: r["lambda"],
-            )
-            lam = np.array([r["lambda"] for r in sel])
-            p = np.array([r["p_head"] for r in sel])
-            err = np.array(
-                [
-                    [r["p_head"] - r["ci_low"] for r in sel],
-                    [r["ci_high"] - r["p_head"] for r in sel],
-                ]
-            )
-            x = np.arange(len(lam)) + (k - 0.5) * width
-            ax.bar(
-                x,
-                p,
-                width,
-                color=colours[teacher],
-                label=names[teacher],
-                yerr=err,
-                capsize=2,
-                error_kw={"elinewidth": 0.8},
-            )
-        ax.set_xticks(np.arange(len(lam)), [f"{v:.1f}" for v in lam])
-        ax.axhline(0.5, color="grey", lw=0.8, ls="--")
-        ax.set_ylim(0, 1.05)
-        ax.set_xlabel(xlabels[panel])
-        ax.set_title(titles[panel])
-        ax.grid(axis="y", alpha=0.3)
-    axes[0].set_ylabel("fraction of runs using the head (imitation)")
-    runs = rows[0]["runs"]
-    axes[1].legend(loc="upper left", fontsize=9)
-    fig.suptitle(f"Light box: imitation vs emulation ({runs} runs per bar; 95% Wilson CI)")
-    fig.tight_layout()
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=120)
-    plt.close(fig)
-    atomic_write_bytes(path, buffer.getvalue())
+    return plots.save_figure(plots.light_box_figure(rows), path)
 
 
 def _parse(argv):
@@ -482,4 +434,7 @@ def main(argv=None) -> list[dict]:
 
 
 if __name__ == "__main__":
+    import matplotlib
+
+    matplotlib.use("Agg")
     main(sys.argv[1:])

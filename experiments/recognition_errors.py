@@ -36,7 +36,6 @@ deviation, clipped to ``[0, 100]``), and ``recognition_errors.png``.
 from __future__ import annotations
 
 import argparse
-import io
 import sys
 import time
 from pathlib import Path
@@ -46,7 +45,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.scipy.special import betainc
 
-from experiments.io import atomic_write_bytes, write_csv
+from experiments.io import write_csv
 from experiments.recycling import ETA, birl_problem, learned_q_values
 from models.demonstration import Demonstration
 from models.mdp import MDP
@@ -266,33 +265,11 @@ def run_experiment(
 
 
 def plot_figure(path, rows: list[dict]) -> Path:
-    """Mean policy error and its 95% interval against the recognition error rate (PNG)."""
-    import matplotlib
+    """Mean policy error and its 95% interval against the recognition error rate (PNG;
+    :func:`experiments.plots.recognition_errors_figure`)."""
+    from experiments import plots
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    rate = 100.0 * np.array([row["error_rate"] for row in rows])
-    mean = np.array([row["mean_policy_error"] for row in rows])
-    low = np.array([row["ci_low"] for row in rows])
-    high = np.array([row["ci_high"] for row in rows])
-    trials = rows[0]["trials"]
-    fig, ax = plt.subplots(figsize=(6.0, 4.0), dpi=150)
-    ax.fill_between(rate, low, high, color="tab:blue", alpha=0.25, linewidth=0, label="95% CI")
-    ax.plot(rate, mean, "o-", color="tab:blue", label=f"mean of {trials} trials")
-    ax.axvspan(10, 15, color="0.93", zorder=0, label="robot's recogniser (10–15%)")
-    ax.set_xlabel("action-recognition error rate (%)")
-    ax.set_ylabel("wrong actions in learned policy (% of 15 states)")
-    ax.set_title("Recycling game: learned policy vs recognition errors")
-    ax.set_xlim(rate.min() - 1, rate.max() + 1)
-    ax.set_ylim(bottom=0)
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="upper left")
-    fig.tight_layout()
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="png")
-    plt.close(fig)
-    return atomic_write_bytes(path, buffer.getvalue())
+    return plots.save_figure(plots.recognition_errors_figure(rows), path, dpi=150)
 
 
 def _parse_rates(text: str) -> tuple[float, ...]:
@@ -337,4 +314,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
+    import matplotlib
+
+    matplotlib.use("Agg")
     sys.exit(main())

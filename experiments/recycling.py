@@ -69,6 +69,7 @@ __all__ = [
     "learned_q_values",
     "learned_actions",
     "run_table1",
+    "table_markdown",
     "main",
 ]
 
@@ -239,7 +240,8 @@ def run_table1(seed: int = 0, *, mdp: MDP | None = None, eta: float = ETA) -> li
     return rows
 
 
-def _markdown(rows: list[dict]) -> str:
+def table_markdown(rows: list[dict]) -> str:
+    """Table 1 as markdown (a one-line caption, then the table; ``—`` for not shown)."""
     shown = [{c: (row[c] or "—").replace("|", ", ") for c in CSV_COLUMNS} for row in rows]
     header = (
         "Table 1 (recycling game): demonstrated and learned actions. Demo 2 leaves "
@@ -259,8 +261,8 @@ def main(argv: list[str] | None = None) -> int:
     rows = run_table1(args.seed)
     args.out.mkdir(parents=True, exist_ok=True)
     write_csv(args.out / "table1.csv", rows, list(CSV_COLUMNS))
-    atomic_write_text(args.out / "table1.md", _markdown(rows))
-    print(_markdown(rows))
+    atomic_write_text(args.out / "table1.md", table_markdown(rows))
+    print(table_markdown(rows))
     print(f"wrote {args.out / 'table1.csv'} and table1.md in {time.perf_counter() - start:.1f} s")
     return 0
 

@@ -37,13 +37,13 @@ class Diagnostics:
         out = []
         if self.num_chains > 1 and not self.max_rhat <= RHAT_THRESHOLD:
             out.append(f"R-hat {self.max_rhat:.3f} > {RHAT_THRESHOLD}")
-        if not self.min_ess_bulk >= ESS_PER_CHAIN * self.num_chains:
-            out.append(
-                f"bulk ESS {self.min_ess_bulk:.0f} < {ESS_PER_CHAIN} per chain "
-                f"({self.num_chains} chains)"
-            )
-        if not self.min_ess_tail >= ESS_PER_CHAIN * self.num_chains:
-            out.append(f"tail ESS {self.min_ess_tail:.0f} < {ESS_PER_CHAIN} per chain")
+        needed = ESS_PER_CHAIN * self.num_chains
+        for kind, ess in (("bulk", self.min_ess_bulk), ("tail", self.min_ess_tail)):
+            if not ess >= needed:
+                out.append(
+                    f"{kind} ESS {ess:.0f} < {needed} ({ESS_PER_CHAIN} per chain x "
+                    f"{self.num_chains} chains)"
+                )
         if self.num_divergences > 0:
             out.append(f"{self.num_divergences} divergent transitions")
         return out

@@ -113,12 +113,17 @@ def rollout(key, mdp: MDP, q_values, beta: float, start: int, num_steps: int):
         ``(states [num_steps], actions [num_steps])`` int32 arrays.
     """
     log_policy = boltzmann_log_policy(jnp.asarray(q_values), beta)
-    dense = mdp.dense_transitions()
+
+    def successor(key, action, state):
+        # sample among the stored successors: never builds the dense [A, S, S] tensor
+        probs = mdp.probs[action, state]
+        k = jax.random.categorical(key, jnp.log(probs))
+        return mdp.indices[action, state, k] if mdp.is_sparse else k
 
     def step(state, key):
         key_a, key_y = jax.random.split(key)
         action = jax.random.categorical(key_a, log_policy[state])
-        nxt = jax.random.choice(key_y, mdp.num_states, p=dense[action, state])
+        nxt = successor(key_y, action, state)
         return nxt.astype(jnp.int32), (state, action.astype(jnp.int32))
 
     _, (states, actions) = lax.scan(step, jnp.int32(start), jax.random.split(key, num_steps))

@@ -82,7 +82,10 @@ def goal_prior(num_states: int, scale: float = 1.0, concentration: float = 0.1):
 
     ``r = scale * w`` with ``w ~ Dirichlet(concentration * 1)``: for small
     ``concentration`` nearly all mass of ``w`` sits on a single state, which one being
-    uniformly uncertain. Being continuous, it works with NUTS and MH.
+    uniformly uncertain. Being continuous, it works with NUTS and MH, but the
+    smaller ``concentration``, the more the posterior splits into separate corners of
+    the simplex, between which gradient-based chains rarely move: check R-hat, and
+    prefer ``concentration`` near 1 with NUTS (or several chains, or MH).
     """
     if num_states < 2:
         raise ValueError(f"goal_prior needs num_states >= 2, got {num_states}")

@@ -20,8 +20,9 @@ def test_valuewalk_task_matches_its_specification():
 
 
 def test_benchmark_writes_csv(tmp_path):
-    rows = run([2], ["nuts", "nuts-values-nojac"], tmp_path, task="valuewalk", warmup=20,
-               samples=20)
+    rows = run(
+        [2], ["nuts", "nuts-values-nojac"], tmp_path, task="valuewalk", warmup=20, samples=20
+    )
     assert len(rows) == 2
     with open(tmp_path / "benchmark.csv") as handle:
         written = list(csv.DictReader(handle))

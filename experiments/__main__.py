@@ -1,0 +1,566 @@
+"""Run the experiments: ``python -m experiments NAME [NAME ...] [options]``.
+
+Names: ``light-box`` (Fig. 2), ``fit-weights`` (lambda fitted to infant data),
+``table1`` (Table 1), ``recognition-errors`` (Fig. 5), ``benchmark`` (sampler
+speed), or ``all``. Options:
+
+``--out DIR``   where everything goes (default ``results``): one folder per experiment
+                and ``DIR/report.md``, an index of every figure and table.
+``--seed S``    master seed (default 0); every random result derives from it.
+``--quick``     small settings for a first look (:data:`SIZES`); a few minutes for ``all``
+                on 2 CPU cores.
+``--resume``    skip the pieces already finished with the same seed and sizes.
+``--quiet``     no progress bar and no per-piece lines.
+
+Pieces and resuming
+-------------------
+Each experiment is a few *pieces* (the light box's posteriors, then its figure;
+one piece per benchmark size, then the benchmark table; ...). Every file a piece
+writes is written atomically (a temporary file beside it, then a rename), and
+after the piece the manifest ``DIR/.done.json`` records it as finished, with its
+seed, its sizes and its outputs (also written atomically). An interrupted run
+therefore leaves only whole files, and ``--resume`` continues with the first
+piece not recorded as finished (with the same seed and sizes) or whose outputs
+are gone. A piece that runs again drops the record of every piece that depends on
+it, so nothing stale is kept. Temporary files of a killed run are removed at the
+next start. Do not run two commands into the same ``DIR`` at once.
+
+A piece may need another experiment's piece: ``fit-weights`` uses the light box's
+BIRL posteriors, so ``python -m experiments fit-weights`` reuses
+``light-box/posterior_*.nc`` when they are finished with the same seed and sizes,
+and computes them otherwise (without ``--resume`` only the named experiments'
+own pieces are recomputed).
+
+Outputs (``DIR/<experiment>/``): figures as PNG, tables as CSV (and markdown),
+posteriors as netCDF (ArviZ ``DataTree``; read with ``arviz.from_netcdf``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import json
+import os
+import shutil
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+
+__all__ = ["EXPERIMENTS", "SIZES", "MANIFEST", "Piece", "pieces", "load_manifest", "main"]
+
+EXPERIMENTS = ("light-box", "fit-weights", "table1", "recognition-errors", "benchmark")
+MANIFEST = ".done.json"
+
+SIZES = {
+    "full": {
+        "light-box": {"num_warmup": 500, "num_samples": 1000, "num_chains": 2, "runs": 2000},
+        "fit-weights": {"num_warmup": 1000, "num_samples": 2000, "num_learners": 1000},
+        "table1": {},
+        "recognition-errors": {"trials": 100},
+        "benchmark": {
+            "sizes": [3, 6, 12, 32],
+            "methods": ["nuts", "mh", "policywalk"],
+            "warmup": 500,
+            "samples": 1000,
+        },
+    },
+    "quick": {
+        "light-box": {"num_warmup": 300, "num_samples": 500, "num_chains": 2, "runs": 200},
+        "fit-weights": {"num_warmup": 300, "num_samples": 500, "num_learners": 300},
+        "table1": {},
+        "recognition-errors": {"trials": 10},
+        "benchmark": {
+            "sizes": [3, 6],
+            "methods": ["nuts", "mh", "policywalk"],
+            "warmup": 200,
+            "samples": 300,
+        },
+    },
+}
+"""Sizes per experiment. Quick keeps every ``lambda`` (11 per panel) and every error
+rate (11), with fewer runs, trials and draws; the full sizes are the paper's."""
+
+
+@dataclass(frozen=True)
+class Run:
+    """What every piece of one command shares."""
+
+    out: Path
+    seed: int
+    sizes: dict
+    quiet: bool = True
+
+
+@dataclass(frozen=True)
+class Piece:
+    """One resumable unit of work.
+
+    Attributes:
+        name: ``"<experiment>/<part>"``.
+        outputs: the files it writes, relative to ``--out``.
+        compute: ``compute(run) -> dict`` writes the outputs (each atomically) and
+            returns a small JSON-able summary for the manifest.
+        settings: what its result depends on besides the code (recorded; ``--resume``
+            reuses a finished piece only when they match).
+        after: names of the pieces whose outputs it reads.
+    """
+
+    name: str
+    outputs: tuple[str, ...]
+    compute: Callable[[Run], dict] = field(repr=False)
+    settings: dict = field(default_factory=dict)
+    after: tuple[str, ...] = ()
+
+    @property
+    def experiment(self) -> str:
+        return self.name.split("/")[0]
+
+
+# -- the experiments' pieces ----------------------------------------------------------------------
+
+
+def _light_box_config(run: Run):
+    from experiments.light_box import LightBoxConfig
+
+    s = run.sizes["light-box"]
+    return LightBoxConfig(
+        num_warmup=s["num_warmup"], num_samples=s["num_samples"], num_chains=s["num_chains"]
+    )
+
+
+def _light_box_fit_seed(seed: int) -> int:
+    from experiments.light_box import TEACHERS, derive_seeds
+
+    # the seed run_experiment (and fit_weights.build_data) derive for the BIRL fits
+    return derive_seeds(seed, 1 + len(TEACHERS))[0]
+
+
+def _posterior_path(teacher: str) -> str:
+    return f"light-box/posterior_{teacher}.nc"
+
+
+def load_light_box_draws(out: Path) -> dict:
+    """``{teacher: [draws, S]}`` reward draws from ``out/light-box/posterior_*.nc``."""
+    import arviz as az
+    import numpy as np
+
+    from experiments.light_box import TEACHERS
+
+    draws = {}
+    for teacher in TEACHERS:
+        tree = az.from_netcdf(out / _posterior_path(teacher))
+        reward = np.asarray(tree["posterior"]["reward"].values)  # [chains, draws, S]
+        draws[teacher] = reward.reshape((-1,) + reward.shape[2:])
+    return draws
+
+
+def _light_box_posteriors(run: Run) -> dict:
+    from experiments.io import atomic_write_netcdf, write_csv
+    from experiments.light_box import goal_posterior_idata
+    from inference import diagnose
+
+    trees = goal_posterior_idata(_light_box_config(run), _light_box_fit_seed(run.seed))
+    rows = []
+    for teacher, tree in trees.items():
+        atomic_write_netcdf(run.out / _posterior_path(teacher), tree)
+        d = diagnose(tree, ["reward"], warn=False)
+        rows.append(
+            {
+                "teacher": teacher,
+                "chains": d.num_chains,
+                "draws": d.num_draws,
+                "max_rhat": round(d.max_rhat, 4),
+                "min_ess_bulk": round(d.min_ess_bulk, 1),
+                "min_ess_tail": round(d.min_ess_tail, 1),
+                "divergences": d.num_divergences,
+            }
+        )
+    write_csv(run.out / "light-box/posterior_diagnostics.csv", rows)
+    return {"max_rhat": max(r["max_rhat"] for r in rows)}
+
+
+def _light_box_figure(run: Run) -> dict:
+    from experiments import light_box
+
+    rows = light_box.run_experiment(
+        run.sizes["light-box"]["runs"],
+        run.seed,
+        _light_box_config(run),
+        reward_samples=load_light_box_draws(run.out),
+    )
+    light_box.write_csv(run.out / "light-box/light_box.csv", rows)
+    light_box.plot_figure(run.out / "light-box/light_box.png", rows)
+    return {
+        f"switch_{panel}_{teacher}": light_box.switch_lambda(rows, panel, teacher)
+        for panel in light_box.PANELS
+        for teacher in light_box.TEACHERS
+    }
+
+
+def _fit_weights(run: Run) -> dict:
+    from experiments import fit_weights
+    from experiments.io import atomic_write_bytes, atomic_write_netcdf
+
+    s = run.sizes["fit-weights"]
+    head = [fit_weights.GERGELY_2002[c][0] for c in fit_weights.CONDITIONS]
+    trials = [fit_weights.GERGELY_2002[c][1] for c in fit_weights.CONDITIONS]
+    data = fit_weights.build_data(
+        head,
+        trials,
+        config=_light_box_config(run),
+        seed=run.seed,
+        num_learners=s["num_learners"],
+        reward_samples=load_light_box_draws(run.out),
+    )
+    result = fit_weights.run_fit(
+        data, seed=run.seed, num_warmup=s["num_warmup"], num_samples=s["num_samples"]
+    )
+    folder = run.out / "fit-weights"
+    atomic_write_bytes(folder / "fit_weights_summary.csv", fit_weights.summary_csv(result.summary))
+    fit_weights.write_csv(folder / "fit_weights.csv", result.rows, fit_weights.FIT_COLUMNS)
+    fit_weights.plot_fit(folder / "fit_weights.png", result)
+    atomic_write_netcdf(folder / "fit_weights_posterior.nc", result.idata)
+    return {"lambda_mean": [float(v) for v in result.samples["lambda"].mean(axis=0)]}
+
+
+def _table1(run: Run) -> dict:
+    from experiments import recycling
+    from experiments.io import atomic_write_text, write_csv
+
+    rows = recycling.run_table1(run.seed)
+    write_csv(run.out / "table1/table1.csv", rows, list(recycling.CSV_COLUMNS))
+    atomic_write_text(run.out / "table1/table1.md", recycling.table_markdown(rows))
+    return {}
+
+
+def _recognition_errors(run: Run) -> dict:
+    from experiments import recognition_errors as fig5
+    from experiments.io import write_csv
+
+    trials = run.sizes["recognition-errors"]["trials"]
+    rows = fig5.run_experiment(fig5.ERROR_RATES, trials, run.seed)
+    write_csv(run.out / "recognition-errors/recognition_errors.csv", rows, list(fig5.CSV_COLUMNS))
+    fig5.plot_figure(run.out / "recognition-errors/recognition_errors.png", rows)
+    return {f"error_at_{r['error_rate']:g}": round(r["mean_policy_error"], 3) for r in rows}
+
+
+def _benchmark_size(size: int) -> Callable[[Run], dict]:
+    def compute(run: Run) -> dict:
+        from experiments import benchmark
+
+        s = run.sizes["benchmark"]
+        stage = run.out / "benchmark" / f".stage-{size}"
+        shutil.rmtree(stage, ignore_errors=True)
+        (run.out / "benchmark/sizes").mkdir(parents=True, exist_ok=True)
+        with contextlib.redirect_stdout(io.StringIO()):  # its own table and lines
+            rows = benchmark.run(
+                [size],
+                list(s["methods"]),
+                stage,
+                warmup=s["warmup"],
+                samples=s["samples"],
+                seed=run.seed,
+            )
+        # the staged CSV is complete now; one rename puts it in place
+        os.replace(stage / "benchmark.csv", run.out / f"benchmark/sizes/{size}.csv")
+        shutil.rmtree(stage, ignore_errors=True)
+        return {"states": rows[0]["states"]}
+
+    return compute
+
+
+def _benchmark_table(run: Run) -> dict:
+    import csv
+
+    from experiments import benchmark, plots
+    from experiments.io import atomic_write_text, markdown_table, write_csv
+
+    rows = []
+    for size in run.sizes["benchmark"]["sizes"]:
+        with open(run.out / f"benchmark/sizes/{size}.csv", newline="") as handle:
+            rows += list(csv.DictReader(handle))
+    for row in rows:  # back to numbers for the markdown table's formatting
+        for key, value in row.items():
+            with contextlib.suppress(ValueError):
+                row[key] = int(value) if value.isdigit() else float(value)
+    write_csv(run.out / "benchmark/benchmark.csv", rows, benchmark.COLUMNS)
+    atomic_write_text(
+        run.out / "benchmark/benchmark.md", markdown_table(rows, benchmark.TABLE_COLUMNS) + "\n"
+    )
+    plots.save_figure(plots.benchmark_figure(rows), run.out / "benchmark/benchmark.png")
+    return {"rows": len(rows)}
+
+
+def pieces(sizes: dict) -> list[Piece]:
+    """Every piece of every experiment, in an order that respects ``after``."""
+    lb, fw = sizes["light-box"], sizes["fit-weights"]
+    lb_fit = {k: lb[k] for k in ("num_warmup", "num_samples", "num_chains")}
+    out = [
+        Piece(
+            "light-box/posteriors",
+            tuple(_posterior_path(t) for t in ("restricted", "unrestricted"))
+            + ("light-box/posterior_diagnostics.csv",),
+            _light_box_posteriors,
+            lb_fit,
+        ),
+        Piece(
+            "light-box/figure",
+            ("light-box/light_box.csv", "light-box/light_box.png"),
+            _light_box_figure,
+            lb,
+            after=("light-box/posteriors",),
+        ),
+        Piece(
+            "fit-weights/fit",
+            tuple(
+                f"fit-weights/{name}"
+                for name in (
+                    "fit_weights_summary.csv",
+                    "fit_weights.csv",
+                    "fit_weights.png",
+                    "fit_weights_posterior.nc",
+                )
+            ),
+            _fit_weights,
+            {**fw, "light_box": lb_fit},
+            after=("light-box/posteriors",),
+        ),
+        Piece("table1/table", ("table1/table1.csv", "table1/table1.md"), _table1, sizes["table1"]),
+        Piece(
+            "recognition-errors/figure",
+            (
+                "recognition-errors/recognition_errors.csv",
+                "recognition-errors/recognition_errors.png",
+            ),
+            _recognition_errors,
+            sizes["recognition-errors"],
+        ),
+    ]
+    bm = sizes["benchmark"]
+    bm_run = {k: bm[k] for k in ("methods", "warmup", "samples")}
+    size_names = []
+    for size in bm["sizes"]:
+        size_names.append(f"benchmark/size-{size}")
+        out.append(
+            Piece(size_names[-1], (f"benchmark/sizes/{size}.csv",), _benchmark_size(size), bm_run)
+        )
+    out.append(
+        Piece(
+            "benchmark/table",
+            ("benchmark/benchmark.csv", "benchmark/benchmark.md", "benchmark/benchmark.png"),
+            _benchmark_table,
+            {**bm_run, "sizes": list(bm["sizes"])},
+            after=tuple(size_names),
+        )
+    )
+    return out
+
+
+def select(all_pieces: list[Piece], names: list[str]) -> list[Piece]:
+    """The pieces of the named experiments and, before them, the pieces they need."""
+    by_name = {p.name: p for p in all_pieces}
+    wanted: set[str] = set()
+
+    def need(name: str) -> None:
+        if name not in wanted:
+            wanted.add(name)
+            for dependency in by_name[name].after:
+                need(dependency)
+
+    for piece in all_pieces:
+        if piece.experiment in names:
+            need(piece.name)
+    return [p for p in all_pieces if p.name in wanted]
+
+
+def _dependents(all_pieces: list[Piece], name: str) -> set[str]:
+    found, frontier = set(), {name}
+    while frontier:
+        frontier = {p.name for p in all_pieces if set(p.after) & frontier} - found
+        found |= frontier
+    return found
+
+
+# -- the manifest ---------------------------------------------------------------------------------
+
+
+def load_manifest(out: Path) -> dict:
+    """``{piece name: record}`` from ``out/.done.json`` (empty when there is none)."""
+    path = Path(out) / MANIFEST
+    if not path.exists():
+        return {}
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError:
+        return {}  # cannot happen with atomic writes; start afresh rather than fail
+    return data.get("pieces", {})
+
+
+def _save_manifest(out: Path, manifest: dict) -> None:
+    from experiments.io import atomic_write_text
+
+    text = json.dumps({"version": 1, "pieces": manifest}, indent=2, sort_keys=True)
+    atomic_write_text(out / MANIFEST, text + "\n")
+
+
+def _jsonable(value):
+    return json.loads(json.dumps(value))
+
+
+def _is_done(piece: Piece, record: dict | None, seed: int, out: Path) -> bool:
+    return (
+        record is not None
+        and record.get("seed") == seed
+        and record.get("settings") == _jsonable(piece.settings)
+        and all((out / name).is_file() for name in piece.outputs)
+    )
+
+
+def _remove_stale_temporaries(out: Path) -> None:
+    """Delete what a killed run left half-done: ``.NAME.*.tmp`` files and benchmark stages."""
+    if not out.exists():
+        return
+    # only where this command writes: DIR itself and its experiment folders
+    stale = list(out.glob(".*.tmp"))
+    for name in EXPERIMENTS:
+        stale += (out / name).rglob(".*.tmp")
+    for path in stale:
+        if path.is_file():
+            path.unlink()
+    for path in out.glob("benchmark/.stage-*"):
+        shutil.rmtree(path, ignore_errors=True)
+
+
+# -- the command ----------------------------------------------------------------------------------
+
+
+def _parse(argv) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(
+        prog="python -m experiments",
+        description="Run the paper's experiments and write figures, tables, posteriors and "
+        "a report.md index.",
+    )
+    parser.add_argument(
+        "names", nargs="+", metavar="NAME", help=f"one or more of {', '.join(EXPERIMENTS)}, or all"
+    )
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=Path("results"),
+        metavar="DIR",
+        help="output folder (default results); DIR/report.md indexes what is in it",
+    )
+    parser.add_argument("--seed", type=int, default=0, metavar="S", help="master seed (default 0)")
+    parser.add_argument(
+        "--quick", action="store_true", help="small settings for a first look (a few minutes)"
+    )
+    parser.add_argument(
+        "--resume",
+        action="store_true",
+        help="skip the pieces already finished with the same seed and sizes (DIR/.done.json)",
+    )
+    parser.add_argument("--quiet", action="store_true", help="no progress bar or messages")
+    return parser.parse_args(argv)
+
+
+def _check(args) -> list[str]:
+    names = []
+    for name in args.names:
+        if name == "all":
+            names.extend(EXPERIMENTS)
+        elif name in EXPERIMENTS:
+            names.append(name)
+        else:
+            raise ValueError(
+                f"unknown experiment {name!r}; choose from {', '.join(EXPERIMENTS)} or all"
+            )
+    if isinstance(args.seed, bool) or args.seed < 0:
+        raise ValueError(f"--seed must be a non-negative integer, got {args.seed}")
+    return list(dict.fromkeys(names))
+
+
+def _raise_on_sigterm(signum, frame):
+    raise SystemExit(128 + signum)  # unwinds, so the temporary file being written is removed
+
+
+def _catch_sigterm():
+    """Make SIGTERM unwind like Ctrl-C; returns the previous handler (``None``: not set)."""
+    if threading.current_thread() is not threading.main_thread():
+        return None  # signal handlers can only be set from the main thread
+    return signal.signal(signal.SIGTERM, _raise_on_sigterm)
+
+
+def main(argv=None) -> dict:
+    """Run the command; returns the manifest (``{piece: record}``).
+
+    Raises:
+        ValueError: an unknown experiment name or a negative seed.
+    """
+    args = _parse(argv)
+    names = _check(args)
+    from inference import use_cpu_cores
+
+    use_cpu_cores(min(2, os.cpu_count() or 1))  # before JAX starts (no effect after)
+    from tqdm.auto import tqdm
+
+    from experiments.report import write_report
+
+    sizes = SIZES["quick" if args.quick else "full"]
+    run = Run(args.out, args.seed, sizes, args.quiet)
+    args.out.mkdir(parents=True, exist_ok=True)
+    _remove_stale_temporaries(args.out)
+    all_pieces = pieces(sizes)
+    todo = select(all_pieces, names)
+    manifest = load_manifest(args.out)
+    previous = _catch_sigterm()
+    say = (lambda text: None) if args.quiet else tqdm.write
+    start = time.perf_counter()
+    try:
+        bar = tqdm(todo, desc="experiments", unit="piece", disable=args.quiet, leave=True)
+        for piece in bar:
+            bar.set_postfix_str(piece.name)
+            # a piece only pulled in for another experiment is reused whenever it is done
+            reuse = args.resume or piece.experiment not in names
+            if reuse and _is_done(piece, manifest.get(piece.name), args.seed, args.out):
+                say(f"{piece.name}: already done, reused")
+                continue
+            for name in {piece.name} | _dependents(all_pieces, piece.name):
+                manifest.pop(name, None)
+            _save_manifest(args.out, manifest)
+            piece_start = time.perf_counter()
+            summary = piece.compute(run)
+            seconds = time.perf_counter() - piece_start
+            manifest[piece.name] = {
+                "seed": args.seed,
+                "quick": args.quick,
+                "settings": _jsonable(piece.settings),
+                "outputs": list(piece.outputs),
+                "seconds": round(seconds, 2),
+                "finished": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+                "summary": _jsonable(summary),
+            }
+            _save_manifest(args.out, manifest)
+            say(f"{piece.name}: done in {seconds:.1f} s")
+    finally:
+        write_report(args.out, manifest)
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+    say(f"all done in {time.perf_counter() - start:.1f} s; see {args.out / 'report.md'}")
+    return manifest
+
+
+if __name__ == "__main__":
+    import matplotlib
+
+    matplotlib.use("Agg")
+    try:
+        main(sys.argv[1:])
+    except ValueError as error:
+        print(f"python -m experiments: error: {error}", file=sys.stderr)
+        sys.exit(2)

@@ -1,0 +1,279 @@
+"""``DIR/report.md``: an index of the results of ``python -m experiments``.
+
+One section per experiment: the figure or table (embedded by a path relative to
+``DIR``), one line on what it shows, what the paper reported, and what this run
+found, read from the files the run wrote (so the report can be rebuilt from
+``DIR`` alone, e.g. after ``--resume``). An experiment not run yet gets the
+command that runs it.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from datetime import datetime, timezone
+from pathlib import Path
+
+from experiments.io import atomic_write_text, markdown_table
+
+__all__ = ["write_report", "render_report", "read_csv"]
+
+
+def read_csv(path: Path) -> list[dict]:
+    """The rows of a CSV file, numbers as ``int`` or ``float`` and the rest as text."""
+    with open(path, newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    for row in rows:
+        for key, value in row.items():
+            row[key] = _number(value)
+    return rows
+
+
+def _number(text: str):
+    try:
+        return int(text)
+    except ValueError:
+        pass
+    try:
+        return float(text)
+    except ValueError:
+        return text
+
+
+def _done(manifest: dict, out: Path, *names: str) -> bool:
+    return all(
+        name in manifest and all((out / o).is_file() for o in manifest[name]["outputs"])
+        for name in names
+    )
+
+
+def _format(settings: dict) -> str:
+    parts = []
+    for key, value in settings.items():
+        if isinstance(value, dict):
+            parts.append(f"{key.replace('_', '-')} posteriors with {_format(value)}")
+        elif isinstance(value, list):
+            parts.append(f"{key} {' '.join(str(v) for v in value)}")
+        else:
+            parts.append(f"{key} = {value}")
+    return ", ".join(parts)
+
+
+def _settings(manifest: dict, *names: str) -> str:
+    """One line: seed, sizes and time of the pieces ``names`` (the last one's settings)."""
+    records = [manifest[name] for name in names]
+    last = records[-1]
+    parts = [f"seed {last['seed']}"]
+    if last.get("quick"):
+        parts.append("quick sizes")
+    if last["settings"]:
+        parts.append(_format(last["settings"]))
+    seconds = sum(r["seconds"] for r in records)
+    parts.append(f"{seconds:.0f} s, finished {last['finished']}")
+    return "*Run: " + "; ".join(parts) + ".*"
+
+
+def _not_run(name: str) -> str:
+    return f"*Not run yet: `python -m experiments {name} --out DIR` (add `--quick` for a look).*"
+
+
+def _lambda(value) -> str:
+    return "never" if value == math.inf or value == "inf" else f"{float(value):.1f}"
+
+
+# -- sections -------------------------------------------------------------------------------------
+
+
+def _light_box(out: Path, manifest: dict) -> list[str]:
+    lines = ["## Light box: imitation or emulation (Fig. 2)", ""]
+    if not _done(manifest, out, "light-box/figure", "light-box/posteriors"):
+        return lines + [_not_run("light-box"), ""]
+    from experiments.light_box import switch_lambda
+
+    rows = read_csv(out / "light-box/light_box.csv")
+    effect = {t: switch_lambda(rows, "effect", t) for t in ("restricted", "unrestricted")}
+    goal = {t: switch_lambda(rows, "goal", t) for t in ("restricted", "unrestricted")}
+    diagnostics = read_csv(out / "light-box/posterior_diagnostics.csv")
+    lines += [
+        "![Fig. 2: fraction of runs using the head per lambda](light-box/light_box.png)",
+        "",
+        "**Shows:** the fraction of simulated learners that press the light with the head "
+        "(imitation) rather than the hand (emulation), after a demonstrator whose hands were "
+        "free (blue) or occupied (red); left: more weight on replicating the effect "
+        "(lambda_E, with lambda_A = 0); right: more weight on the inferred goal (lambda_G, "
+        "with lambda_E = 0). Whiskers: 95% Wilson intervals.",
+        "",
+        "**Paper:** after a restricted teacher (hands occupied) the learner switches to "
+        "emulation much sooner as lambda_E grows, as the infants of Gergely et al. did; on "
+        "the right the learner tends to replicate the effect and disregard the actions, "
+        "most clearly after a restricted teacher (2,000 runs per bar).",
+        "",
+        f"**Here:** the majority switches to the hand at lambda_E = "
+        f"{_lambda(effect['restricted'])} after the restricted teacher and at "
+        f"{_lambda(effect['unrestricted'])} after the unrestricted one; on the right it "
+        f"imitates from lambda_G = {_lambda(goal['restricted'])} (restricted) and "
+        f"{_lambda(goal['unrestricted'])} (unrestricted).",
+        "",
+        "BIRL posteriors of the teacher's reward (NUTS; netCDF "
+        "[restricted](light-box/posterior_restricted.nc), "
+        "[unrestricted](light-box/posterior_unrestricted.nc)):",
+        "",
+        markdown_table(diagnostics, list(diagnostics[0])),
+        "",
+        "Data: [light_box.csv](light-box/light_box.csv). "
+        + _settings(manifest, "light-box/posteriors", "light-box/figure"),
+        "",
+    ]
+    return lines
+
+
+def _fit_weights(out: Path, manifest: dict) -> list[str]:
+    lines = ["## Social-learning weights fitted to infant data (beyond the paper)", ""]
+    if not _done(manifest, out, "fit-weights/fit"):
+        return lines + [_not_run("fit-weights"), ""]
+    summary = read_csv(out / "fit-weights/fit_weights_summary.csv")
+    fits = read_csv(out / "fit-weights/fit_weights.csv")
+    columns = ["parameter", "mean", "sd", "eti95_lb", "eti95_ub", "ess_bulk", "r_hat"]
+    lines += [
+        "![lambda and temperature posteriors, predictive check](fit-weights/fit_weights.png)",
+        "",
+        "**Shows:** the posterior of the weights (lambda_A, lambda_E, lambda_G) and of the "
+        "learner's choice temperature given the head-use counts of the two conditions, and "
+        "the posterior predictive proportion of head users next to the observed one.",
+        "",
+        "**Paper:** not in the paper, which sets lambda by hand. The counts (9 of 13 hands "
+        "free, 3 of 14 hands occupied) are reconstructed from the percentages of Gergely, "
+        "Bekkering and Király (2002): about 69% and 21%.",
+        "",
+        markdown_table(summary, [c for c in columns if c in summary[0]]),
+        "",
+        markdown_table(fits, list(fits[0])),
+        "",
+        "Posterior: [fit_weights_posterior.nc](fit-weights/fit_weights_posterior.nc). "
+        + _settings(manifest, "fit-weights/fit"),
+        "",
+    ]
+    return lines
+
+
+def _optimal_states(rows: list[dict], column: str) -> int:
+    # Demo 1 lists every optimal action of each state
+    return sum(
+        bool(row[column]) and set(str(row[column]).split("|")) <= set(str(row["demo1"]).split("|"))
+        for row in rows
+    )
+
+
+def _table1(out: Path, manifest: dict) -> list[str]:
+    lines = ["## Recycling game: imitation from two demonstrations (Table 1)", ""]
+    if not _done(manifest, out, "table1/table"):
+        return lines + [_not_run("table1"), ""]
+    rows = read_csv(out / "table1/table1.csv")
+    table = (out / "table1/table1.md").read_text().strip()
+    lines += [
+        table,
+        "",
+        "**Shows:** for each of the 15 states, the demonstrated actions and the policy "
+        "learned from them by BIRL (MAP reward, uniform prior, eta = 2).",
+        "",
+        "**Paper:** the learned policy is optimal for both demonstrations — for Demo 2 also "
+        "in (∅, Ball), never shown, and in (Ball, Ball), shown wrongly.",
+        "",
+        f"**Here:** learned actions optimal in {_optimal_states(rows, 'learned1')} of "
+        f"{len(rows)} states for Demo 1 and {_optimal_states(rows, 'learned2')} of "
+        f"{len(rows)} for Demo 2.",
+        "",
+        "Data: [table1.csv](table1/table1.csv). " + _settings(manifest, "table1/table"),
+        "",
+    ]
+    return lines
+
+
+def _recognition_errors(out: Path, manifest: dict) -> list[str]:
+    lines = ["## Recycling game under action-recognition errors (Fig. 5)", ""]
+    if not _done(manifest, out, "recognition-errors/figure"):
+        return lines + [_not_run("recognition-errors"), ""]
+    rows = {
+        round(r["error_rate"], 4): r
+        for r in read_csv(out / "recognition-errors/recognition_errors.csv")
+    }
+
+    def at(rate: float) -> str:
+        r = rows.get(rate)
+        if r is None:
+            return "n/a"
+        return f"{r['mean_policy_error']:.1f}% [{r['ci_low']:.1f}, {r['ci_high']:.1f}]"
+
+    trials = next(iter(rows.values()))["trials"]
+    lines += [
+        "![Fig. 5: policy error vs recognition error rate]"
+        "(recognition-errors/recognition_errors.png)",
+        "",
+        "**Shows:** the percentage of the 15 states in which the learned action is wrong, "
+        "against the rate at which demonstrated actions are misrecognised (three optimal "
+        f"demonstrations, 45 pairs, per trial; mean of {trials} trials, 95% t-interval).",
+        "",
+        "**Paper:** the policy error grows with the recognition error, but for rates of at "
+        "most 15% the robot recovers the policy with about 1% error (100 trials per rate).",
+        "",
+        f"**Here:** {at(0.1)} at 10%, {at(0.15)} at 15%, {at(0.3)} at 30% and {at(0.5)} at "
+        "50% recognition errors.",
+        "",
+        "Data: [recognition_errors.csv](recognition-errors/recognition_errors.csv). "
+        + _settings(manifest, "recognition-errors/figure"),
+        "",
+    ]
+    return lines
+
+
+def _benchmark_pieces(manifest: dict) -> list[str]:
+    sizes = manifest["benchmark/table"]["settings"].get("sizes", [])
+    names = [f"benchmark/size-{size}" for size in sizes]
+    return [name for name in names if name in manifest] + ["benchmark/table"]
+
+
+def _benchmark(out: Path, manifest: dict) -> list[str]:
+    lines = ["## Sampler speed on gridworlds (beyond the paper)", ""]
+    if not _done(manifest, out, "benchmark/table"):
+        return lines + [_not_run("benchmark"), ""]
+    lines += [
+        "![wall time and seconds per effective sample](benchmark/benchmark.png)",
+        "",
+        "**Shows:** for NUTS, random-walk MH and PolicyWalk on N x N goal gridworlds, the "
+        "wall time of a fit (compilation included) and the seconds per effective sample "
+        "(minimum bulk ESS over the reward components), with the planning speed.",
+        "",
+        "**Paper:** no timings (the paper uses MCMC without reporting its cost).",
+        "",
+        (out / "benchmark/benchmark.md").read_text().strip(),
+        "",
+        "Data: [benchmark.csv](benchmark/benchmark.csv). " + _settings(manifest, "benchmark/table"),
+        "",
+    ]
+    return lines
+
+
+SECTIONS = (_light_box, _fit_weights, _table1, _recognition_errors, _benchmark)
+
+
+def render_report(out: Path, manifest: dict) -> str:
+    """The text of ``report.md`` for the results in ``out`` (see the module docstring)."""
+    out = Path(out)
+    when = datetime.now(timezone.utc).isoformat(timespec="seconds")
+    lines = [
+        "# Results",
+        "",
+        f"Written by `python -m experiments` on {when}. Each section shows a figure or "
+        "table, what it shows, what the paper reported and what this run found (with the "
+        "run's seed and sizes). Paths are relative to this file.",
+        "",
+    ]
+    for section in SECTIONS:
+        lines += section(out, manifest)
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def write_report(out, manifest: dict) -> Path:
+    """Write ``out/report.md`` atomically; returns its path."""
+    out = Path(out)
+    return atomic_write_text(out / "report.md", render_report(out, manifest))
