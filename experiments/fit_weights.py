@@ -76,7 +76,6 @@ FIT_COLUMNS = (
     "head",
     "trials",
 )
-SOURCE_NAMES = ("action", "effect", "goal")
 
 
 @dataclass(frozen=True, eq=False)
@@ -166,7 +165,7 @@ def run_fit(
     conditions = list(data.conditions)
     idata = az.from_numpyro(
         mcmc,
-        coords={"source": list(SOURCE_NAMES), "condition": conditions},
+        coords={"source": list(weights.SOURCES), "condition": conditions},
         dims={"lambda": ["source"], "p_head": ["condition"], "head": ["condition"]},
     )
     var_names = ["lambda"] + (["temperature"] if temperature is None else [])
