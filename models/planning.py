@@ -125,6 +125,7 @@ class _Config(NamedTuple):
     tolerance: float
     max_iterations: int
     adjoint: str
+    solver: str = "value_iteration"
 
 
 def _sweep(config: _Config, values, reward_sa, mdp: MDP):
@@ -147,13 +148,32 @@ def _iterate(config: _Config, reward_sa, mdp: MDP, values_init):
     return values, i
 
 
-@partial(jax.custom_vjp, nondiff_argnums=(0,))
-def _fixed_point(config: _Config, reward_sa, mdp: MDP, values_init):
+def _policy_iterate(config: _Config, reward_sa, mdp: MDP, values_init):
+    """Howard's policy iteration from the greedy policy of ``values_init``.
+
+    Exact policy evaluation (a dense solve) replaces the ~log(tol)/log(gamma) sweeps
+    of value iteration by a handful of solves: cheaper on small and medium MDPs.
+    """
+    start = jnp.argmax(bellman_q(mdp, reward_sa, values_init), axis=-1).astype(jnp.int32)
+    _, values, _, evaluations = policy_iteration(
+        mdp, reward_sa, start, max_iterations=config.max_iterations
+    )
+    return values, evaluations
+
+
+def _solve(config: _Config, reward_sa, mdp: MDP, values_init):
+    if config.solver == "policy_iteration":
+        return _policy_iterate(config, reward_sa, mdp, values_init)
     return _iterate(config, reward_sa, mdp, values_init)
 
 
+@partial(jax.custom_vjp, nondiff_argnums=(0,))
+def _fixed_point(config: _Config, reward_sa, mdp: MDP, values_init):
+    return _solve(config, reward_sa, mdp, values_init)
+
+
 def _fixed_point_fwd(config, reward_sa, mdp, values_init):
-    values, i = _iterate(config, reward_sa, mdp, values_init)
+    values, i = _solve(config, reward_sa, mdp, values_init)
     return (values, i), (values, reward_sa, mdp)
 
 
@@ -220,6 +240,7 @@ def value_iteration(
     max_iterations: int = 10_000,
     values_init=None,
     adjoint: str = "auto",
+    solver: str = "value_iteration",
 ) -> Solution:
     """Solve Eq. 3 by value iteration, differentiably in the reward.
 
@@ -237,6 +258,11 @@ def value_iteration(
         adjoint: how the backward pass solves ``(I - gamma P_pi)^T u = g``:
             ``"direct"`` (dense LU), ``"neumann"`` (fixed-point iteration, for large
             sparse MDPs) or ``"auto"`` (direct up to 256 states).
+        solver: the forward pass: ``"value_iteration"`` (sweeps to the tolerance) or
+            ``"policy_iteration"`` (hard backup only: Howard's iteration with exact,
+            dense policy evaluation, started from the greedy policy of
+            ``values_init``; ``num_iterations`` then counts evaluations). The
+            gradient is the same implicit one either way.
 
     Returns:
         a :class:`Solution`.
@@ -249,6 +275,10 @@ def value_iteration(
         raise ValueError(f"adjoint must be 'auto', 'direct' or 'neumann', got {adjoint!r}")
     if not temperature > 0:
         raise ValueError(f"temperature must be positive, got {temperature}")
+    if solver not in ("value_iteration", "policy_iteration"):
+        raise ValueError(f"solver must be 'value_iteration' or 'policy_iteration', got {solver!r}")
+    if solver == "policy_iteration" and backup_kind != "hard":
+        raise ValueError("solver='policy_iteration' solves the hard (max) backup only")
     _check_concrete_reward(reward)
     reward_sa = state_action_reward(reward, mdp.num_actions)
     if reward_sa.shape != (mdp.num_states, mdp.num_actions):
@@ -261,7 +291,7 @@ def value_iteration(
     if tolerance is None:
         tolerance = _default_tolerance(dtype)
     config = _Config(
-        backup_kind, float(temperature), float(tolerance), int(max_iterations), adjoint
+        backup_kind, float(temperature), float(tolerance), int(max_iterations), adjoint, solver
     )
     if values_init is None:
         values_init = jnp.zeros(mdp.num_states, dtype)
@@ -322,7 +352,9 @@ def policy_iteration(mdp: MDP, reward, policy_init=None, *, max_iterations: int 
         # between tied actions.
         best = jnp.argmax(q_values, axis=-1).astype(policy.dtype)
         current = jnp.take_along_axis(q_values, policy[:, None], axis=-1)[:, 0]
-        margin = 1e-9 * jnp.maximum(1.0, jnp.max(jnp.abs(q_values)))
+        # a few ulps: float32 rounding of exact ties must not count as an improvement
+        eps = jnp.finfo(q_values.dtype).eps
+        margin = 64 * eps * jnp.maximum(1.0, jnp.max(jnp.abs(q_values)))
         better = jnp.max(q_values, axis=-1) > current + margin
         return jnp.where(better, best, policy)
 

@@ -171,3 +171,30 @@ def test_nan_and_badly_shaped_rewards_are_rejected(rng):
         value_iteration(mdp, np.zeros(4))
     with pytest.raises(ValueError, match="backup_kind"):
         value_iteration(mdp, np.zeros(3), backup_kind="mean")
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_policy_iteration_solver_gives_the_same_solution_and_gradient(seed):
+    rng = np.random.default_rng(seed)
+    probs = random_mdp_arrays(rng, 8, 3, sparsity=0.3)
+    mdp = MDP(probs, 0.95)
+    reward = jnp.asarray(rng.normal(size=8))
+    values, q, _ = numpy_policy_iteration(probs, np.asarray(reward), 0.95)
+    sol = value_iteration(mdp, reward, solver="policy_iteration")
+    np.testing.assert_allclose(sol.values, values, atol=1e-10)
+    np.testing.assert_allclose(sol.q_values, q, atol=1e-10)
+    assert bool(sol.converged) and int(sol.num_iterations) < 10
+
+    def loss(r, solver):
+        return jnp.sum(jnp.sin(value_iteration(mdp, r, solver=solver).q_values))
+
+    np.testing.assert_allclose(
+        jax.grad(loss)(reward, "policy_iteration"),
+        jax.grad(loss)(reward, "value_iteration"),
+        # value iteration stops at 1e-10 relative change, so its V is off by up to
+        # gamma / (1 - gamma) * 1e-10 * |V|, amplified ~1 / (1 - gamma) in the gradient
+        rtol=1e-6,
+        atol=1e-6,
+    )
+    with pytest.raises(ValueError, match="hard"):
+        value_iteration(mdp, reward, solver="policy_iteration", backup_kind="soft")
