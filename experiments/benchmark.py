@@ -278,8 +278,11 @@ def _peak_memory_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KiB on Linux
 
 
-def _measure(task: str, size: int, kernel: str, settings: dict) -> dict:
-    """One benchmark row, in a fresh process (so that memory and compilation are its own)."""
+def _measure(task: str, size: int, kernel: str, settings: dict, planning: dict | None) -> dict:
+    """One benchmark row, in a fresh process (so that memory and compilation are its own).
+
+    ``planning`` is the size's planning speed if an earlier row measured it.
+    """
     from inference import use_cpu_cores
 
     use_cpu_cores(settings["chains"])
@@ -295,7 +298,7 @@ def _measure(task: str, size: int, kernel: str, settings: dict) -> dict:
         "mass_matrix": "dense"
         if settings["dense_mass"] and "policywalk" not in kernel
         else "diagonal",
-        **planning_speed(mdp),
+        **(planning or planning_speed(mdp)),
     }
     if kernel == "policywalk" and mdp.num_states > settings["max_policywalk_states"]:
         row.update(wall_s="skipped", min_ess="", s_per_ess="", max_rhat="")
@@ -354,10 +357,19 @@ def run(
     out = Path(out)
     rows = []
     context = multiprocessing.get_context("spawn")
+    planning_keys = (
+        "forward_s",
+        "gradient_s",
+        "gradient_over_forward",
+        "sweep_gb_s",
+        "numpy_matvec_gb_s",
+    )
     for size in sizes:
+        planning = None  # planning speed depends on the size only: measure it once
         for kernel in methods:
             with ProcessPoolExecutor(max_workers=1, mp_context=context) as pool:
-                row = pool.submit(_measure, task, size, kernel, settings).result()
+                row = pool.submit(_measure, task, size, kernel, settings, planning).result()
+            planning = {k: row[k] for k in planning_keys}
             rows.append(row)
             # every finished row is on disk before the next one starts
             write_csv(out / "benchmark.csv", rows, COLUMNS)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from typing import NamedTuple
 
@@ -47,6 +48,22 @@ def _kernel(method: str, model, kernel_kwargs: dict):
     if method == "mh":
         return RandomWalkMH(model, **kernel_kwargs)
     return PolicyWalk(**kernel_kwargs)
+
+
+def _problem(
+    mdp, demonstration, prior, eta, eta_prior, reward_model, backup_kind, temperature, planning
+) -> BIRLProblem:
+    """The :class:`BIRLProblem` of ``fit``'s arguments (default prior: ``Uniform(-1, 1)``)."""
+    planning = {"backup_kind": backup_kind, "temperature": temperature, **(planning or {})}
+    return BIRLProblem(
+        mdp,
+        demonstration,
+        dist.Uniform(-1.0, 1.0) if prior is None else prior,
+        eta=eta,
+        eta_prior=eta_prior,
+        reward_model=reward_model,
+        planning=planning,
+    )
 
 
 def _chain_method(num_chains: int) -> str:
@@ -121,15 +138,8 @@ def fit(
     _check_positive_int("num_chains", num_chains)
     _check_positive_int("num_warmup", num_warmup, minimum=0)
     _check_positive_int("seed", seed, minimum=0)
-    planning = {"backup_kind": backup_kind, "temperature": temperature, **(planning or {})}
-    problem = BIRLProblem(
-        mdp,
-        demonstration,
-        dist.Uniform(-1.0, 1.0) if prior is None else prior,
-        eta=eta,
-        eta_prior=eta_prior,
-        reward_model=reward_model,
-        planning=planning,
+    problem = _problem(
+        mdp, demonstration, prior, eta, eta_prior, reward_model, backup_kind, temperature, planning
     )
     key = jax.random.key(seed)
     if method == "map":
@@ -221,25 +231,19 @@ def fit_batch(
     if len(lengths) != 1:
         raise ValueError(f"all demonstrations must have the same length, got {sorted(lengths)}")
     _check_positive_int("seed", seed, minimum=0)
-    planning = {"backup_kind": backup_kind, "temperature": temperature, **(planning or {})}
-    problem = BIRLProblem(
+    problem = _problem(
         mdp,
         demonstrations[0],
-        dist.Uniform(-1.0, 1.0) if prior is None else prior,
-        eta=eta,
-        eta_prior=eta_prior,
-        reward_model=reward_model,
-        planning=planning,
+        prior,
+        eta,
+        eta_prior,
+        reward_model,
+        backup_kind,
+        temperature,
+        planning,
     )
     for demo in demonstrations[1:]:
-        BIRLProblem(
-            mdp,
-            demo,
-            problem.prior,
-            eta=eta,
-            eta_prior=eta_prior,
-            reward_model=problem.reward_model,
-        )  # validates each against the MDP
+        dataclasses.replace(problem, demonstration=demo)  # validates each against the MDP
     states = jnp.stack([d.states for d in demonstrations])
     actions = jnp.stack([d.actions for d in demonstrations])
     keys = jax.random.split(jax.random.key(seed), len(demonstrations))

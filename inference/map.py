@@ -20,6 +20,7 @@ from jax import lax
 from numpyro.distributions.transforms import biject_to
 
 from models.birl import BIRLProblem
+from models.priors import box_bounds
 
 __all__ = ["MAPResult", "find_map"]
 
@@ -40,16 +41,6 @@ class MAPResult(NamedTuple):
     search shows up here instead of passing silently."""
 
 
-def _box(support):
-    """``(low, high)`` of an interval support (possibly ``independent``), else ``None``."""
-    base = getattr(support, "base_constraint", support)
-    low = getattr(base, "lower_bound", None)
-    high = getattr(base, "upper_bound", None)
-    if low is None or high is None:
-        return None
-    return jnp.asarray(low), jnp.asarray(high)
-
-
 class _Site(NamedTuple):
     """How one site is optimised: ``constrain(z)`` and a projection after each step."""
 
@@ -59,7 +50,7 @@ class _Site(NamedTuple):
 
 
 def _site(support) -> _Site:
-    box = _box(support)
+    box = box_bounds(support)
     if box is not None:
         low, high = box
 

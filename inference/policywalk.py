@@ -27,6 +27,7 @@ from numpyro.util import is_prng_key
 from models.birl import BIRLProblem, birl_model
 from models.likelihood import log_likelihood
 from models.planning import policy_iteration
+from models.priors import box_bounds
 
 __all__ = ["PolicyWalk", "PolicyWalkState", "lattice_origin"]
 
@@ -48,12 +49,10 @@ PolicyWalkState.__doc__ = """State of :class:`PolicyWalk`.
 
 def lattice_origin(problem: BIRLProblem, step_size: float):
     """A lattice point near the prior's centre: a cell centre for a bounded box prior."""
-    support = problem.prior.support
-    base = getattr(support, "base_constraint", support)
-    low = getattr(base, "lower_bound", None)
-    high = getattr(base, "upper_bound", None)
+    box = box_bounds(problem.prior.support)
     shape = problem.reward_model.param_shape
-    if low is not None and high is not None:
+    if box is not None:
+        low, high = box
         low = np.broadcast_to(np.asarray(low, float), shape)
         high = np.broadcast_to(np.asarray(high, float), shape)
         cells = np.floor((high - low) / step_size)
@@ -114,7 +113,7 @@ class PolicyWalk(MCMCKernel):
         """``(-log p(theta, H), optimal policy)`` with policy iteration from ``policy``."""
         new_policy, _, q_values, _ = policy_iteration(problem.mdp, problem.reward(theta), policy)
         demo = problem.demonstration
-        log_joint = problem.prior.log_prob(theta) + log_likelihood(
+        log_joint = problem.log_prior({problem.param_site: theta}) + log_likelihood(
             q_values, problem.eta, demo.states, demo.actions
         )
         return -log_joint, new_policy

@@ -132,20 +132,31 @@ def _sweep(config: _Config, values, reward_sa, mdp: MDP):
     return backup(bellman_q(mdp, reward_sa, values), config.kind, config.temperature)
 
 
-def _iterate(config: _Config, reward_sa, mdp: MDP, values_init):
+def _contract(config: _Config, update, start):
+    """Iterate ``x <- update(x)`` from ``start`` until successive iterates differ by at
+    most ``tolerance * max(1, max|x|)`` or ``max_iterations`` is reached.
+
+    Returns:
+        ``(x, number of updates)``.
+    """
+
     def keep_going(carry):
         _, change, scale, i = carry
         return (change > config.tolerance * jnp.maximum(1.0, scale)) & (i < config.max_iterations)
 
     def step(carry):
-        values, _, _, i = carry
-        new = _sweep(config, values, reward_sa, mdp)
-        return new, jnp.max(jnp.abs(new - values)), jnp.max(jnp.abs(new)), i + 1
+        x, _, _, i = carry
+        new = update(x)
+        return new, jnp.max(jnp.abs(new - x)), jnp.max(jnp.abs(new)), i + 1
 
-    inf = jnp.asarray(jnp.inf, values_init.dtype)
-    zero = jnp.zeros((), values_init.dtype)
-    values, _, _, i = lax.while_loop(keep_going, step, (values_init, inf, zero, jnp.int32(0)))
-    return values, i
+    inf = jnp.asarray(jnp.inf, start.dtype)
+    zero = jnp.zeros((), start.dtype)
+    x, _, _, i = lax.while_loop(keep_going, step, (start, inf, zero, jnp.int32(0)))
+    return x, i
+
+
+def _iterate(config: _Config, reward_sa, mdp: MDP, values_init):
+    return _contract(config, lambda v: _sweep(config, v, reward_sa, mdp), values_init)
 
 
 def _policy_iterate(config: _Config, reward_sa, mdp: MDP, values_init):
@@ -188,20 +199,7 @@ def _adjoint_neumann(config, values, reward_sa, mdp, cotangent):
     # u = g + (dT/dV)^T u, a contraction of modulus gamma: the same rate as the
     # forward pass, at the cost of one transposed sweep per iteration.
     _, vjp_values = jax.vjp(lambda v: _sweep(config, v, reward_sa, mdp), values)
-
-    def keep_going(carry):
-        _, change, scale, i = carry
-        return (change > config.tolerance * jnp.maximum(1.0, scale)) & (i < config.max_iterations)
-
-    def step(carry):
-        u, _, _, i = carry
-        (pulled,) = vjp_values(u)
-        new = cotangent + pulled
-        return new, jnp.max(jnp.abs(new - u)), jnp.max(jnp.abs(new)), i + 1
-
-    inf = jnp.asarray(jnp.inf, values.dtype)
-    zero = jnp.zeros((), values.dtype)
-    u, _, _, _ = lax.while_loop(keep_going, step, (cotangent, inf, zero, jnp.int32(0)))
+    u, _ = _contract(config, lambda u: cotangent + vjp_values(u)[0], cotangent)
     return u
 
 

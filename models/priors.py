@@ -16,7 +16,21 @@ from numpyro.distributions.transforms import (
     biject_to,
 )
 
-__all__ = ["uniform_box", "normal", "laplace", "goal_prior", "prior_for_shape"]
+__all__ = ["box_bounds", "uniform_box", "normal", "laplace", "goal_prior", "prior_for_shape"]
+
+
+def box_bounds(support):
+    """``(low, high)`` of an interval support (possibly ``independent``), else ``None``.
+
+    The bounds are returned as stored (not converted), so that callers running
+    NumPy on concrete bounds keep them concrete inside a JAX trace.
+    """
+    base = getattr(support, "base_constraint", support)
+    low = getattr(base, "lower_bound", None)
+    high = getattr(base, "upper_bound", None)
+    if low is None or high is None:
+        return None
+    return low, high
 
 
 def uniform_box(low: float = -1.0, high: float = 1.0) -> dist.Distribution:

@@ -70,3 +70,12 @@ def test_goal_prior_runs_under_mcmc():
     rewards = post.reward_samples()
     np.testing.assert_allclose(rewards.sum(-1), 1.0, rtol=1e-6)
     assert np.argmax(rewards.mean(0)) == 3
+
+
+def test_box_bounds():
+    from models.priors import box_bounds
+
+    low, high = box_bounds(prior_for_shape(uniform_box(-2.0, 3.0), (4,)).support)
+    assert (float(low), float(high)) == (-2.0, 3.0)
+    assert box_bounds(prior_for_shape(normal(), (4,)).support) is None
+    assert box_bounds(dist.Gamma(2.0, 1.0).support) is None  # bounded below only
