@@ -10,8 +10,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import numpyro.distributions as dist
+from jax.flatten_util import ravel_pytree
 from numpyro.infer import MCMC, NUTS
 
+from inference.laplace import laplace_approximation, laplace_starts
 from inference.map import find_map
 from inference.mh import RandomWalkMH
 from inference.policywalk import PolicyWalk
@@ -40,6 +42,7 @@ def _check_positive_int(name: str, value, minimum: int = 1) -> int:
 
 
 PARAMETERISATIONS = ("reward", "values")
+MASS_MATRICES = ("diagonal", "dense", "laplace")
 
 
 def _kernel(method: str, model, kernel_kwargs: dict):
@@ -94,6 +97,7 @@ def fit(
     record: bool = False,
     parameterisation: str = "reward",
     value_jacobian: bool = True,
+    mass_matrix: str = "diagonal",
     progress_bar: bool = False,
 ) -> Posterior:
     """Fit the BIRL posterior over the reward.
@@ -121,6 +125,10 @@ def fit(
             rewards, unbounded priors). Both report the ``reward`` draws.
         value_jacobian: with ``"values"``, include ``log det(I - gamma P_pi)`` so that
             the reward posterior is the stated one.
+        mass_matrix: the NUTS metric (MH proposal covariance): ``"diagonal"`` or
+            ``"dense"``, adapted over the warm-up; or, for NUTS, ``"laplace"``: the inverse
+            Hessian at the mode, fixed, with chains started from the Laplace
+            approximation (:mod:`inference.laplace`; the warm-up adapts the step size).
         progress_bar: show NumPyro's progress bar.
 
     Returns:
@@ -134,6 +142,12 @@ def fit(
         )
     if parameterisation == "values" and method not in ("nuts", "mh"):
         raise ValueError(f"parameterisation='values' runs with nuts or mh, not {method!r}")
+    if mass_matrix not in MASS_MATRICES:
+        raise ValueError(f"mass_matrix must be one of {MASS_MATRICES}, got {mass_matrix!r}")
+    if mass_matrix == "dense" and method not in ("nuts", "mh"):
+        raise ValueError(f"mass_matrix='dense' applies to nuts and mh, not {method!r}")
+    if mass_matrix == "laplace" and method != "nuts":
+        raise ValueError(f"mass_matrix='laplace' applies to nuts, not {method!r}")
     _check_positive_int("num_samples", num_samples)
     _check_positive_int("num_chains", num_chains)
     _check_positive_int("num_warmup", num_warmup, minimum=0)
@@ -159,18 +173,58 @@ def fit(
         model, model_kwargs = value_space_model, {"jacobian": value_jacobian}
     else:
         model, model_kwargs = birl_model, {"record": record}
+    kernel_kwargs = dict(kernel_kwargs or {})
+    init_params = None
+    key, key_laplace = jax.random.split(key)
+    if mass_matrix == "dense":
+        kernel_kwargs.setdefault("dense_mass", True)
+    elif mass_matrix == "laplace":
+        laplace_kwargs, init_params = _laplace_metric(
+            key_laplace, model, problem, model_kwargs, num_chains
+        )
+        kernel_kwargs.update(laplace_kwargs)
     mcmc = MCMC(
-        _kernel(method, model, kernel_kwargs or {}),
+        _kernel(method, model, kernel_kwargs),
         num_warmup=num_warmup,
         num_samples=num_samples,
         num_chains=num_chains,
         chain_method=_chain_method(num_chains),
         progress_bar=progress_bar,
     )
-    mcmc.run(key, problem, extra_fields=_EXTRA_FIELDS[method], **model_kwargs)
+    mcmc.run(
+        key,
+        problem,
+        extra_fields=_EXTRA_FIELDS[method],
+        init_params=init_params,
+        **model_kwargs,
+    )
     samples = {k: np.asarray(v) for k, v in mcmc.get_samples(group_by_chain=True).items()}
     idata = _to_datatree(mcmc, problem)
     return Posterior(problem, method, samples, idata=idata, mcmc=mcmc)
+
+
+def _laplace_metric(key, model, problem: BIRLProblem, model_kwargs: dict, num_chains: int):
+    """Kernel options for a fixed Laplace metric and per-chain starting points."""
+    from numpyro.infer.util import initialize_model
+
+    key_init, key_starts = jax.random.split(key)
+    info = initialize_model(
+        key_init, model, model_args=(problem,), model_kwargs=model_kwargs
+    )
+    start = info.param_info.z
+    laplace = jax.jit(lambda z: laplace_approximation(info.potential_fn, z))(start)
+    starts = laplace_starts(laplace, key_starts, num_chains)
+    unravel = ravel_pytree(start)[1]
+    init_params = jax.vmap(unravel)(starts)
+    if num_chains == 1:
+        init_params = jax.tree.map(lambda x: x[0], init_params)
+    # one dense block over all sites, in sorted order as ravel_pytree flattens them
+    options = {
+        "dense_mass": True,
+        "inverse_mass_matrix": {tuple(sorted(start)): laplace.inverse_mass_matrix},
+        "adapt_mass_matrix": False,
+    }
+    return options, init_params
 
 
 def _to_datatree(mcmc: MCMC, problem: BIRLProblem):

@@ -212,6 +212,13 @@ class MDP:
             return out.at[rows, self.indices].add(weights)
         return jnp.einsum("xa,axy->xy", policy, self.probs)
 
+    def stay_probabilities(self, state: int):
+        """``[A]`` probabilities ``P_a(state, state)``, without forming the dense tensor."""
+        if not self.is_sparse:
+            return self.probs[:, state, state]
+        here = self.indices[:, state, :] == state
+        return jnp.sum(jnp.where(here, self.probs[:, state, :], 0.0), axis=-1)
+
     def dense_transitions(self):
         """The ``[A, S, S]`` dense tensor, whatever the storage form."""
         if not self.is_sparse:

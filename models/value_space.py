@@ -99,12 +99,13 @@ def check_value_space(problem: BIRLProblem) -> None:
             "value-space sampling needs a state reward r(x): only then is V -> r a bijection"
         )
     if isinstance(model, PartialStateReward):
-        dense = np.asarray(problem.mdp.dense_transitions())
         for state in model.fixed_states:
-            if not np.allclose(dense[:, state, state], 1.0):
+            # the stay probabilities only: the dense [A, S, S] tensor can be gigabytes
+            stay = np.asarray(problem.mdp.stay_probabilities(state))
+            if not np.allclose(stay, 1.0):
                 raise ValueError(
                     f"value-space sampling needs fixed-reward states to be absorbing; state "
-                    f"{state} is left with probability {1 - dense[:, state, state].min():.3g}"
+                    f"{state} is left with probability {1 - stay.min():.3g}"
                 )
     support = problem.prior.support
     unbounded = support is constraints.real_vector or (

@@ -47,3 +47,45 @@ def mean_and_mcse(draws):
     idata = az.from_dict({"posterior": {"x": draws}})
     mcse = np.asarray(az.mcse(idata, method="mean")["x"])
     return draws.reshape((-1,) + draws.shape[2:]).mean(0), mcse
+
+
+def three_state_exact_posterior():
+    """A 3-state, 2-action MDP with 4 pairs, prior ``N(0, 1)``, ``eta = 1``.
+
+    Returns ``(mdp, demo, prior, exact_mean, exact_mean_no_jacobian)``: the reward
+    posterior's mean by a midpoint grid over ``[-5, 5]^3`` (50 points per axis), and
+    the mean of the density without the value-space Jacobian,
+    ``p(r | H) / det(I - gamma P_pi(r))``.
+    """
+    import jax.numpy as jnp
+    import numpyro.distributions as dist
+
+    from models import MDP, BIRLProblem, Demonstration
+    from models.planning import value_iteration
+    from models.value_space import log_abs_det_jacobian
+
+    transitions = np.array(
+        [
+            [[0.9, 0.1, 0.0], [0.0, 0.9, 0.1], [0.1, 0.0, 0.9]],
+            [[0.1, 0.9, 0.0], [0.0, 0.1, 0.9], [0.9, 0.0, 0.1]],
+        ]
+    )
+    mdp = MDP(transitions, discount=0.9)
+    demo = Demonstration(mdp, [0, 1, 1, 2], [1, 1, 1, 0])
+    prior = dist.Normal(0.0, 1.0)
+    problem = BIRLProblem(mdp, demo, prior, eta=1.0)
+    axis = -5 + (np.arange(50) + 0.5) * 0.2
+    mesh = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3)
+
+    def on_mesh(fn):
+        fn = jax.jit(jax.vmap(fn))
+        return np.concatenate([np.asarray(fn(jnp.asarray(c))) for c in np.array_split(mesh, 5)])
+
+    logp = on_mesh(lambda r: problem.log_joint({"reward": r}))
+    logdet = on_mesh(lambda r: log_abs_det_jacobian(mdp, value_iteration(mdp, r).values))
+
+    def moments(logw):
+        w = np.exp(logw - logw.max())
+        return (w / w.sum()) @ mesh
+
+    return mdp, demo, prior, moments(logp), moments(logp - logdet)

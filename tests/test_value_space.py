@@ -5,10 +5,10 @@ import jax.numpy as jnp
 import numpy as np
 import numpyro.distributions as dist
 import pytest
-from conftest import mean_and_mcse, random_mdp_arrays
+from conftest import mean_and_mcse, random_mdp_arrays, three_state_exact_posterior
 
 from inference import fit
-from models import MDP, BIRLProblem, Demonstration
+from models import MDP, Demonstration
 from models.planning import value_iteration
 from models.value_space import log_abs_det_jacobian, q_from_values, reward_from_values
 
@@ -39,29 +39,7 @@ def test_jacobian_matches_autodiff(rng, backup_kind):
 
 def test_value_space_nuts_matches_exact_posterior():
     """3 states, Normal(0, 1) prior: exact moments by a grid over [-5, 5]^3."""
-    transitions = np.array(
-        [
-            [[0.9, 0.1, 0.0], [0.0, 0.9, 0.1], [0.1, 0.0, 0.9]],
-            [[0.1, 0.9, 0.0], [0.0, 0.1, 0.9], [0.9, 0.0, 0.1]],
-        ]
-    )
-    mdp = MDP(transitions, discount=0.9)
-    demo = Demonstration(mdp, [0, 1, 1, 2], [1, 1, 1, 0])
-    prior = dist.Normal(0.0, 1.0)
-    problem = BIRLProblem(mdp, demo, prior, eta=1.0)
-    axis = -5 + (np.arange(50) + 0.5) * 0.2
-    mesh = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3)
-    log_joint = jax.jit(jax.vmap(lambda r: problem.log_joint({"reward": r})))
-    logp = np.concatenate([np.asarray(log_joint(jnp.asarray(c))) for c in np.array_split(mesh, 5)])
-    # without the Jacobian, r has density p(r | H) / det(I - gamma P_pi(r))
-    log_det = jax.jit(jax.vmap(lambda r: log_abs_det_jacobian(mdp, value_iteration(mdp, r).values)))
-    logdet = np.concatenate([np.asarray(log_det(jnp.asarray(c))) for c in np.array_split(mesh, 5)])
-
-    def moments(logw):
-        w = np.exp(logw - logw.max())
-        return (w / w.sum()) @ mesh
-
-    exact_mean, exact_mean_no_jacobian = moments(logp), moments(logp - logdet)
+    mdp, demo, prior, exact_mean, exact_mean_no_jacobian = three_state_exact_posterior()
     assert np.max(np.abs(exact_mean - exact_mean_no_jacobian)) > 0.05  # a real difference
     post = fit(
         mdp,

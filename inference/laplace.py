@@ -1,0 +1,106 @@
+"""Laplace preconditioning: the posterior's mode and curvature set the MCMC metric.
+
+Why. BIRL posteriors are badly scaled and strongly correlated. In value space
+the prior on ``r = (I - gamma P_pi) V`` couples each value to its neighbours'
+(scales from ``sigma`` down to ``(1 - gamma) sigma``), and the likelihood pins a
+few value differences along the demonstrated path. A diagonal metric cannot
+undo the correlations, and a dense one estimated from a short warm-up is too
+noisy to. The Hessian ``H`` of the potential ``U = -log p`` at its mode is the
+exact precision of the Gaussian part, obtained without sampling, so NUTS with
+inverse mass matrix ``H^{-1}`` needs far shorter trees (measured in
+``experiments/benchmark.py``).
+
+What is computed, in the sampler's unconstrained space ``z [D]``:
+
+1. the mode ``z*`` by BFGS from the model's initial point;
+2. ``H = d^2 U / dz^2`` at ``z*`` by forward-over-reverse differentiation (the
+   implicit gradient of value iteration is itself differentiable);
+3. ``H = U diag(w) U^T`` and the metric ``H^{-1} = U diag(1 / max(|w|, floor)) U^T``:
+   the absolute value and a floor relative to ``max |w|`` make it positive
+   definite when ``z*`` sits on a kink of the hard max (where ``H`` is only
+   piecewise defined) or BFGS stopped short.
+
+The metric only changes how fast a chain mixes, never what it samples: NUTS with
+any fixed positive-definite metric leaves the posterior invariant. Chains start
+at independent draws from ``N(z*, H^{-1})``, so they do not all start at one point.
+``H`` is a dense ``D x D`` matrix, so this is for ``D`` up to a few thousand.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax.flatten_util import ravel_pytree
+from jax.scipy.optimize import minimize
+
+__all__ = ["LaplaceApproximation", "laplace_approximation", "laplace_starts", "MAX_DIMENSION"]
+
+MAX_DIMENSION = 4096
+"""Largest ``D`` for which a dense ``D x D`` Hessian is formed."""
+
+
+class LaplaceApproximation(NamedTuple):
+    """Gaussian approximation ``N(mode, inverse_mass_matrix)`` in unconstrained space."""
+
+    mode: jax.Array
+    """``[D]`` flattened unconstrained mode (sites in sorted order, as ``ravel_pytree``)."""
+    inverse_mass_matrix: jax.Array
+    """``[D, D]`` regularised inverse Hessian of the potential at ``mode``."""
+    potential: jax.Array
+    """``U(mode)``, the potential energy at the mode."""
+    converged: jax.Array
+    """Whether BFGS met its gradient tolerance (a preconditioner is still usable if not)."""
+    num_clipped: jax.Array
+    """How many Hessian eigenvalues were non-positive or below the floor."""
+
+
+def _regularised_inverse(hessian, floor: float):
+    """``U diag(1 / max(|w|, floor * max|w|)) U^T`` of a symmetric ``[D, D]`` matrix."""
+    symmetric = 0.5 * (hessian + hessian.T)
+    eigenvalues, eigenvectors = jnp.linalg.eigh(symmetric)
+    threshold = floor * jnp.max(jnp.abs(eigenvalues))
+    clipped = jnp.maximum(jnp.abs(eigenvalues), threshold)
+    num_clipped = jnp.sum((eigenvalues <= 0) | (eigenvalues < threshold))
+    return (eigenvectors / clipped) @ eigenvectors.T, num_clipped
+
+
+def laplace_approximation(
+    potential_fn, init_params: dict, *, max_iterations: int = 1000, floor: float = 1e-8
+) -> LaplaceApproximation:
+    """Mode and regularised inverse Hessian of ``potential_fn`` (pure; ``jit`` it).
+
+    Args:
+        potential_fn: ``U(z)``, minus the log density over the unconstrained dict ``z``.
+        init_params: ``{site: value}`` where BFGS starts.
+        max_iterations: BFGS iteration cap.
+        floor: smallest eigenvalue kept, relative to the largest in absolute value.
+    """
+    start, unravel = ravel_pytree(init_params)
+    if start.shape[0] > MAX_DIMENSION:
+        raise ValueError(
+            f"a Laplace metric needs a dense {start.shape[0]} x {start.shape[0]} Hessian; "
+            f"use it up to {MAX_DIMENSION} parameters and a diagonal metric above"
+        )
+
+    def flat_potential(z):
+        return potential_fn(unravel(z))
+
+    result = minimize(
+        flat_potential, start, method="BFGS", options={"maxiter": max_iterations}
+    )
+    # BFGS can end on a NaN step; fall back to its start rather than return NaNs
+    mode = jnp.where(jnp.all(jnp.isfinite(result.x)), result.x, start)
+    hessian = jax.hessian(flat_potential)(mode)
+    inverse, num_clipped = _regularised_inverse(hessian, floor)
+    return LaplaceApproximation(
+        mode, inverse, flat_potential(mode), result.success, num_clipped
+    )
+
+
+def laplace_starts(laplace: LaplaceApproximation, key, num_chains: int) -> jax.Array:
+    """``[num_chains, D]`` independent draws from ``N(mode, inverse_mass_matrix)``."""
+    scale = jnp.linalg.cholesky(laplace.inverse_mass_matrix)
+    noise = jax.random.normal(key, (num_chains, laplace.mode.shape[0]), laplace.mode.dtype)
+    return laplace.mode + noise @ scale.T

@@ -1,0 +1,115 @@
+"""Laplace preconditioning: the metric is the inverse Hessian, the posterior unchanged."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import mean_and_mcse, three_state_exact_posterior
+
+from inference import fit
+from inference.laplace import MAX_DIMENSION, laplace_approximation, laplace_starts
+
+Z = 4.0
+
+
+@pytest.fixture(scope="module")
+def exact():
+    return three_state_exact_posterior()
+
+
+def test_gaussian_potential_gives_its_mean_and_covariance(rng):
+    mean = rng.normal(size=4)
+    factor = rng.normal(size=(4, 4))
+    covariance = factor @ factor.T + 0.1 * np.eye(4)
+    precision = jnp.asarray(np.linalg.inv(covariance))
+
+    def potential(z):
+        d = z["x"] - mean
+        return 0.5 * d @ precision @ d
+
+    laplace = jax.jit(lambda z: laplace_approximation(potential, z))({"x": jnp.zeros(4)})
+    assert bool(laplace.converged)
+    assert int(laplace.num_clipped) == 0
+    np.testing.assert_allclose(laplace.mode, mean, atol=1e-5)
+    np.testing.assert_allclose(laplace.inverse_mass_matrix, covariance, rtol=1e-5, atol=1e-8)
+    starts = laplace_starts(laplace, jax.random.key(0), 20000)
+    assert starts.shape == (20000, 4)
+    # the starts are draws from N(mode, covariance): sample covariance within 5%
+    np.testing.assert_allclose(np.cov(np.asarray(starts).T), covariance, atol=0.05 * covariance.max())
+
+
+def test_indefinite_hessian_is_made_positive_definite():
+    """A saddle at the start: |eigenvalues| with a floor, and the clipped ones counted."""
+
+    def potential(z):
+        x, y = z["x"]
+        return 0.5 * x**2 - 0.5 * y**2
+
+    laplace = laplace_approximation(potential, {"x": jnp.zeros(2)}, max_iterations=0)
+    np.testing.assert_allclose(np.diag(laplace.inverse_mass_matrix), [1.0, 1.0], rtol=1e-6)
+    assert int(laplace.num_clipped) == 1
+    assert np.all(np.linalg.eigvalsh(np.asarray(laplace.inverse_mass_matrix)) > 0)
+
+
+def test_too_many_parameters_for_a_dense_hessian():
+    with pytest.raises(ValueError, match="dense"):
+        laplace_approximation(lambda z: jnp.sum(z["x"] ** 2), {"x": jnp.zeros(MAX_DIMENSION + 1)})
+
+
+@pytest.mark.parametrize(
+    "options",
+    [
+        {"method": "nuts"},
+        {"method": "nuts", "parameterisation": "values"},
+        {"method": "nuts", "parameterisation": "values", "value_jacobian": False},
+    ],
+    ids=["nuts-reward", "nuts-values", "nuts-values-nojac"],
+)
+def test_laplace_metric_samples_the_exact_posterior(exact, options):
+    """The grid posterior's mean (or the no-Jacobian one's) within MCSE."""
+    mdp, demo, prior, exact_mean, exact_mean_no_jacobian = exact
+    post = fit(
+        mdp,
+        demo,
+        prior,
+        eta=1.0,
+        mass_matrix="laplace",
+        num_warmup=300,
+        num_samples=2000,
+        num_chains=2,
+        seed=3,
+        **options,
+    )
+    assert post.diagnostics().max_rhat < 1.01
+    target = exact_mean if options.get("value_jacobian", True) else exact_mean_no_jacobian
+    estimate, mcse = mean_and_mcse(post.samples["reward"])
+    # 2e-3: the grid's truncation and quadrature error
+    assert np.all(np.abs(estimate - target) <= Z * mcse + 2e-3), (estimate, target)
+
+
+def test_laplace_metric_is_the_inverse_hessian_at_the_mode(exact):
+    """After warm-up the kernel's metric is still ``H^{-1}`` at the mode, found here anew."""
+    from jax.scipy.optimize import minimize
+
+    mdp, demo, prior, *_ = exact
+    post = fit(
+        mdp, demo, prior, mass_matrix="laplace", num_warmup=50, num_samples=10, num_chains=1
+    )
+    (metric,) = post.mcmc.last_state.adapt_state.inverse_mass_matrix.values()
+
+    def potential(r):
+        return -post.problem.log_joint({"reward": r})
+
+    mode = minimize(potential, jnp.zeros(3), method="BFGS").x
+    expected = np.linalg.inv(np.asarray(jax.hessian(potential)(mode)))
+    np.testing.assert_allclose(metric, expected, rtol=1e-3, atol=1e-6)
+
+
+def test_mass_matrix_is_checked(exact):
+    mdp, demo, prior, *_ = exact
+    with pytest.raises(ValueError, match="mass_matrix must be one of"):
+        fit(mdp, demo, prior, mass_matrix="full")
+    with pytest.raises(ValueError, match="applies to nuts"):
+        fit(mdp, demo, prior, method="mh", mass_matrix="laplace")
+    with pytest.raises(ValueError, match="applies to nuts and mh"):
+        fit(mdp, demo, prior, method="policywalk", mass_matrix="dense")
