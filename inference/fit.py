@@ -208,9 +208,7 @@ def _laplace_metric(key, model, problem: BIRLProblem, model_kwargs: dict, num_ch
     from numpyro.infer.util import initialize_model
 
     key_init, key_starts = jax.random.split(key)
-    info = initialize_model(
-        key_init, model, model_args=(problem,), model_kwargs=model_kwargs
-    )
+    info = initialize_model(key_init, model, model_args=(problem,), model_kwargs=model_kwargs)
     start = info.param_info.z
     laplace = jax.jit(lambda z: laplace_approximation(info.potential_fn, z))(start)
     starts = laplace_starts(laplace, key_starts, num_chains)

@@ -87,16 +87,12 @@ def laplace_approximation(
     def flat_potential(z):
         return potential_fn(unravel(z))
 
-    result = minimize(
-        flat_potential, start, method="BFGS", options={"maxiter": max_iterations}
-    )
+    result = minimize(flat_potential, start, method="BFGS", options={"maxiter": max_iterations})
     # BFGS can end on a NaN step; fall back to its start rather than return NaNs
     mode = jnp.where(jnp.all(jnp.isfinite(result.x)), result.x, start)
     hessian = jax.hessian(flat_potential)(mode)
     inverse, num_clipped = _regularised_inverse(hessian, floor)
-    return LaplaceApproximation(
-        mode, inverse, flat_potential(mode), result.success, num_clipped
-    )
+    return LaplaceApproximation(mode, inverse, flat_potential(mode), result.success, num_clipped)
 
 
 def laplace_starts(laplace: LaplaceApproximation, key, num_chains: int) -> jax.Array:

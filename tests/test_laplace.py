@@ -35,7 +35,9 @@ def test_gaussian_potential_gives_its_mean_and_covariance(rng):
     starts = laplace_starts(laplace, jax.random.key(0), 20000)
     assert starts.shape == (20000, 4)
     # the starts are draws from N(mode, covariance): sample covariance within 5%
-    np.testing.assert_allclose(np.cov(np.asarray(starts).T), covariance, atol=0.05 * covariance.max())
+    np.testing.assert_allclose(
+        np.cov(np.asarray(starts).T), covariance, atol=0.05 * covariance.max()
+    )
 
 
 def test_indefinite_hessian_is_made_positive_definite():
@@ -92,9 +94,7 @@ def test_laplace_metric_is_the_inverse_hessian_at_the_mode(exact):
     from jax.scipy.optimize import minimize
 
     mdp, demo, prior, *_ = exact
-    post = fit(
-        mdp, demo, prior, mass_matrix="laplace", num_warmup=50, num_samples=10, num_chains=1
-    )
+    post = fit(mdp, demo, prior, mass_matrix="laplace", num_warmup=50, num_samples=10, num_chains=1)
     (metric,) = post.mcmc.last_state.adapt_state.inverse_mass_matrix.values()
 
     def potential(r):
