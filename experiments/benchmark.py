@@ -95,14 +95,23 @@ TASK_DEFAULTS = {
         "samples": 1000,
         "methods": ["nuts", "mh", "policywalk"],
         "policywalk_step": 0.1,
+        "mass_matrix": "diagonal",
     },
     "valuewalk": {
         "warmup": 100,
         "samples": 1000,
         "methods": ["nuts", "nuts-values", "nuts-values-nojac", "policywalk"],
         "policywalk_step": 1.0,
+        # chosen by measurement (README): with 100 warm-up steps an adapted diagonal
+        # metric leaves value-space NUTS with trees of ~270 steps and an ESS of ~100
+        # per 2000 draws at 145 states; the Laplace metric gives ~90 steps and ~1100
+        "mass_matrix": "laplace",
     },
 }
+MASS_MATRICES = ("diagonal", "dense", "laplace")
+SLOW_KERNELS = ("nuts", "mh", "policywalk", "nuts-values", "mh-values")
+"""Kernels whose cost grows fast with the states (value iteration inside the likelihood,
+lattice walks, or an exact Jacobian that stalls): skipped above ``max_slow_states``."""
 
 
 def _best_time(fn, repeats: int = 5) -> float:
@@ -216,7 +225,17 @@ def planning_speed(mdp) -> dict:
     }
 
 
-def _fit_options(kernel: str, dense_mass: bool, policywalk_step: float) -> dict:
+def kernel_mass_matrix(kernel: str, mass_matrix: str) -> str:
+    """The metric a kernel runs with: Laplace is for NUTS; MH falls back to diagonal."""
+    method = kernel.split("-")[0]
+    if method == "policywalk":
+        return "none"
+    if method == "mh" and mass_matrix == "laplace":
+        return "diagonal"
+    return mass_matrix
+
+
+def _fit_options(kernel: str, mass_matrix: str, policywalk_step: float) -> dict:
     method = kernel.split("-")[0]
     options = {"method": method}
     if "values" in kernel:
@@ -224,8 +243,8 @@ def _fit_options(kernel: str, dense_mass: bool, policywalk_step: float) -> dict:
         options["value_jacobian"] = not kernel.endswith("-nojac")
     if method == "policywalk":
         options["kernel_kwargs"] = {"step_size": policywalk_step}
-    elif dense_mass:
-        options["kernel_kwargs"] = {"dense_mass": True}
+    else:
+        options["mass_matrix"] = kernel_mass_matrix(kernel, mass_matrix)
     return options
 
 
@@ -239,13 +258,19 @@ def sample_speed(
     samples,
     chains,
     seed,
-    dense_mass=False,
+    mass_matrix="diagonal",
     policywalk_step=0.1,
 ) -> dict:
-    """Fit once and report wall time, ESS, R-hat (the caller times nothing else)."""
+    """Fit once and report wall time, ESS, R-hat (the caller times nothing else).
+
+    Also ``moments``: the posterior mean, sd and MCSE of the mean of every inferred
+    reward, for :func:`agreement` (not a CSV column).
+    """
+    import arviz as az
+
     from inference import fit
 
-    options = _fit_options(kernel, dense_mass, policywalk_step)
+    options = _fit_options(kernel, mass_matrix, policywalk_step)
     start = time.perf_counter()
     post = fit(
         mdp,
@@ -257,18 +282,21 @@ def sample_speed(
         **task_options,
         **options,
     )
-    np.asarray(post.reward_samples())  # materialised before the clock stops
+    draws = np.asarray(post.samples[post.problem.param_site])  # materialised
     wall = time.perf_counter() - start
     with warnings.catch_warnings():
         # a chain stuck at one point has zero variance: ArviZ warns and R-hat is inf,
         # which the row reports
         warnings.simplefilter("ignore", RuntimeWarning)
         diagnostics = post.diagnostics(warn=False)
+        mcse = np.asarray(az.mcse(az.from_dict({"posterior": {"x": draws}}), method="mean")["x"])
+    flat = draws.reshape((-1,) + draws.shape[2:])
     return {
         "wall_s": wall,
         "min_ess": diagnostics.min_ess_bulk,
         "s_per_ess": wall / diagnostics.min_ess_bulk,
         "max_rhat": diagnostics.max_rhat,
+        "moments": {"mean": flat.mean(0), "sd": flat.std(0), "mcse": mcse},
     }
 
 
@@ -295,12 +323,10 @@ def _measure(task: str, size: int, kernel: str, settings: dict, planning: dict |
         "warmup": settings["warmup"],
         "samples": settings["samples"],
         "chains": settings["chains"],
-        "mass_matrix": "dense"
-        if settings["dense_mass"] and "policywalk" not in kernel
-        else "diagonal",
+        "mass_matrix": kernel_mass_matrix(kernel, settings["mass_matrix"]),
         **(planning or planning_speed(mdp)),
     }
-    if kernel == "policywalk" and mdp.num_states > settings["max_policywalk_states"]:
+    if kernel in SLOW_KERNELS and mdp.num_states > settings["max_slow_states"]:
         row.update(wall_s="skipped", min_ess="", s_per_ess="", max_rhat="")
     else:
         row.update(
@@ -313,7 +339,7 @@ def _measure(task: str, size: int, kernel: str, settings: dict, planning: dict |
                 samples=settings["samples"],
                 chains=settings["chains"],
                 seed=settings["seed"],
-                dense_mass=settings["dense_mass"],
+                mass_matrix=settings["mass_matrix"],
                 policywalk_step=settings["policywalk_step"],
             )
         )
@@ -331,11 +357,17 @@ def run(
     samples=None,
     chains=2,
     seed=0,
-    dense_mass=False,
+    mass_matrix=None,
     policywalk_step=None,
-    max_policywalk_states=144,
+    max_slow_states=145,
 ) -> list[dict]:
-    """Run every (size, kernel), writing ``benchmark.csv`` after each and ``benchmark.md``."""
+    """Run every (size, kernel), writing ``benchmark.csv`` after each and ``benchmark.md``.
+
+    Then ``agreement.csv`` / ``agreement.md``: every kernel's posterior mean and sd
+    against a reference kernel sampling the same posterior (see :func:`agreement`).
+    ``mass_matrix`` defaults to the task's (recorded per row); ``max_slow_states``
+    skips :data:`SLOW_KERNELS` on larger MDPs.
+    """
     from experiments.io import atomic_write_text, markdown_table, write_csv
 
     if task not in TASKS:
@@ -350,10 +382,12 @@ def run(
         "samples": defaults["samples"] if samples is None else samples,
         "chains": chains,
         "seed": seed,
-        "dense_mass": dense_mass,
+        "mass_matrix": mass_matrix or defaults["mass_matrix"],
         "policywalk_step": policywalk_step or defaults["policywalk_step"],
-        "max_policywalk_states": max_policywalk_states,
+        "max_slow_states": max_slow_states,
     }
+    if settings["mass_matrix"] not in MASS_MATRICES:
+        raise ValueError(f"mass_matrix must be one of {MASS_MATRICES}, got {mass_matrix!r}")
     out = Path(out)
     rows = []
     context = multiprocessing.get_context("spawn")
@@ -377,7 +411,71 @@ def run(
     table = markdown_table(rows, TABLE_COLUMNS)
     atomic_write_text(out / "benchmark.md", table + "\n")
     print(table)
+    agreeing = agreement(rows)
+    if agreeing:
+        write_csv(out / "agreement.csv", agreeing, AGREEMENT_COLUMNS)
+        agreement_table = markdown_table(agreeing, AGREEMENT_COLUMNS)
+        atomic_write_text(out / "agreement.md", agreement_table + "\n")
+        print(agreement_table)
     return rows
+
+
+AGREEMENT_COLUMNS = [
+    "task",
+    "states",
+    "posterior",
+    "kernel",
+    "reference",
+    "max_z_mean",
+    "max_sd_ratio_error",
+    "kernel_rhat",
+    "reference_rhat",
+]
+
+
+def agreement(rows: list[dict]) -> list[dict]:
+    """Each kernel's posterior mean and sd against a reference with the same target.
+
+    Two posteriors are sampled: the stated one (``exact``: every kernel but the
+    ``-nojac`` ones) and the one without the value-space Jacobian (``no-jacobian``).
+    Within each (task, states, posterior) the reference is the converged kernel
+    (R-hat < 1.01) with the largest minimum ESS. ``max_z_mean`` is the largest
+    ``|mean_k - mean_ref| / sqrt(mcse_k^2 + mcse_ref^2)`` over the rewards (about 4
+    or below when the two agree, for 144 rewards), ``max_sd_ratio_error`` the largest
+    ``|sd_k / sd_ref - 1|``.
+    """
+    groups: dict[tuple, list[dict]] = {}
+    for row in rows:
+        if "moments" not in row:
+            continue
+        target = "no-jacobian" if row["kernel"].endswith("-nojac") else "exact"
+        groups.setdefault((row["task"], row["states"], target), []).append(row)
+    out = []
+    for (task, states, target), members in groups.items():
+        converged = [r for r in members if r["max_rhat"] < 1.01]
+        if not converged or len(members) < 2:
+            continue
+        reference = max(converged, key=lambda r: r["min_ess"])
+        ref = reference["moments"]
+        for row in members:
+            if row is reference:
+                continue
+            mine = row["moments"]
+            z = np.abs(mine["mean"] - ref["mean"]) / np.hypot(mine["mcse"], ref["mcse"])
+            out.append(
+                {
+                    "task": task,
+                    "states": states,
+                    "posterior": target,
+                    "kernel": row["kernel"],
+                    "reference": reference["kernel"],
+                    "max_z_mean": float(np.max(z)),
+                    "max_sd_ratio_error": float(np.max(np.abs(mine["sd"] / ref["sd"] - 1))),
+                    "kernel_rhat": row["max_rhat"],
+                    "reference_rhat": reference["max_rhat"],
+                }
+            )
+    return out
 
 
 def main(argv=None):
@@ -397,12 +495,19 @@ def main(argv=None):
     parser.add_argument("--chains", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
-        "--dense-mass",
-        action="store_true",
-        help="dense mass matrix / proposal covariance for NUTS and MH",
+        "--mass-matrix",
+        choices=MASS_MATRICES,
+        default=None,
+        help="NUTS metric (MH: proposal covariance; laplace falls back to diagonal); "
+        "default: the task's",
     )
     parser.add_argument("--policywalk-step", type=float, default=None)
-    parser.add_argument("--max-policywalk-states", type=int, default=144)
+    parser.add_argument(
+        "--max-slow-states",
+        type=int,
+        default=145,
+        help=f"skip {', '.join(SLOW_KERNELS)} on MDPs with more states",
+    )
     args = parser.parse_args(argv)
     run(
         args.sizes,
@@ -413,9 +518,9 @@ def main(argv=None):
         samples=args.samples,
         chains=args.chains,
         seed=args.seed,
-        dense_mass=args.dense_mass,
+        mass_matrix=args.mass_matrix,
         policywalk_step=args.policywalk_step,
-        max_policywalk_states=args.max_policywalk_states,
+        max_slow_states=args.max_slow_states,
     )
 
 

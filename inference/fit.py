@@ -270,11 +270,19 @@ def fit_batch(
     num_restarts: int = 8,
     map_steps: int = 500,
     learning_rate: float = 0.05,
+    devices: Sequence[jax.Device] | None = None,
 ) -> BatchMAP:
     """MAP rewards of many demonstrations at once: one ``jit(vmap(find_map))``.
 
     All demonstrations must have the same number of pairs (their states may differ).
-    Each gets its own restart points (keys split from ``seed``).
+    Each gets its own restart points (keys split from ``seed``), so the result does
+    not depend on ``devices``.
+
+    The batch axis is sharded over ``devices`` (default: all local devices, e.g. the
+    CPU cores exposed by :func:`inference.use_cpu_cores`, or the GPUs): ``jit``
+    partitions the vmapped search so that each device fits its share. A batch that
+    does not divide evenly is padded with copies of the last demonstration, whose
+    results are dropped.
     """
     demonstrations = list(demonstrations)
     if not demonstrations:
@@ -315,10 +323,22 @@ def fit_batch(
         policy = jnp.argmax(problem.solve(theta).q_values, axis=-1)
         return reward, policy, result.log_joint, result.params
 
-    rewards, policies, log_joints, params = jax.jit(jax.vmap(one))(keys, states, actions)
-    return BatchMAP(
-        np.asarray(rewards),
-        np.asarray(policies),
-        np.asarray(log_joints),
-        {k: np.asarray(v) for k, v in params.items()},
-    )
+    batch = len(demonstrations)
+    inputs = _shard_batch((keys, states, actions), list(devices or jax.local_devices()))
+    outputs = jax.jit(jax.vmap(one))(*inputs)
+    rewards, policies, log_joints, params = jax.tree.map(lambda x: np.asarray(x)[:batch], outputs)
+    return BatchMAP(rewards, policies, log_joints, params)
+
+
+def _shard_batch(arrays, devices: list):
+    """Pad the leading axis to a multiple of ``len(devices)`` and shard it over them."""
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    batch = arrays[0].shape[0]
+    padded = -(-batch // len(devices)) * len(devices)
+
+    def pad(x):
+        return jnp.concatenate([x, jnp.repeat(x[-1:], padded - batch, axis=0)])
+
+    sharding = NamedSharding(Mesh(np.array(devices), ("batch",)), PartitionSpec("batch"))
+    return [jax.device_put(pad(x), sharding) for x in arrays]

@@ -4,7 +4,7 @@ import csv
 
 import numpy as np
 
-from experiments.benchmark import COLUMNS, run, valuewalk_reward, valuewalk_task
+from experiments.benchmark import COLUMNS, agreement, run, valuewalk_reward, valuewalk_task
 
 
 def test_valuewalk_task_matches_its_specification():
@@ -30,3 +30,28 @@ def test_benchmark_writes_csv(tmp_path):
     assert {r["kernel"] for r in written} == {"nuts", "nuts-values-nojac"}
     assert all(float(r["peak_memory_mb"]) > 0 and float(r["wall_s"]) > 0 for r in written)
     assert (tmp_path / "benchmark.md").read_text().startswith("| task | states | kernel")
+
+
+def test_agreement_compares_kernels_with_the_same_target():
+    def row(kernel, mean, rhat=1.0, ess=100.0):
+        moments = {"mean": np.asarray(mean), "sd": np.ones(2), "mcse": np.full(2, 0.1)}
+        return {
+            "task": "valuewalk",
+            "states": 5,
+            "kernel": kernel,
+            "max_rhat": rhat,
+            "min_ess": ess,
+            "moments": moments,
+        }
+
+    rows = [
+        row("nuts", [0.0, 0.0], ess=500.0),
+        row("nuts-values", [0.0, 0.5], rhat=1.5),  # 0.5 / hypot(0.1, 0.1) = 3.54
+        row("nuts-values-nojac", [3.0, 3.0]),  # alone with its target: nothing to compare
+        {"task": "valuewalk", "states": 5, "kernel": "policywalk"},  # skipped row
+    ]
+    (result,) = agreement(rows)
+    assert result["kernel"] == "nuts-values" and result["reference"] == "nuts"
+    assert result["posterior"] == "exact"
+    np.testing.assert_allclose(result["max_z_mean"], 0.5 / np.hypot(0.1, 0.1))
+    assert result["max_sd_ratio_error"] == 0.0

@@ -175,5 +175,20 @@ def test_fit_batch_matches_one_at_a_time():
         single = find_map(problem, keys[i], num_restarts=2, num_steps=300)
         np.testing.assert_allclose(batch.log_joints[i], single.log_joint, rtol=1e-6)
         np.testing.assert_allclose(batch.rewards[i], single.params["reward"], atol=1e-6)
+    # the batch of 3 was padded to 4 and sharded over the 2 CPU devices (conftest);
+    # on one device the numbers are the same
+    assert jax.device_count() >= 2
+    alone = fit_batch(
+        mdp,
+        demos,
+        dist.Uniform(-1.0, 1.0),
+        eta=3.0,
+        seed=0,
+        num_restarts=2,
+        map_steps=300,
+        devices=jax.devices()[:1],
+    )
+    np.testing.assert_allclose(alone.rewards, batch.rewards, atol=1e-6)
+    np.testing.assert_array_equal(alone.policies, batch.policies)
     with pytest.raises(ValueError, match="same length"):
         fit_batch(mdp, [demos[0], Demonstration(mdp, [0], [0])])
