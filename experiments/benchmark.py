@@ -21,7 +21,13 @@ action targets another 0.02), stored as sparse successor lists, discount 0.9:
 Kernels: ``nuts`` and ``mh`` sample the rewards (value iteration inside the
 likelihood); ``nuts-values`` and ``mh-values`` sample the optimal values
 (:mod:`models.value_space`, Jacobian included; add ``-nojac`` to drop it, which is
-ValueWalk's default); ``policywalk`` walks the reward lattice.
+ValueWalk's default; ``nuts-nojac`` samples that same posterior on rewards, as a
+check); ``policywalk`` walks the reward lattice; ``map`` is the MAP
+search alone (wall time and memory only). The NUTS metric is the task's default
+(``--mass-matrix``; Laplace on ``valuewalk``, see :mod:`inference.laplace`) and is
+recorded per row; the ``SLOW_KERNELS`` are skipped above ``--max-slow-states``.
+After the rows, ``agreement.csv`` compares every kernel's posterior mean and sd
+with a converged kernel that samples the same posterior.
 
 Each (size, kernel) runs in a fresh process, so ``peak_memory_mb`` is that run's
 own peak resident memory and compilation is counted in ``wall_s`` (results
@@ -33,6 +39,8 @@ a NumPy matrix-vector product over a matrix of the same number of rows.
 
     python -m experiments.benchmark --sizes 3 6 12 32 --methods nuts mh policywalk --out DIR
     python -m experiments.benchmark --task valuewalk --sizes 3 6 12 32 --out DIR
+    python -m experiments.benchmark --task valuewalk --sizes 100 \
+        --methods map nuts-values-nojac --warmup 50 --samples 50 --out DIR
 """
 
 from __future__ import annotations
@@ -81,7 +89,9 @@ TABLE_COLUMNS = [
     "numpy_matvec_gb_s",
 ]
 KERNELS = (
+    "map",
     "nuts",
+    "nuts-nojac",
     "mh",
     "policywalk",
     "nuts-values",
@@ -109,7 +119,9 @@ TASK_DEFAULTS = {
     },
 }
 MASS_MATRICES = ("diagonal", "dense", "laplace")
-SLOW_KERNELS = ("nuts", "mh", "policywalk", "nuts-values", "mh-values")
+DENSE_COMPARISON_STATES = 4096
+"""Above this many states the NumPy dense matrix-vector comparison is skipped."""
+SLOW_KERNELS = ("nuts", "nuts-nojac", "mh", "policywalk", "nuts-values", "mh-values")
 """Kernels whose cost grows fast with the states (value iteration inside the likelihood,
 lattice walks, or an exact Jacobian that stalls): skipped above ``max_slow_states``."""
 
@@ -211,26 +223,35 @@ def planning_speed(mdp) -> dict:
     itemsize = 4
     # probabilities, successor indices and gathered values, plus the [S, A] output
     sweep_bytes = 3 * mdp.probs.size * itemsize + mdp.num_states * mdp.num_actions * itemsize
-    matrix = np.random.default_rng(0).random(
-        (mdp.num_actions * mdp.num_states, mdp.num_states), dtype=np.float32
-    )
-    vector = np.ones(mdp.num_states, np.float32)
-    matvec_s = _best_time(lambda: matrix @ vector, repeats=20)
-    return {
+    row = {
         "forward_s": forward_s,
         "gradient_s": gradient_s,
         "gradient_over_forward": gradient_s / forward_s,
         "sweep_gb_s": sweep_bytes / sweep_s / 1e9,
-        "numpy_matvec_gb_s": matrix.nbytes / matvec_s / 1e9,
+        "numpy_matvec_gb_s": "",
     }
+    if mdp.num_states <= DENSE_COMPARISON_STATES:  # above, the dense matrix would not fit
+        matrix = np.random.default_rng(0).random(
+            (mdp.num_actions * mdp.num_states, mdp.num_states), dtype=np.float32
+        )
+        vector = np.ones(mdp.num_states, np.float32)
+        matvec_s = _best_time(lambda: matrix @ vector, repeats=20)
+        row["numpy_matvec_gb_s"] = matrix.nbytes / matvec_s / 1e9
+    return row
 
 
-def kernel_mass_matrix(kernel: str, mass_matrix: str) -> str:
-    """The metric a kernel runs with: Laplace is for NUTS; MH falls back to diagonal."""
+def kernel_mass_matrix(kernel: str, mass_matrix: str, num_params: int) -> str:
+    """The metric a kernel runs with.
+
+    Laplace is for NUTS with at most :data:`inference.laplace.MAX_DIMENSION`
+    parameters (a dense Hessian); MH and larger problems fall back to diagonal.
+    """
+    from inference.laplace import MAX_DIMENSION
+
     method = kernel.split("-")[0]
-    if method == "policywalk":
+    if method in ("policywalk", "map"):
         return "none"
-    if method == "mh" and mass_matrix == "laplace":
+    if mass_matrix == "laplace" and (method == "mh" or num_params > MAX_DIMENSION):
         return "diagonal"
     return mass_matrix
 
@@ -238,13 +259,16 @@ def kernel_mass_matrix(kernel: str, mass_matrix: str) -> str:
 def _fit_options(kernel: str, mass_matrix: str, policywalk_step: float) -> dict:
     method = kernel.split("-")[0]
     options = {"method": method}
+    if method == "map":
+        return options
     if "values" in kernel:
         options["parameterisation"] = "values"
-        options["value_jacobian"] = not kernel.endswith("-nojac")
+    if kernel.endswith("-nojac"):
+        options["value_jacobian"] = False
     if method == "policywalk":
         options["kernel_kwargs"] = {"step_size": policywalk_step}
     else:
-        options["mass_matrix"] = kernel_mass_matrix(kernel, mass_matrix)
+        options["mass_matrix"] = mass_matrix
     return options
 
 
@@ -284,6 +308,8 @@ def sample_speed(
     )
     draws = np.asarray(post.samples[post.problem.param_site])  # materialised
     wall = time.perf_counter() - start
+    if options["method"] == "map":
+        return {"wall_s": wall, "min_ess": "", "s_per_ess": "", "max_rhat": ""}
     with warnings.catch_warnings():
         # a chain stuck at one point has zero variance: ArviZ warns and R-hat is inf,
         # which the row reports
@@ -315,6 +341,9 @@ def _measure(task: str, size: int, kernel: str, settings: dict, planning: dict |
 
     use_cpu_cores(settings["chains"])
     mdp, demo, task_options = TASKS[task](size, settings["seed"])
+    reward_model = task_options.get("reward_model")
+    num_params = reward_model.param_shape[0] if reward_model else mdp.num_states
+    mass_matrix = kernel_mass_matrix(kernel, settings["mass_matrix"], num_params)
     row = {
         "task": task,
         "states": mdp.num_states,
@@ -323,7 +352,7 @@ def _measure(task: str, size: int, kernel: str, settings: dict, planning: dict |
         "warmup": settings["warmup"],
         "samples": settings["samples"],
         "chains": settings["chains"],
-        "mass_matrix": kernel_mass_matrix(kernel, settings["mass_matrix"]),
+        "mass_matrix": mass_matrix,
         **(planning or planning_speed(mdp)),
     }
     if kernel in SLOW_KERNELS and mdp.num_states > settings["max_slow_states"]:
@@ -339,7 +368,7 @@ def _measure(task: str, size: int, kernel: str, settings: dict, planning: dict |
                 samples=settings["samples"],
                 chains=settings["chains"],
                 seed=settings["seed"],
-                mass_matrix=settings["mass_matrix"],
+                mass_matrix=mass_matrix,
                 policywalk_step=settings["policywalk_step"],
             )
         )

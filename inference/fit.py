@@ -22,7 +22,7 @@ from models.birl import BIRLProblem, birl_model
 from models.demonstration import Demonstration
 from models.mdp import MDP
 from models.rewards import RewardModel
-from models.value_space import check_value_space, value_space_model
+from models.value_space import check_state_reward, check_value_space, value_space_model
 
 __all__ = ["fit", "fit_batch", "BatchMAP", "METHODS"]
 
@@ -123,8 +123,12 @@ def fit(
             likelihood); ``"values"`` samples the optimal values ``V`` and recovers ``r``
             by the Bellman equation (:mod:`models.value_space`; NUTS and MH, state
             rewards, unbounded priors). Both report the ``reward`` draws.
-        value_jacobian: with ``"values"``, include ``log det(I - gamma P_pi)`` so that
-            the reward posterior is the stated one.
+        value_jacobian: ``True`` (default) samples the stated posterior; with
+            ``"values"`` that includes the Jacobian ``log det(I - gamma P_pi)``. ``False``
+            targets the posterior that value-space sampling without that Jacobian
+            samples (ValueWalk's), ``p(r | H) / det(I - gamma P_pi(r))``, in either
+            parameterisation (state rewards only), so the two can be checked
+            against each other.
         mass_matrix: the NUTS metric (MH proposal covariance): ``"diagonal"`` or
             ``"dense"``, adapted over the warm-up; or, for NUTS, ``"laplace"``: the inverse
             Hessian at the mode, fixed, with chains started from the Laplace
@@ -142,6 +146,8 @@ def fit(
         )
     if parameterisation == "values" and method not in ("nuts", "mh"):
         raise ValueError(f"parameterisation='values' runs with nuts or mh, not {method!r}")
+    if not value_jacobian and method not in ("nuts", "mh"):
+        raise ValueError(f"value_jacobian=False runs with nuts or mh, not {method!r}")
     if mass_matrix not in MASS_MATRICES:
         raise ValueError(f"mass_matrix must be one of {MASS_MATRICES}, got {mass_matrix!r}")
     if mass_matrix == "dense" and method not in ("nuts", "mh"):
@@ -172,7 +178,9 @@ def fit(
         check_value_space(problem)
         model, model_kwargs = value_space_model, {"jacobian": value_jacobian}
     else:
-        model, model_kwargs = birl_model, {"record": record}
+        if not value_jacobian:
+            check_state_reward(problem)
+        model, model_kwargs = birl_model, {"record": record, "value_jacobian": value_jacobian}
     kernel_kwargs = dict(kernel_kwargs or {})
     init_params = None
     key, key_laplace = jax.random.split(key)

@@ -155,7 +155,9 @@ class BIRLProblem:
         return optimal_actions(self.solve(theta, mdp).q_values, atol)
 
 
-def birl_model(problem: BIRLProblem, actions=None, record: bool = False):
+def birl_model(
+    problem: BIRLProblem, actions=None, record: bool = False, value_jacobian: bool = True
+):
     """The NumPyro model of a :class:`BIRLProblem`.
 
     Sites: ``reward`` (or ``theta`` plus a deterministic ``reward``), ``eta`` when
@@ -167,6 +169,9 @@ def birl_model(problem: BIRLProblem, actions=None, record: bool = False):
         problem: the posterior's definition.
         actions: ``[n]`` observed actions (default: the demonstration's).
         record: add the deterministic sites.
+        value_jacobian: ``False`` adds the factor ``-log det(I - gamma P_pi(r))``, so
+            that the rewards follow the posterior that value-space sampling without
+            its Jacobian targets (:mod:`models.value_space`; state rewards only).
     """
     actions = problem.demonstration.actions if actions is None else actions
     theta = numpyro.sample(problem.param_site, problem.prior)
@@ -174,7 +179,17 @@ def birl_model(problem: BIRLProblem, actions=None, record: bool = False):
     if not problem.reward_model.is_identity:
         numpyro.deterministic("reward", reward)
     eta = numpyro.sample("eta", problem.eta_prior) if problem.latent_eta else problem.eta
-    q_values = value_iteration(problem.mdp, reward, **problem.planning).q_values
+    solution = value_iteration(problem.mdp, reward, **problem.planning)
+    q_values = solution.q_values
+    if not value_jacobian:
+        from models.value_space import log_abs_det_jacobian, value_space_free_states
+
+        kind = problem.planning.get("backup_kind", "hard")
+        temperature = problem.planning.get("temperature", 1.0)
+        log_det = log_abs_det_jacobian(
+            problem.mdp, solution.values, kind, temperature, value_space_free_states(problem)
+        )
+        numpyro.factor("value_jacobian", -log_det)
     logits = eta * q_values
     if record:
         numpyro.deterministic("q_values", q_values)

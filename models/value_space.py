@@ -48,7 +48,9 @@ __all__ = [
     "q_from_values",
     "log_abs_det_jacobian",
     "value_space_model",
+    "check_state_reward",
     "check_value_space",
+    "value_space_free_states",
 ]
 
 
@@ -91,8 +93,14 @@ def full_values(problem: BIRLProblem, free_values):
     return values.at[model.free_states].set(free_values)
 
 
-def check_value_space(problem: BIRLProblem) -> None:
-    """Raise ``ValueError`` unless ``problem`` can be sampled in value space."""
+def value_space_free_states(problem: BIRLProblem):
+    """Indices of the states whose values are sampled (``None``: all of them)."""
+    model = problem.reward_model
+    return model.free_states if isinstance(model, PartialStateReward) else None
+
+
+def check_state_reward(problem: BIRLProblem) -> None:
+    """Raise ``ValueError`` unless ``V -> r`` is a bijection for ``problem``'s reward."""
     model = problem.reward_model
     if not isinstance(model, (StateReward, PartialStateReward)):
         raise ValueError(
@@ -107,6 +115,11 @@ def check_value_space(problem: BIRLProblem) -> None:
                     f"value-space sampling needs fixed-reward states to be absorbing; state "
                     f"{state} is left with probability {1 - stay.min():.3g}"
                 )
+
+
+def check_value_space(problem: BIRLProblem) -> None:
+    """Raise ``ValueError`` unless ``problem`` can be sampled in value space."""
+    check_state_reward(problem)
     support = problem.prior.support
     unbounded = support is constraints.real_vector or (
         getattr(support, "base_constraint", None) is constraints.real
@@ -136,8 +149,8 @@ def value_space_model(problem: BIRLProblem, actions=None, jacobian: bool = True)
     values = full_values(problem, free_values)
     reward, q_values = q_from_values(mdp, values, kind, temperature)
     numpyro.deterministic("reward", reward)
-    partial = isinstance(problem.reward_model, PartialStateReward)
-    free_states = problem.reward_model.free_states if partial else None
+    free_states = value_space_free_states(problem)
+    partial = free_states is not None
     theta = reward[free_states] if partial else reward
     if partial:
         numpyro.deterministic("theta", theta)

@@ -71,6 +71,26 @@ def test_value_space_nuts_matches_exact_posterior():
     assert_matches(biased, exact_mean_no_jacobian)
 
 
+def test_reward_space_without_value_jacobian_matches_value_space():
+    """``value_jacobian=False`` on rewards: the grid mean of p(r | H) / det(I - gamma P_pi)."""
+    mdp, demo, prior, _, exact_mean_no_jacobian = three_state_exact_posterior()
+    post = fit(
+        mdp,
+        demo,
+        prior,
+        eta=1.0,
+        value_jacobian=False,
+        num_warmup=500,
+        num_samples=2000,
+        num_chains=2,
+        seed=5,
+    )
+    assert post.diagnostics().max_rhat < 1.01
+    assert_matches(post, exact_mean_no_jacobian)
+    with pytest.raises(ValueError, match="nuts or mh"):
+        fit(mdp, demo, prior, method="map", value_jacobian=False)
+
+
 def assert_matches(post, exact_mean):
     estimate, mcse = mean_and_mcse(post.samples["reward"])
     # 2e-3: the grid's truncation and quadrature error
