@@ -21,11 +21,12 @@ action targets another 0.02), stored as sparse successor lists, discount 0.9:
 Kernels: ``nuts`` and ``mh`` sample the rewards (value iteration inside the
 likelihood); ``nuts-values`` and ``mh-values`` sample the optimal values
 (:mod:`models.value_space`, Jacobian included; add ``-nojac`` to drop it, which is
-ValueWalk's default; ``nuts-nojac`` samples that same posterior on rewards, as a
-check); ``policywalk`` walks the reward lattice; ``map`` is the MAP
+ValueWalk's default); ``policywalk`` walks the reward lattice; ``map`` is the MAP
 search alone (wall time and memory only). The NUTS metric is the task's default
-(``--mass-matrix``; Laplace on ``valuewalk``, see :mod:`inference.laplace`) and is
-recorded per row; the ``SLOW_KERNELS`` are skipped above ``--max-slow-states``.
+for the parameterisation (on ``valuewalk``: Laplace in value space, see
+:mod:`inference.laplace`, diagonal on rewards), or ``--mass-matrix``, or per kernel
+as ``KERNEL:METRIC`` (e.g. ``nuts-values-nojac:diagonal``); it is recorded per row.
+The ``SLOW_KERNELS`` are skipped above ``--max-slow-states``.
 After the rows, ``agreement.csv`` compares every kernel's posterior mean and sd
 with a converged kernel that samples the same posterior.
 
@@ -91,7 +92,6 @@ TABLE_COLUMNS = [
 KERNELS = (
     "map",
     "nuts",
-    "nuts-nojac",
     "mh",
     "policywalk",
     "nuts-values",
@@ -105,7 +105,7 @@ TASK_DEFAULTS = {
         "samples": 1000,
         "methods": ["nuts", "mh", "policywalk"],
         "policywalk_step": 0.1,
-        "mass_matrix": "diagonal",
+        "mass_matrix": {"values": "diagonal", "reward": "diagonal"},
     },
     "valuewalk": {
         "warmup": 100,
@@ -114,14 +114,15 @@ TASK_DEFAULTS = {
         "policywalk_step": 1.0,
         # chosen by measurement (README): with 100 warm-up steps an adapted diagonal
         # metric leaves value-space NUTS with trees of ~270 steps and an ESS of ~100
-        # per 2000 draws at 145 states; the Laplace metric gives ~90 steps and ~1100
-        "mass_matrix": "laplace",
+        # per 2000 draws at 145 states; the Laplace metric gives ~90 steps and ~1100.
+        # On rewards the Laplace metric mixed worse than the adapted diagonal one.
+        "mass_matrix": {"values": "laplace", "reward": "diagonal"},
     },
 }
 MASS_MATRICES = ("diagonal", "dense", "laplace")
 DENSE_COMPARISON_STATES = 4096
 """Above this many states the NumPy dense matrix-vector comparison is skipped."""
-SLOW_KERNELS = ("nuts", "nuts-nojac", "mh", "policywalk", "nuts-values", "mh-values")
+SLOW_KERNELS = ("nuts", "mh", "policywalk", "nuts-values", "mh-values")
 """Kernels whose cost grows fast with the states (value iteration inside the likelihood,
 lattice walks, or an exact Jacobian that stalls): skipped above ``max_slow_states``."""
 
@@ -240,14 +241,27 @@ def planning_speed(mdp) -> dict:
     return row
 
 
-def kernel_mass_matrix(kernel: str, mass_matrix: str, num_params: int) -> str:
+def parse_kernel(spec: str) -> tuple[str, str | None]:
+    """``"KERNEL[:METRIC]"`` as ``(kernel, metric or None)``, checked."""
+    kernel, _, metric = spec.partition(":")
+    if kernel not in KERNELS:
+        raise ValueError(f"unknown kernel {kernel!r}; choose from {list(KERNELS)}")
+    if metric and metric not in MASS_MATRICES:
+        raise ValueError(f"unknown metric {metric!r} in {spec!r}; choose from {MASS_MATRICES}")
+    return kernel, metric or None
+
+
+def kernel_mass_matrix(kernel: str, mass_matrix, num_params: int) -> str:
     """The metric a kernel runs with.
 
-    Laplace is for NUTS with at most :data:`inference.laplace.MAX_DIMENSION`
-    parameters (a dense Hessian); MH and larger problems fall back to diagonal.
+    ``mass_matrix`` is one metric or ``{parameterisation: metric}``. Laplace is for
+    NUTS with at most :data:`inference.laplace.MAX_DIMENSION` parameters (a dense
+    Hessian); MH and larger problems fall back to diagonal.
     """
     from inference.laplace import MAX_DIMENSION
 
+    if isinstance(mass_matrix, dict):
+        mass_matrix = mass_matrix["values" if "values" in kernel else "reward"]
     method = kernel.split("-")[0]
     if method in ("policywalk", "map"):
         return "none"
@@ -332,18 +346,20 @@ def _peak_memory_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KiB on Linux
 
 
-def _measure(task: str, size: int, kernel: str, settings: dict, planning: dict | None) -> dict:
+def _measure(task: str, size: int, spec: str, settings: dict, planning: dict | None) -> dict:
     """One benchmark row, in a fresh process (so that memory and compilation are its own).
 
-    ``planning`` is the size's planning speed if an earlier row measured it.
+    ``spec`` is ``KERNEL[:METRIC]``; ``planning`` the size's planning speed if an
+    earlier row measured it.
     """
     from inference import use_cpu_cores
 
     use_cpu_cores(settings["chains"])
+    kernel, metric = parse_kernel(spec)
     mdp, demo, task_options = TASKS[task](size, settings["seed"])
     reward_model = task_options.get("reward_model")
     num_params = reward_model.param_shape[0] if reward_model else mdp.num_states
-    mass_matrix = kernel_mass_matrix(kernel, settings["mass_matrix"], num_params)
+    mass_matrix = kernel_mass_matrix(kernel, metric or settings["mass_matrix"], num_params)
     row = {
         "task": task,
         "states": mdp.num_states,
@@ -403,9 +419,8 @@ def run(
         raise ValueError(f"task must be one of {sorted(TASKS)}, got {task!r}")
     defaults = TASK_DEFAULTS[task]
     methods = list(methods or defaults["methods"])
-    unknown = [m for m in methods if m not in KERNELS]
-    if unknown:
-        raise ValueError(f"unknown kernels {unknown}; choose from {list(KERNELS)}")
+    for spec in methods:
+        parse_kernel(spec)
     settings = {
         "warmup": defaults["warmup"] if warmup is None else warmup,
         "samples": defaults["samples"] if samples is None else samples,
@@ -415,7 +430,7 @@ def run(
         "policywalk_step": policywalk_step or defaults["policywalk_step"],
         "max_slow_states": max_slow_states,
     }
-    if settings["mass_matrix"] not in MASS_MATRICES:
+    if isinstance(settings["mass_matrix"], str) and settings["mass_matrix"] not in MASS_MATRICES:
         raise ValueError(f"mass_matrix must be one of {MASS_MATRICES}, got {mass_matrix!r}")
     out = Path(out)
     rows = []
@@ -432,6 +447,7 @@ def run(
         for kernel in methods:
             with ProcessPoolExecutor(max_workers=1, mp_context=context) as pool:
                 row = pool.submit(_measure, task, size, kernel, settings, planning).result()
+            kernel = row["kernel"]
             planning = {k: row[k] for k in planning_keys}
             rows.append(row)
             # every finished row is on disk before the next one starts
@@ -460,6 +476,10 @@ AGREEMENT_COLUMNS = [
     "kernel_rhat",
     "reference_rhat",
 ]
+
+
+def _label(row: dict) -> str:
+    return f"{row['kernel']}:{row['mass_matrix']}"
 
 
 def agreement(rows: list[dict]) -> list[dict]:
@@ -496,8 +516,8 @@ def agreement(rows: list[dict]) -> list[dict]:
                     "task": task,
                     "states": states,
                     "posterior": target,
-                    "kernel": row["kernel"],
-                    "reference": reference["kernel"],
+                    "kernel": _label(row),
+                    "reference": _label(reference),
                     "max_z_mean": float(np.max(z)),
                     "max_sd_ratio_error": float(np.max(np.abs(mine["sd"] / ref["sd"] - 1))),
                     "kernel_rhat": row["max_rhat"],
@@ -514,9 +534,9 @@ def main(argv=None):
     parser.add_argument(
         "--methods",
         nargs="+",
-        choices=KERNELS,
         default=None,
-        help="kernels to run (default depends on the task)",
+        help=f"kernels to run, KERNEL or KERNEL:METRIC (default depends on the task); "
+        f"kernels: {', '.join(KERNELS)}; metrics: {', '.join(MASS_MATRICES)}",
     )
     parser.add_argument("--out", type=Path, default=Path("results/benchmark"))
     parser.add_argument("--warmup", type=int, default=None)

@@ -128,7 +128,9 @@ def fit(
             targets the posterior that value-space sampling without that Jacobian
             samples (ValueWalk's), ``p(r | H) / det(I - gamma P_pi(r))``, in either
             parameterisation (state rewards only), so the two can be checked
-            against each other.
+            against each other. On rewards that factor is piecewise constant (it
+            jumps where the greedy policy changes), so NUTS mixes well only on
+            small MDPs.
         mass_matrix: the NUTS metric (MH proposal covariance): ``"diagonal"`` or
             ``"dense"``, adapted over the warm-up; or, for NUTS, ``"laplace"``: the inverse
             Hessian at the mode, fixed, with chains started from the Laplace

@@ -3,6 +3,7 @@
 import csv
 
 import numpy as np
+import pytest
 
 from experiments.benchmark import COLUMNS, agreement, run, valuewalk_reward, valuewalk_task
 
@@ -21,13 +22,21 @@ def test_valuewalk_task_matches_its_specification():
 
 def test_benchmark_writes_csv(tmp_path):
     rows = run(
-        [2], ["nuts", "nuts-values-nojac"], tmp_path, task="valuewalk", warmup=20, samples=20
+        [2],
+        ["nuts", "nuts-values-nojac", "nuts-values-nojac:diagonal"],
+        tmp_path,
+        task="valuewalk",
+        warmup=20,
+        samples=20,
     )
-    assert len(rows) == 2
+    assert len(rows) == 3
+    assert [r["mass_matrix"] for r in rows] == ["diagonal", "laplace", "diagonal"]
     with open(tmp_path / "benchmark.csv") as handle:
         written = list(csv.DictReader(handle))
     assert list(written[0]) == COLUMNS
     assert {r["kernel"] for r in written} == {"nuts", "nuts-values-nojac"}
+    with pytest.raises(ValueError, match="unknown metric"):
+        run([2], ["nuts:full"], tmp_path, task="valuewalk")
     assert all(float(r["peak_memory_mb"]) > 0 and float(r["wall_s"]) > 0 for r in written)
     assert (tmp_path / "benchmark.md").read_text().startswith("| task | states | kernel")
 
@@ -39,6 +48,7 @@ def test_agreement_compares_kernels_with_the_same_target():
             "task": "valuewalk",
             "states": 5,
             "kernel": kernel,
+            "mass_matrix": "diagonal",
             "max_rhat": rhat,
             "min_ess": ess,
             "moments": moments,
@@ -51,7 +61,8 @@ def test_agreement_compares_kernels_with_the_same_target():
         {"task": "valuewalk", "states": 5, "kernel": "policywalk"},  # skipped row
     ]
     (result,) = agreement(rows)
-    assert result["kernel"] == "nuts-values" and result["reference"] == "nuts"
+    assert result["kernel"] == "nuts-values:diagonal"
+    assert result["reference"] == "nuts:diagonal"
     assert result["posterior"] == "exact"
     np.testing.assert_allclose(result["max_z_mean"], 0.5 / np.hypot(0.1, 0.1))
     assert result["max_sd_ratio_error"] == 0.0
