@@ -79,6 +79,7 @@ TABLE_COLUMNS = [
     "task",
     "states",
     "kernel",
+    "mass_matrix",
     "wall_s",
     "min_ess",
     "s_per_ess",
