@@ -20,9 +20,11 @@ Change of variables. ``r = g(V)`` with Jacobian ``dg/dV = I - gamma P_pi``, wher
 and ``det(I - gamma P_pi) > 0`` (a strictly diagonally dominant M-matrix). The
 Jacobian term is included by default (``jacobian=True``), so the draws of ``r``
 are from the same posterior as NUTS on rewards; for the hard backup it is piecewise
-constant in ``V`` (it changes only where the greedy policy does). ``jacobian=False``
-drops it: cheaper on large MDPs, but then the implied prior on ``r`` is no longer
-the stated one.
+constant in ``V`` (it changes only where the greedy policy does), and its jumps stall
+NUTS beyond a few dozen states (README, Benchmark): there, NUTS on rewards is the
+exact sampler. ``jacobian=False`` drops it, as ValueWalk does: a smooth target that
+NUTS samples fast (with ``mass_matrix="laplace"``), but then the implied prior on
+``r`` is ``p(r) / det(I - gamma P_pi(r))``, not the stated one.
 
 Only state rewards qualify (``StateReward``, or ``PartialStateReward`` whose fixed
 states are absorbing: there ``V(x) = r(x) / (1 - gamma)`` is known, only the free
