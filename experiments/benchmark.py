@@ -55,6 +55,8 @@ from pathlib import Path
 
 import numpy as np
 
+from inference.fit import MASS_MATRICES
+
 COLUMNS = [
     "task",
     "states",
@@ -120,7 +122,6 @@ TASK_DEFAULTS = {
         "mass_matrix": {"values": "laplace", "reward": "diagonal"},
     },
 }
-MASS_MATRICES = ("diagonal", "dense", "laplace")
 DENSE_COMPARISON_STATES = 4096
 """Above this many states the NumPy dense matrix-vector comparison is skipped."""
 SLOW_KERNELS = ("nuts", "mh", "policywalk", "nuts-values", "mh-values")
@@ -448,7 +449,6 @@ def run(
         for kernel in methods:
             with ProcessPoolExecutor(max_workers=1, mp_context=context) as pool:
                 row = pool.submit(_measure, task, size, kernel, settings, planning).result()
-            kernel = row["kernel"]
             planning = {k: row[k] for k in planning_keys}
             rows.append(row)
             # every finished row is on disk before the next one starts
