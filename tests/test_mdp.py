@@ -23,6 +23,17 @@ def test_dense_and_sparse_forms_agree(rng):
     np.testing.assert_allclose(dense.expected_next(values), expected)
 
 
+def test_stay_probabilities_match_the_dense_diagonal():
+    """Sparse successor lists (K < S) and the dense tensor give the same P_a(x, x)."""
+    sparse = gridworld(3, slip=0.2, sparse=True, absorbing_goal=2)
+    dense = MDP(np.asarray(sparse.dense_transitions()), 0.9)
+    diagonal = np.einsum("axx->ax", np.asarray(dense.probs))
+    for state in range(sparse.num_states):
+        np.testing.assert_allclose(sparse.stay_probabilities(state), diagonal[:, state], atol=1e-7)
+        np.testing.assert_allclose(dense.stay_probabilities(state), diagonal[:, state])
+    np.testing.assert_allclose(sparse.stay_probabilities(9), 1.0)  # the absorbing state
+
+
 def test_mdp_is_a_pytree(rng):
     mdp = MDP(random_mdp_arrays(rng, 4, 2), 0.5, state_labels="abcd")
     leaves, treedef = jax.tree.flatten(mdp)

@@ -114,6 +114,14 @@ def test_value_space_rejects_what_it_cannot_do():
             reward_model=StateActionReward(2, 2),
             parameterisation="values",
         )
+    with pytest.raises(ValueError, match="state reward"):  # the same check on rewards
+        fit(
+            mdp,
+            demo,
+            dist.Normal(0.0, 1.0),
+            reward_model=StateActionReward(2, 2),
+            value_jacobian=False,
+        )
 
 
 def test_partial_reward_with_absorbing_state_in_value_space():
