@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["MDP", "ROW_SUM_TOLERANCE"]
+__all__ = ["MDP", "ROW_SUM_TOLERANCE", "shared_successors"]
 
 ROW_SUM_TOLERANCE = 1e-5
 
@@ -116,7 +116,7 @@ class MDP:
                     f"transitions must have at least one action and state, got {probs.shape}"
                 )
             _check_probabilities(probs, "transitions", tolerance)
-            indices = None
+            indices = shared = None
         else:
             if successors is None or successor_probs is None:
                 raise ValueError("the sparse form needs both successors and successor_probs")
@@ -139,22 +139,28 @@ class MDP:
                     f"[0, {num_states})"
                 )
             _check_probabilities(probs, "successor_probs", tolerance)
+            shared = shared_successors(indices, probs)
+            if shared is not None:
+                indices, probs = shared
             indices = jnp.asarray(indices, dtype=jnp.int32)
         self.probs = jnp.asarray(probs)
         self.indices = indices
+        # every action's row of state x lists the same successors: gather them once
+        self.shared_successors = shared is not None
         self.discount = jnp.asarray(_check_discount(discount), dtype=self.probs.dtype)
         self.state_labels = _check_labels(state_labels, self.num_states, "state")
         self.action_labels = _check_labels(action_labels, self.num_actions, "action")
 
     # -- pytree protocol ---------------------------------------------------------------
     def tree_flatten(self):
-        return (self.probs, self.indices, self.discount), (self.state_labels, self.action_labels)
+        aux = (self.state_labels, self.action_labels, self.shared_successors)
+        return (self.probs, self.indices, self.discount), aux
 
     @classmethod
     def tree_unflatten(cls, aux, children):
         mdp = object.__new__(cls)
         mdp.probs, mdp.indices, mdp.discount = children
-        mdp.state_labels, mdp.action_labels = aux
+        mdp.state_labels, mdp.action_labels, mdp.shared_successors = aux
         return mdp
 
     # -- shape -------------------------------------------------------------------------
@@ -192,6 +198,8 @@ class MDP:
         Returns:
             ``[S, A]`` array, indexed ``[x, a]``.
         """
+        if self.shared_successors:
+            return jnp.einsum("axk,xk->xa", self.probs, values[self.indices[0]])
         if self.is_sparse:
             return jnp.einsum("axk,axk->xa", self.probs, values[self.indices])
         return jnp.einsum("axy,y->xa", self.probs, values)
@@ -212,12 +220,17 @@ class MDP:
             return out.at[rows, self.indices].add(weights)
         return jnp.einsum("xa,axy->xy", policy, self.probs)
 
-    def stay_probabilities(self, state: int):
-        """``[A]`` probabilities ``P_a(state, state)``, without forming the dense tensor."""
+    def stay_probabilities(self, state: int) -> np.ndarray:
+        """``[A]`` probabilities ``P_a(state, state)``, without forming the dense tensor.
+
+        NumPy, for validation: it also works while a ``jit`` traces code that holds
+        this (concrete) MDP.
+        """
+        probs = np.asarray(self.probs)[:, state, :]
         if not self.is_sparse:
-            return self.probs[:, state, state]
-        here = self.indices[:, state, :] == state
-        return jnp.sum(jnp.where(here, self.probs[:, state, :], 0.0), axis=-1)
+            return probs[:, state]
+        here = np.asarray(self.indices)[:, state, :] == state
+        return np.sum(np.where(here, probs, 0.0), axis=-1)
 
     def dense_transitions(self):
         """The ``[A, S, S]`` dense tensor, whatever the storage form."""
@@ -235,6 +248,51 @@ class MDP:
 
     def action_index(self, action) -> int:
         return _lookup(action, self.action_labels, self.num_actions, "action")
+
+
+MAX_SHARED_WIDTH = 2
+"""The shared form is used while its width is at most this many times ``K``."""
+
+
+def shared_successors(successors: np.ndarray, probs: np.ndarray):
+    """The sparse form re-indexed so that all actions of a state list the same successors.
+
+    Args:
+        successors: integer ``[A, S, K]`` successor states.
+        probs: ``[A, S, K]`` their probabilities.
+
+    Returns:
+        ``(successors [A, S, K'], probs [A, S, K'])`` where ``successors[a, x]`` is,
+        for every ``a``, the sorted union of the states that any action leads to from
+        ``x`` (padded with ``x`` at probability 0), and ``probs`` the same distributions
+        on it; or ``None`` when ``K'`` exceeds :data:`MAX_SHARED_WIDTH` ``* K``.
+
+    Why: a backup then gathers ``V`` at ``S K'`` places instead of ``A S K`` (in a
+    gridworld every action reaches the same neighbours), and the gather and its
+    gradient, a scatter-add, dominate the cost of a sweep on CPU.
+    """
+    num_actions, num_states, width = successors.shape
+    rows = np.swapaxes(successors, 0, 1).reshape(num_states, -1).astype(np.int64)
+    positive = np.swapaxes(probs, 0, 1).reshape(num_states, -1) > 0
+    keys = np.sort(np.where(positive, rows, num_states), axis=1)  # zero-probability last
+    first = np.ones_like(keys, dtype=bool)
+    first[:, 1:] = keys[:, 1:] != keys[:, :-1]
+    first &= keys < num_states
+    counts = first.sum(axis=1)
+    shared_width = int(counts.max())
+    if shared_width > MAX_SHARED_WIDTH * width:
+        return None
+    row, col = np.nonzero(first)
+    union = np.repeat(np.arange(num_states)[:, None], shared_width, axis=1)
+    union[row, (np.cumsum(first, axis=1) - 1)[row, col]] = keys[row, col]
+    # where each positive (a, x, k) entry sits in its state's union row
+    sorted_keys = row * num_states + keys[row, col]  # ascending: by state, then successor
+    row_start = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    a, x, k = np.nonzero(probs > 0)
+    slot = np.searchsorted(sorted_keys, x * num_states + successors[a, x, k]) - row_start[x]
+    shared_probs = np.zeros((num_actions, num_states, shared_width), dtype=probs.dtype)
+    np.add.at(shared_probs, (a, x, slot), probs[a, x, k])
+    return np.broadcast_to(union, (num_actions,) + union.shape).copy(), shared_probs
 
 
 def _lookup(item, labels, count: int, what: str) -> int:

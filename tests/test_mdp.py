@@ -23,6 +23,73 @@ def test_dense_and_sparse_forms_agree(rng):
     np.testing.assert_allclose(dense.expected_next(values), expected)
 
 
+def _dense_from_successors(successors, probs, num_states):
+    """The dense tensor by an explicit loop (independent of MDP's scatter)."""
+    dense = np.zeros((successors.shape[0], num_states, num_states))
+    for (a, x, k), p in np.ndenumerate(probs):
+        dense[a, x, successors[a, x, k]] += p
+    return dense
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_shared_successor_form_matches_the_given_one(seed):
+    """Re-indexing to per-state shared successors keeps every distribution and backup.
+
+    Random successor lists with repeats and zero probabilities; the shared form is
+    taken when it is narrow enough and must then list the same states for every action.
+    """
+    rng = np.random.default_rng(seed)
+    num_actions, num_states, width = 3, 7, 3
+    successors = rng.integers(0, num_states, (num_actions, num_states, width))
+    if seed % 2:  # every action reaches the same neighbourhood, as in a gridworld
+        successors = np.stack([rng.permuted(successors[0], axis=1) for _ in range(num_actions)])
+    probs = rng.random((num_actions, num_states, width))
+    probs[rng.random(probs.shape) < 0.3] = 0.0
+    probs[..., 0] += 0.1
+    probs /= probs.sum(-1, keepdims=True)
+    mdp = MDP(successors=successors, successor_probs=probs, discount=0.9)
+    dense = _dense_from_successors(successors, probs, num_states)
+    np.testing.assert_allclose(mdp.dense_transitions(), dense, atol=1e-6)
+    values = rng.normal(size=num_states)
+    np.testing.assert_allclose(
+        mdp.expected_next(values), np.einsum("axy,y->xa", dense, values), rtol=1e-5, atol=1e-6
+    )
+    if seed % 2:
+        assert mdp.shared_successors and mdp.num_successors <= width
+    if mdp.shared_successors:
+        assert np.all(np.asarray(mdp.indices) == np.asarray(mdp.indices[:1]))
+
+
+def test_shared_successor_gradient_matches_the_dense_one(rng):
+    """d/dV and d/dP of the shared form's backup equal the dense einsum's."""
+    grid = gridworld(4, slip=0.2, sparse=True, absorbing_goal=3)
+    assert grid.shared_successors
+    dense = MDP(np.asarray(grid.dense_transitions()), 0.9)
+    weights = rng.normal(size=(grid.num_states, grid.num_actions))
+    values = rng.normal(size=grid.num_states).astype(np.float32)
+
+    def objective(mdp, v):
+        return jax.numpy.sum(weights * jax.numpy.tanh(mdp.expected_next(v)))
+
+    np.testing.assert_allclose(
+        jax.grad(objective, argnums=1)(grid, values),
+        jax.grad(objective, argnums=1)(dense, values),
+        rtol=1e-5,
+        atol=1e-6,
+    )
+
+
+def test_wide_successor_lists_keep_their_form():
+    """When actions lead to disjoint states the shared form would be A times wider."""
+    num_states = 6
+    successors = np.stack(
+        [(np.arange(num_states)[:, None] + 2 * a + np.arange(2)) % num_states for a in range(3)]
+    )
+    probs = np.full(successors.shape, 0.5)
+    mdp = MDP(successors=successors, successor_probs=probs, discount=0.9)
+    assert not mdp.shared_successors and mdp.num_successors == 2
+
+
 def test_stay_probabilities_match_the_dense_diagonal():
     """Sparse successor lists (K < S) and the dense tensor give the same P_a(x, x)."""
     sparse = gridworld(3, slip=0.2, sparse=True, absorbing_goal=2)
