@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Sequence
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -14,7 +15,7 @@ from jax.flatten_util import ravel_pytree
 from numpyro.infer import MCMC, NUTS
 
 from inference.laplace import laplace_approximation, laplace_starts
-from inference.map import find_map
+from inference.map import find_map, find_value_space_map
 from inference.mh import RandomWalkMH
 from inference.policywalk import PolicyWalk
 from inference.posterior import Posterior
@@ -93,7 +94,7 @@ def fit(
     planning: dict | None = None,
     kernel_kwargs: dict | None = None,
     num_restarts: int = 8,
-    map_steps: int = 500,
+    map_steps: int | None = None,
     record: bool = False,
     parameterisation: str = "reward",
     value_jacobian: bool = True,
@@ -117,12 +118,16 @@ def fit(
         planning: further options of :func:`models.planning.value_iteration`.
         kernel_kwargs: options of the kernel (``NUTS``, :class:`RandomWalkMH`,
             :class:`PolicyWalk` e.g. ``step_size``).
-        num_restarts, map_steps: for ``"map"``.
+        num_restarts, map_steps: for ``"map"``: restarts and Adam steps per restart
+            (default 500 on rewards, 2000 in value space, where a step is one Bellman
+            sweep rather than a value iteration).
         record: keep deterministic ``q_values`` and ``policy`` sites (NUTS and MH).
         parameterisation: ``"reward"`` samples ``r`` (value iteration inside the
             likelihood); ``"values"`` samples the optimal values ``V`` and recovers ``r``
             by the Bellman equation (:mod:`models.value_space`; NUTS and MH, state
-            rewards, unbounded priors). Both report the ``reward`` draws.
+            rewards, unbounded priors). Both report the ``reward`` draws. With
+            ``"map"``, ``"values"`` searches for the same reward MAP over ``V``
+            (:func:`inference.map.find_value_space_map`).
         value_jacobian: ``True`` (default) samples the stated posterior; with
             ``"values"`` that includes the Jacobian ``log det(I - gamma P_pi)``. ``False``
             targets the posterior that value-space sampling without that Jacobian
@@ -146,8 +151,8 @@ def fit(
         raise ValueError(
             f"parameterisation must be one of {PARAMETERISATIONS}, got {parameterisation!r}"
         )
-    if parameterisation == "values" and method not in ("nuts", "mh"):
-        raise ValueError(f"parameterisation='values' runs with nuts or mh, not {method!r}")
+    if parameterisation == "values" and method not in ("nuts", "mh", "map"):
+        raise ValueError(f"parameterisation='values' runs with nuts, mh or map, not {method!r}")
     if not value_jacobian and method not in ("nuts", "mh"):
         raise ValueError(f"value_jacobian=False runs with nuts or mh, not {method!r}")
     if mass_matrix not in MASS_MATRICES:
@@ -160,14 +165,20 @@ def fit(
     _check_positive_int("num_chains", num_chains)
     _check_positive_int("num_warmup", num_warmup, minimum=0)
     _check_positive_int("seed", seed, minimum=0)
+    _check_positive_int("num_restarts", num_restarts)
+    if map_steps is not None:
+        _check_positive_int("map_steps", map_steps)
     problem = _problem(
         mdp, demonstration, prior, eta, eta_prior, reward_model, backup_kind, temperature, planning
     )
     key = jax.random.key(seed)
     if method == "map":
-        result = jax.jit(
-            lambda k: find_map(problem, k, num_restarts=num_restarts, num_steps=map_steps)
-        )(key)
+        if parameterisation == "values":
+            check_value_space(problem)
+            search = partial(find_value_space_map, num_steps=map_steps or 2000)
+        else:
+            search = partial(find_map, num_steps=map_steps or 500)
+        result = jax.jit(lambda k: search(problem, k, num_restarts=num_restarts))(key)
         params = {k: np.asarray(v) for k, v in result.params.items()}
         samples = {k: v[None, None] for k, v in params.items()}
         if problem.param_site != "reward":
@@ -209,7 +220,7 @@ def fit(
         **model_kwargs,
     )
     samples = {k: np.asarray(v) for k, v in mcmc.get_samples(group_by_chain=True).items()}
-    idata = _to_datatree(mcmc, problem)
+    idata = _to_datatree(mcmc, problem, samples, model, model_kwargs)
     return Posterior(problem, method, samples, idata=idata, mcmc=mcmc)
 
 
@@ -218,9 +229,15 @@ def _laplace_metric(key, model, problem: BIRLProblem, model_kwargs: dict, num_ch
     from numpyro.infer.util import initialize_model
 
     key_init, key_starts = jax.random.split(key)
-    info = initialize_model(key_init, model, model_args=(problem,), model_kwargs=model_kwargs)
-    start = info.param_info.z
-    laplace = jax.jit(lambda z: laplace_approximation(info.potential_fn, z))(start)
+
+    @jax.jit
+    def approximate(key_init):
+        # traced inside jit: run eagerly, initialize_model compiles each of its
+        # operations on its own (seconds of compilation on a first call)
+        info = initialize_model(key_init, model, model_args=(problem,), model_kwargs=model_kwargs)
+        return info.param_info.z, laplace_approximation(info.potential_fn, info.param_info.z)
+
+    start, laplace = approximate(key_init)
     starts = laplace_starts(laplace, key_starts, num_chains)
     unravel = ravel_pytree(start)[1]
     init_params = jax.vmap(unravel)(starts)
@@ -235,8 +252,24 @@ def _laplace_metric(key, model, problem: BIRLProblem, model_kwargs: dict, num_ch
     return options, init_params
 
 
-def _to_datatree(mcmc: MCMC, problem: BIRLProblem):
+_SAMPLE_STATS = {  # NumPyro's extra fields under ArviZ's names
+    "potential_energy": "lp",
+    "accept_prob": "acceptance_rate",
+    "num_steps": "n_steps",
+    "diverging": "diverging",
+}
+
+
+def _to_datatree(mcmc: MCMC, problem: BIRLProblem, samples: dict, model, model_kwargs: dict):
+    """ArviZ ``DataTree``: ``posterior``, ``sample_stats``, ``log_likelihood``, ``observed_data``.
+
+    Built here rather than by ``arviz.from_numpyro``, which runs the model eagerly to
+    find its observed sites (about a second of compiling small operations) and lists
+    ``numpyro.factor`` terms as observations. The pointwise log-likelihood of the
+    ``actions`` comes from one jitted, vectorised pass over the draws.
+    """
     import arviz as az
+    from numpyro.infer import log_likelihood
 
     mdp = problem.mdp
     coords = {"pair": np.arange(len(problem.demonstration))}
@@ -246,10 +279,31 @@ def _to_datatree(mcmc: MCMC, problem: BIRLProblem):
         if problem.reward_model.param_shape == (mdp.num_states,):
             dims[problem.param_site] = ["state"]
             dims["values"] = ["state"]
-        reward_shape = problem.reward(jnp.zeros(problem.reward_model.param_shape)).shape
-        if reward_shape == (mdp.num_states,):
+        reward_shape = jax.eval_shape(problem.reward, jnp.zeros(problem.reward_model.param_shape))
+        if reward_shape.shape == (mdp.num_states,):
             dims["reward"] = ["state"]
-    return az.from_numpyro(mcmc, log_likelihood=True, coords=coords, dims=dims)
+
+    stats = {}
+    for field, value in mcmc.get_extra_fields(group_by_chain=True).items():
+        if field in _SAMPLE_STATS:
+            value = np.asarray(value)
+            stats[_SAMPLE_STATS[field]] = -value if field == "potential_energy" else value
+    if "n_steps" in stats:
+        stats["tree_depth"] = np.log2(stats["n_steps"]).astype(int) + 1
+        max_depth = getattr(mcmc.sampler, "_max_tree_depth", None)
+        if max_depth is not None:
+            stats["reached_max_tree_depth"] = stats["tree_depth"] >= max_depth
+
+    pointwise = jax.jit(
+        lambda draws: log_likelihood(model, draws, problem, batch_ndims=2, **model_kwargs)
+    )(samples)
+    data = {
+        "posterior": samples,
+        "sample_stats": stats,
+        "log_likelihood": {"actions": np.asarray(pointwise["actions"])},
+        "observed_data": {"actions": np.asarray(problem.demonstration.actions)},
+    }
+    return az.from_dict(data, coords=coords, dims=dims)
 
 
 class BatchMAP(NamedTuple):

@@ -34,6 +34,9 @@ of unbounded support.
 
 from __future__ import annotations
 
+from functools import partial
+
+import jax
 import jax.numpy as jnp
 import numpy as np
 import numpyro
@@ -62,6 +65,9 @@ def reward_from_values(mdp: MDP, values, backup_kind: str = "hard", temperature:
     return values - backup(continuation, backup_kind, temperature)
 
 
+# jitted so that running the model eagerly (NumPyro's initialisation, ArviZ's model
+# trace) compiles one program here instead of one per operation
+@partial(jax.jit, static_argnames=("backup_kind", "temperature"))
 def q_from_values(mdp: MDP, values, backup_kind: str = "hard", temperature: float = 1.0):
     """``(r [S], Q [S, A])`` of the reward whose optimal values are ``values``."""
     reward = reward_from_values(mdp, values, backup_kind, temperature)
