@@ -12,7 +12,7 @@ inverse mass matrix ``H^{-1}`` needs far shorter trees (measured in
 
 What is computed, in the sampler's unconstrained space ``z [D]``:
 
-1. the mode ``z*`` by BFGS from the model's initial point;
+1. the mode ``z*``: Adam from the model's initial point, then BFGS;
 2. ``H = d^2 U / dz^2`` at ``z*`` by forward-over-reverse differentiation (the
    implicit gradient of value iteration is itself differentiable);
 3. ``H = U diag(w) U^T`` and the metric ``H^{-1} = U diag(1 / max(|w|, floor)) U^T``:
@@ -34,6 +34,8 @@ import jax
 import jax.numpy as jnp
 from jax.flatten_util import ravel_pytree
 from jax.scipy.optimize import minimize
+
+from inference.adam import adam, cosine_rates
 
 __all__ = ["LaplaceApproximation", "laplace_approximation", "laplace_starts", "MAX_DIMENSION"]
 
@@ -67,13 +69,23 @@ def _regularised_inverse(hessian, floor: float):
 
 
 def laplace_approximation(
-    potential_fn, init_params: dict, *, max_iterations: int = 1000, floor: float = 1e-8
+    potential_fn,
+    init_params: dict,
+    *,
+    adam_steps: int = 500,
+    adam_learning_rate: float = 0.3,
+    max_iterations: int = 1000,
+    floor: float = 1e-8,
 ) -> LaplaceApproximation:
     """Mode and regularised inverse Hessian of ``potential_fn`` (pure; ``jit`` it).
 
     Args:
         potential_fn: ``U(z)``, minus the log density over the unconstrained dict ``z``.
-        init_params: ``{site: value}`` where BFGS starts.
+        init_params: ``{site: value}`` where the search starts.
+        adam_steps, adam_learning_rate: Adam steps (cosine-decayed step size) before
+            BFGS. Started far from the mode, BFGS stops on the first kink of a hard-max
+            backup whose line search fails; at 145 states of the ValueWalk task that
+            left it 3 nats short and gave NUTS trees of 840 steps instead of 120.
         max_iterations: BFGS iteration cap.
         floor: smallest eigenvalue kept, relative to the largest in absolute value.
     """
@@ -87,12 +99,22 @@ def laplace_approximation(
     def flat_potential(z):
         return potential_fn(unravel(z))
 
-    result = minimize(flat_potential, start, method="BFGS", options={"maxiter": max_iterations})
-    # BFGS can end on a NaN step; fall back to its start rather than return NaNs
-    mode = jnp.where(jnp.all(jnp.isfinite(result.x)), result.x, start)
+    if adam_steps:
+        rates = cosine_rates(adam_learning_rate, adam_steps)
+        nearer, _ = adam(flat_potential, start, rates.astype(start.dtype), lambda z: z)
+        start = jnp.where(flat_potential(nearer) < flat_potential(start), nearer, start)
+    if max_iterations:
+        result = minimize(
+            flat_potential, start, method="BFGS", options={"maxiter": max_iterations}
+        )
+        # BFGS can end on a NaN step; fall back to its start rather than return NaNs
+        mode = jnp.where(jnp.all(jnp.isfinite(result.x)), result.x, start)
+        converged = result.success
+    else:
+        mode, converged = start, jnp.array(False)
     hessian = jax.hessian(flat_potential)(mode)
     inverse, num_clipped = _regularised_inverse(hessian, floor)
-    return LaplaceApproximation(mode, inverse, flat_potential(mode), result.success, num_clipped)
+    return LaplaceApproximation(mode, inverse, flat_potential(mode), converged, num_clipped)
 
 
 def laplace_starts(laplace: LaplaceApproximation, key, num_chains: int) -> jax.Array:

@@ -12,19 +12,18 @@ onto the prior's support. Everything is a pure JAX function: ``jit`` it, and
 
 from __future__ import annotations
 
+from functools import partial
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-from jax import lax
 from numpyro.distributions.transforms import biject_to
 
+from inference.adam import adam, cosine_rates
 from models.birl import BIRLProblem
 from models.priors import box_bounds
 
-__all__ = ["MAPResult", "find_map"]
-
-_BETA1, _BETA2, _EPS = 0.9, 0.999, 1e-8
+__all__ = ["MAPResult", "find_map", "find_value_space_map"]
 
 
 class MAPResult(NamedTuple):
@@ -75,6 +74,10 @@ def _sites(problem: BIRLProblem) -> dict:
     return sites
 
 
+def _project(sites: dict, z: dict) -> dict:
+    return {name: sites[name].project(value) for name, value in z.items()}
+
+
 def _initial(key, problem: BIRLProblem, sites: dict, num_restarts: int) -> dict:
     """Restart points: uniform in the box, or on ``(-2, 2)`` in unconstrained space."""
     shapes = {problem.param_site: problem.reward_model.param_shape}
@@ -120,30 +123,87 @@ def find_map(
         return -problem.log_joint(constrain(z), actions=actions, states=states)
 
     def run_one(z0):
-        # Adam (Kingma & Ba) written out: a projection step must follow every update
-        def step(carry, t):
-            z, m, v = carry
-            value, grad = jax.value_and_grad(loss)(z)
-            # a NaN gradient (e.g. at a non-finite start) would poison the moments
-            finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(g)) for g in jax.tree.leaves(grad)]))
-            grad = jax.tree.map(lambda g: jnp.where(jnp.isfinite(g), g, 0.0), grad)
-            m = jax.tree.map(lambda m, g: _BETA1 * m + (1 - _BETA1) * g, m, grad)
-            v = jax.tree.map(lambda v, g: _BETA2 * v + (1 - _BETA2) * g**2, v, grad)
-            scale = learning_rate * jnp.sqrt(1 - _BETA2**t) / (1 - _BETA1**t)
-            z = {
-                name: sites[name].project(z[name] - scale * m[name] / (jnp.sqrt(v[name]) + _EPS))
-                for name in z
-            }
-            return (z, m, v), ~finite
-
-        zeros = jax.tree.map(jnp.zeros_like, z0)
-        steps = jnp.arange(1, num_steps + 1, dtype=jnp.result_type(float))
-        (z, _, _), nonfinite = lax.scan(step, (z0, zeros, zeros), steps)
-        return z, -loss(z), jnp.sum(nonfinite)
+        rates = jnp.full(num_steps, learning_rate, dtype=jnp.result_type(float))
+        z, nonfinite = adam(loss, z0, rates, partial(_project, sites))
+        return z, -loss(z), nonfinite
 
     z0 = _initial(key, problem, sites, num_restarts)
     z_final, log_joints, nonfinite = jax.vmap(run_one)(z0)
     log_joints = jnp.where(jnp.isnan(log_joints), -jnp.inf, log_joints)
     best = jnp.argmax(log_joints)
     params = constrain(jax.tree.map(lambda v: v[best], z_final))
+    return MAPResult(params, log_joints[best], log_joints, nonfinite)
+
+
+def find_value_space_map(
+    problem: BIRLProblem,
+    key,
+    *,
+    num_restarts: int = 8,
+    num_steps: int = 2000,
+    learning_rate: float = 0.1,
+) -> MAPResult:
+    """The same MAP as :func:`find_map`, searched over the optimal values ``V``.
+
+    ``r = g(V)`` (:mod:`models.value_space`) is a bijection, and the MAP objective
+    has no Jacobian term, so the ``V`` that maximises ``log p(g(V), H)`` gives the
+    reward that maximises ``log p(r, H)``: the reward MAP, found without value
+    iteration inside the loop (one Bellman sweep per gradient instead of a solve).
+    State rewards and unbounded priors only (``check_value_space``).
+
+    Each restart starts at the optimal values of a reward drawn as in
+    :func:`find_map`; the Adam step size decays from ``learning_rate`` to 1% of it
+    on a cosine, so that the last steps settle instead of oscillating at the
+    scale of the step.
+
+    Returns:
+        a :class:`MAPResult` in reward space (``params`` holds the reward
+        parameters, and ``eta`` when latent).
+    """
+    from numpyro.infer.util import log_density
+
+    from models.planning import value_iteration
+    from models.value_space import (
+        check_value_space,
+        full_values,
+        q_from_values,
+        value_space_free_states,
+        value_space_model,
+    )
+
+    check_value_space(problem)
+    sites = _sites(problem)
+    free_states = value_space_free_states(problem)
+    kind = problem.planning.get("backup_kind", "hard")
+    temperature = problem.planning.get("temperature", 1.0)
+
+    def loss(z):
+        params = {"values": z["values"]}
+        if problem.latent_eta:
+            params["eta"] = sites["eta"].constrain(z["eta"])
+        log_joint, _ = log_density(value_space_model, (problem,), {"jacobian": False}, params)
+        return -log_joint
+
+    def start(theta):
+        values = value_iteration(problem.mdp, problem.reward(theta), **problem.planning).values
+        return values if free_states is None else values[free_states]
+
+    z0 = _initial(key, problem, sites, num_restarts)
+    z0["values"] = jax.vmap(start)(z0.pop(problem.param_site))
+    rates = cosine_rates(learning_rate, num_steps)
+
+    def run_one(z):
+        z, nonfinite = adam(loss, z, rates, lambda z: z)
+        return z, -loss(z), nonfinite
+
+    z_final, log_joints, nonfinite = jax.vmap(run_one)(z0)
+    log_joints = jnp.where(jnp.isnan(log_joints), -jnp.inf, log_joints)
+    best = jnp.argmax(log_joints)
+    z_best = jax.tree.map(lambda v: v[best], z_final)
+    reward, _ = q_from_values(
+        problem.mdp, full_values(problem, z_best["values"]), kind, temperature
+    )
+    params = {problem.param_site: reward if free_states is None else reward[free_states]}
+    if problem.latent_eta:
+        params["eta"] = sites["eta"].constrain(z_best["eta"])
     return MAPResult(params, log_joints[best], log_joints, nonfinite)

@@ -97,13 +97,67 @@ def assert_matches(post, exact_mean):
     assert np.all(np.abs(estimate - exact_mean) <= Z * mcse + 2e-3), (estimate, exact_mean)
 
 
+def _three_state_normal_problem(eta_prior=None):
+    from models import BIRLProblem
+
+    mdp = MDP(
+        np.array(
+            [
+                [[0.9, 0.1, 0.0], [0.0, 0.9, 0.1], [0.1, 0.0, 0.9]],
+                [[0.1, 0.9, 0.0], [0.0, 0.1, 0.9], [0.9, 0.0, 0.1]],
+            ]
+        ),
+        0.9,
+    )
+    demo = Demonstration(mdp, states=[0, 1, 1, 2, 0], actions=[1, 1, 1, 0, 1])
+    return BIRLProblem(mdp, demo, dist.Normal(0.0, 1.0), eta=2.0, eta_prior=eta_prior)
+
+
+def test_value_space_map_finds_the_grid_maximum():
+    """Searching over V finds the reward MAP: at least the best of a 61^3 reward grid."""
+    problem = _three_state_normal_problem()
+    post = fit(
+        problem.mdp,
+        problem.demonstration,
+        problem.prior,
+        eta=2.0,
+        method="map",
+        parameterisation="values",
+        seed=0,
+    )
+    axis = np.linspace(-3.0, 3.0, 61)
+    mesh = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3)
+    log_joint = np.asarray(jax.jit(jax.vmap(lambda r: problem.log_joint({"reward": r})))(mesh))
+    found = float(problem.log_joint(post.map_params()))
+    assert found >= log_joint.max() - 1e-4
+    np.testing.assert_allclose(post.map_reward(), mesh[np.argmax(log_joint)], atol=0.1)
+
+
+def test_value_space_map_agrees_with_the_reward_space_search():
+    """Latent eta too: both searches reach the same log joint and the same optimum."""
+    problem = _three_state_normal_problem(eta_prior=dist.Gamma(2.0, 1.0))
+    from inference.map import find_map, find_value_space_map
+
+    key = jax.random.key(1)
+    on_rewards = jax.jit(lambda k: find_map(problem, k, num_steps=3000))(key)
+    on_values = jax.jit(lambda k: find_value_space_map(problem, k))(key)
+    np.testing.assert_allclose(float(on_values.log_joint), float(on_rewards.log_joint), atol=1e-3)
+    np.testing.assert_allclose(
+        float(problem.log_joint(on_values.params)), float(on_values.log_joint), atol=1e-4
+    )
+    for site in ("reward", "eta"):
+        np.testing.assert_allclose(on_values.params[site], on_rewards.params[site], atol=0.02)
+
+
 def test_value_space_rejects_what_it_cannot_do():
     mdp = MDP(np.ones((2, 2, 2)) / 2, 0.5)
     demo = Demonstration(mdp, [0], [1])
     with pytest.raises(ValueError, match="unbounded support"):
         fit(mdp, demo, dist.Uniform(-1.0, 1.0), parameterisation="values")
-    with pytest.raises(ValueError, match="nuts or mh"):
+    with pytest.raises(ValueError, match="nuts, mh or map"):
         fit(mdp, demo, dist.Normal(0.0, 1.0), method="policywalk", parameterisation="values")
+    with pytest.raises(ValueError, match="unbounded support"):
+        fit(mdp, demo, dist.Uniform(-1.0, 1.0), method="map", parameterisation="values")
     from models import StateActionReward
 
     with pytest.raises(ValueError, match="state reward"):
