@@ -63,6 +63,7 @@ COLUMNS = [
     "method",
     "kernel",
     "mass_matrix",
+    "start",
     "warmup",
     "samples",
     "chains",
@@ -82,6 +83,7 @@ TABLE_COLUMNS = [
     "states",
     "kernel",
     "mass_matrix",
+    "start",
     "wall_s",
     "min_ess",
     "s_per_ess",
@@ -94,6 +96,7 @@ TABLE_COLUMNS = [
 ]
 KERNELS = (
     "map",
+    "map-values",
     "nuts",
     "mh",
     "policywalk",
@@ -124,6 +127,7 @@ TASK_DEFAULTS = {
 }
 DENSE_COMPARISON_STATES = 4096
 """Above this many states the NumPy dense matrix-vector comparison is skipped."""
+STARTS = ("prior", "map")
 SLOW_KERNELS = ("nuts", "mh", "policywalk", "nuts-values", "mh-values")
 """Kernels whose cost grows fast with the states (value iteration inside the likelihood,
 lattice walks, or an exact Jacobian that stalls): skipped above ``max_slow_states``."""
@@ -272,13 +276,22 @@ def kernel_mass_matrix(kernel: str, mass_matrix, num_params: int) -> str:
     return mass_matrix
 
 
+def kernel_start(kernel: str, mass_matrix: str, start: str) -> str:
+    """Where a kernel's chains start: ``"map"`` or ``"prior"`` (NumPyro's uniform
+    initialisation) as asked, ``"laplace"`` (draws of the Laplace approximation)
+    with that metric, ``"none"`` for the MAP search and PolicyWalk (its own start)."""
+    if kernel.split("-")[0] in ("map", "policywalk"):
+        return "none"
+    return "laplace" if mass_matrix == "laplace" else start
+
+
 def _fit_options(kernel: str, mass_matrix: str, policywalk_step: float) -> dict:
     method = kernel.split("-")[0]
     options = {"method": method}
-    if method == "map":
-        return options
     if "values" in kernel:
         options["parameterisation"] = "values"
+    if method == "map":
+        return options
     if kernel.endswith("-nojac"):
         options["value_jacobian"] = False
     if method == "policywalk":
@@ -300,9 +313,12 @@ def sample_speed(
     seed,
     mass_matrix="diagonal",
     policywalk_step=0.1,
+    start="prior",
 ) -> dict:
     """Fit once and report wall time, ESS, R-hat (the caller times nothing else).
 
+    ``start="map"`` (see :func:`kernel_start`) first runs the MAP search in the
+    kernel's parameterisation and starts the chains there; its time is included.
     Also ``moments``: the posterior mean, sd and MCSE of the mean of every inferred
     reward, for :func:`agreement` (not a CSV column).
     """
@@ -311,7 +327,11 @@ def sample_speed(
     from inference import fit
 
     options = _fit_options(kernel, mass_matrix, policywalk_step)
-    start = time.perf_counter()
+    began = time.perf_counter()
+    if start == "map":
+        search = {k: v for k, v in options.items() if k == "parameterisation"}
+        found = fit(mdp, demo, method="map", seed=seed, **task_options, **search)
+        options["init_theta"] = found.map_params()[found.problem.param_site]
     post = fit(
         mdp,
         demo,
@@ -323,7 +343,7 @@ def sample_speed(
         **options,
     )
     draws = np.asarray(post.samples[post.problem.param_site])  # materialised
-    wall = time.perf_counter() - start
+    wall = time.perf_counter() - began
     if options["method"] == "map":
         return {"wall_s": wall, "min_ess": "", "s_per_ess": "", "max_rhat": ""}
     with warnings.catch_warnings():
@@ -362,11 +382,13 @@ def _measure(task: str, size: int, spec: str, settings: dict, planning: dict | N
     reward_model = task_options.get("reward_model")
     num_params = reward_model.param_shape[0] if reward_model else mdp.num_states
     mass_matrix = kernel_mass_matrix(kernel, metric or settings["mass_matrix"], num_params)
+    start = kernel_start(kernel, mass_matrix, settings["start"])
     row = {
         "task": task,
         "states": mdp.num_states,
         "method": kernel.split("-")[0],
         "kernel": kernel,
+        "start": start,
         "warmup": settings["warmup"],
         "samples": settings["samples"],
         "chains": settings["chains"],
@@ -388,6 +410,7 @@ def _measure(task: str, size: int, spec: str, settings: dict, planning: dict | N
                 seed=settings["seed"],
                 mass_matrix=mass_matrix,
                 policywalk_step=settings["policywalk_step"],
+                start=start,
             )
         )
     row["peak_memory_mb"] = _peak_memory_mb()
@@ -407,13 +430,15 @@ def run(
     mass_matrix=None,
     policywalk_step=None,
     max_slow_states=145,
+    start="prior",
 ) -> list[dict]:
     """Run every (size, kernel), writing ``benchmark.csv`` after each and ``benchmark.md``.
 
     Then ``agreement.csv`` / ``agreement.md``: every kernel's posterior mean and sd
     against a reference kernel sampling the same posterior (see :func:`agreement`).
     ``mass_matrix`` defaults to the task's (recorded per row); ``max_slow_states``
-    skips :data:`SLOW_KERNELS` on larger MDPs.
+    skips :data:`SLOW_KERNELS` on larger MDPs; ``start="map"`` starts NUTS and MH
+    chains (other than Laplace-metric ones) at the MAP (:func:`kernel_start`).
     """
     from experiments.io import atomic_write_text, markdown_table, write_csv
 
@@ -431,7 +456,10 @@ def run(
         "mass_matrix": mass_matrix or defaults["mass_matrix"],
         "policywalk_step": policywalk_step or defaults["policywalk_step"],
         "max_slow_states": max_slow_states,
+        "start": start,
     }
+    if start not in STARTS:
+        raise ValueError(f"start must be one of {STARTS}, got {start!r}")
     if isinstance(settings["mass_matrix"], str) and settings["mass_matrix"] not in MASS_MATRICES:
         raise ValueError(f"mass_matrix must be one of {MASS_MATRICES}, got {mass_matrix!r}")
     out = Path(out)
@@ -558,6 +586,13 @@ def main(argv=None):
         default=145,
         help=f"skip {', '.join(SLOW_KERNELS)} on MDPs with more states",
     )
+    parser.add_argument(
+        "--start",
+        choices=STARTS,
+        default="prior",
+        help="where NUTS and MH chains start (the MAP search is timed with the row); "
+        "Laplace-metric chains start from the Laplace draws",
+    )
     args = parser.parse_args(argv)
     run(
         args.sizes,
@@ -571,6 +606,7 @@ def main(argv=None):
         mass_matrix=args.mass_matrix,
         policywalk_step=args.policywalk_step,
         max_slow_states=args.max_slow_states,
+        start=args.start,
     )
 
 

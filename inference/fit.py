@@ -22,6 +22,7 @@ from inference.posterior import Posterior
 from models.birl import BIRLProblem, birl_model
 from models.demonstration import Demonstration
 from models.mdp import MDP
+from models.priors import box_bounds
 from models.rewards import RewardModel
 from models.value_space import check_state_reward, check_value_space, value_space_model
 
@@ -99,6 +100,7 @@ def fit(
     parameterisation: str = "reward",
     value_jacobian: bool = True,
     mass_matrix: str = "diagonal",
+    init_theta=None,
     progress_bar: bool = False,
 ) -> Posterior:
     """Fit the BIRL posterior over the reward.
@@ -119,7 +121,7 @@ def fit(
         kernel_kwargs: options of the kernel (``NUTS``, :class:`RandomWalkMH`,
             :class:`PolicyWalk` e.g. ``step_size``).
         num_restarts, map_steps: for ``"map"``: restarts and Adam steps per restart
-            (default 500 on rewards, 2000 in value space, where a step is one Bellman
+            (default 500 on rewards, 4000 in value space, where a step is one Bellman
             sweep rather than a value iteration).
         record: keep deterministic ``q_values`` and ``policy`` sites (NUTS and MH).
         parameterisation: ``"reward"`` samples ``r`` (value iteration inside the
@@ -140,6 +142,10 @@ def fit(
             ``"dense"``, adapted over the warm-up; or, for NUTS, ``"laplace"``: the inverse
             Hessian at the mode, fixed, with chains started from the Laplace
             approximation (:mod:`inference.laplace`; the warm-up adapts the step size).
+        init_theta: start every NUTS or MH chain at these reward parameters (the
+            prior's space, e.g. a MAP's ``map_params()[problem.param_site]``); in value
+            space at their optimal values. Default: NumPyro's uniform initialisation.
+            Not with ``mass_matrix="laplace"``, which starts from its own draws.
         progress_bar: show NumPyro's progress bar.
 
     Returns:
@@ -175,7 +181,7 @@ def fit(
     if method == "map":
         if parameterisation == "values":
             check_value_space(problem)
-            search = partial(find_value_space_map, num_steps=map_steps or 2000)
+            search = partial(find_value_space_map, num_steps=map_steps or 4000)
         else:
             search = partial(find_map, num_steps=map_steps or 500)
         result = jax.jit(lambda k: search(problem, k, num_restarts=num_restarts))(key)
@@ -195,6 +201,13 @@ def fit(
             check_state_reward(problem)
         model, model_kwargs = birl_model, {"record": record, "value_jacobian": value_jacobian}
     kernel_kwargs = dict(kernel_kwargs or {})
+    if init_theta is not None:
+        if method not in ("nuts", "mh") or mass_matrix == "laplace":
+            raise ValueError(
+                "init_theta applies to nuts and mh without the Laplace metric, which "
+                "starts from its own draws"
+            )
+        kernel_kwargs.setdefault("init_strategy", _start_at(problem, init_theta, parameterisation))
     init_params = None
     key, key_laplace = jax.random.split(key)
     if mass_matrix == "dense":
@@ -222,6 +235,36 @@ def fit(
     samples = {k: np.asarray(v) for k, v in mcmc.get_samples(group_by_chain=True).items()}
     idata = _to_datatree(mcmc, problem, samples, model, model_kwargs)
     return Posterior(problem, method, samples, idata=idata, mcmc=mcmc)
+
+
+def _start_at(problem: BIRLProblem, theta, parameterisation: str):
+    """``init_to_value`` at the reward parameters ``theta`` (checked), or their values."""
+    from numpyro.infer import init_to_value
+
+    from models.planning import value_iteration
+    from models.value_space import value_space_free_states
+
+    theta = np.asarray(theta, dtype=float)
+    shape = problem.reward_model.param_shape
+    if theta.shape != shape:
+        raise ValueError(f"init_theta must have shape {shape}, got {theta.shape}")
+    if not np.all(np.isfinite(theta)):
+        raise ValueError("init_theta has non-finite entries")
+    box = box_bounds(problem.prior.support)
+    if box is not None:  # a MAP on the boundary: NUTS needs an interior point
+        low, high = (np.asarray(b, dtype=float) for b in box)
+        margin = 1e-6 * (high - low)
+        theta = np.where(
+            (theta >= low) & (theta <= high), np.clip(theta, low + margin, high - margin), theta
+        )
+    if not np.all(np.asarray(problem.prior.support(jnp.asarray(theta)))):
+        raise ValueError("init_theta is outside the prior's support")
+    if parameterisation == "reward":
+        return init_to_value(values={problem.param_site: theta})
+    values = value_iteration(problem.mdp, problem.reward(jnp.asarray(theta)), **problem.planning)
+    free = value_space_free_states(problem)
+    values = values.values if free is None else values.values[free]
+    return init_to_value(values={"values": np.asarray(values)})
 
 
 def _laplace_metric(key, model, problem: BIRLProblem, model_kwargs: dict, num_chains: int):

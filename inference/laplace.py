@@ -104,9 +104,7 @@ def laplace_approximation(
         nearer, _ = adam(flat_potential, start, rates.astype(start.dtype), lambda z: z)
         start = jnp.where(flat_potential(nearer) < flat_potential(start), nearer, start)
     if max_iterations:
-        result = minimize(
-            flat_potential, start, method="BFGS", options={"maxiter": max_iterations}
-        )
+        result = minimize(flat_potential, start, method="BFGS", options={"maxiter": max_iterations})
         # BFGS can end on a NaN step; fall back to its start rather than return NaNs
         mode = jnp.where(jnp.all(jnp.isfinite(result.x)), result.x, start)
         converged = result.success

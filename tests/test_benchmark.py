@@ -41,6 +41,23 @@ def test_benchmark_writes_csv(tmp_path):
     assert (tmp_path / "benchmark.md").read_text().startswith("| task | states | kernel")
 
 
+def test_benchmark_starts_chains_at_the_map(tmp_path):
+    """``start="map"``: recorded per row; Laplace rows keep their own start."""
+    rows = run(
+        [2],
+        ["map-values", "nuts-values-nojac:diagonal", "nuts-values-nojac"],
+        tmp_path,
+        task="valuewalk",
+        warmup=20,
+        samples=20,
+        start="map",
+    )
+    assert [r["start"] for r in rows] == ["none", "map", "laplace"]
+    assert rows[0]["min_ess"] == "" and float(rows[0]["wall_s"]) > 0
+    with pytest.raises(ValueError, match="start must be one of"):
+        run([2], ["nuts"], tmp_path, task="valuewalk", start="mode")
+
+
 def test_agreement_compares_kernels_with_the_same_target():
     def row(kernel, mean, rhat=1.0, ess=100.0):
         moments = {"mean": np.asarray(mean), "sd": np.ones(2), "mcse": np.full(2, 0.1)}
