@@ -120,9 +120,11 @@ TASK_DEFAULTS = {
         "policywalk_step": 1.0,
         # chosen by measurement (README): with 100 warm-up steps an adapted diagonal
         # metric leaves value-space NUTS with trees of ~270 steps and an ESS of ~100
-        # per 2000 draws at 145 states; the Laplace metric gives ~90 steps and ~1100.
-        # On rewards the Laplace metric mixed worse than the adapted diagonal one.
-        "mass_matrix": {"values": "laplace", "reward": "diagonal"},
+        # per 2000 draws at 145 states; the Laplace metric gives ~120 steps and ~1100.
+        # At 1025 states the Laplace trees hit the depth cap (step size 0.004) and the
+        # adapted diagonal metric is 2x cheaper per effective sample, hence the
+        # size limit. On rewards the Laplace metric mixed worse than the diagonal one.
+        "mass_matrix": {"values": "laplace", "reward": "diagonal", "laplace_max_params": 512},
     },
 }
 DENSE_COMPARISON_STATES = 4096
@@ -260,14 +262,19 @@ def parse_kernel(spec: str) -> tuple[str, str | None]:
 def kernel_mass_matrix(kernel: str, mass_matrix, num_params: int) -> str:
     """The metric a kernel runs with.
 
-    ``mass_matrix`` is one metric or ``{parameterisation: metric}``. Laplace is for
-    NUTS with at most :data:`inference.laplace.MAX_DIMENSION` parameters (a dense
-    Hessian); MH and larger problems fall back to diagonal.
+    ``mass_matrix`` is one metric or a task's default, ``{parameterisation: metric}``
+    with an optional ``"laplace_max_params"`` above which the default Laplace metric
+    gives way to the diagonal one. Laplace is for NUTS with at most
+    :data:`inference.laplace.MAX_DIMENSION` parameters (a dense Hessian); MH and
+    larger problems fall back to diagonal.
     """
     from inference.laplace import MAX_DIMENSION
 
     if isinstance(mass_matrix, dict):
+        limit = mass_matrix.get("laplace_max_params", MAX_DIMENSION)
         mass_matrix = mass_matrix["values" if "values" in kernel else "reward"]
+        if mass_matrix == "laplace" and num_params > limit:
+            mass_matrix = "diagonal"
     method = kernel.split("-")[0]
     if method in ("policywalk", "map"):
         return "none"

@@ -71,10 +71,24 @@ def _problem(
     )
 
 
-def _chain_method(num_chains: int) -> str:
-    # Parallel chains need one XLA device each (see inference.use_cpu_cores); without
-    # them run the chains one after the other rather than let NumPyro warn.
-    return "parallel" if jax.local_device_count() >= num_chains else "sequential"
+CHAIN_METHODS = ("parallel", "sequential", "vectorized")
+
+
+def _chain_method(num_chains: int, chain_method: str | None) -> str:
+    """NumPyro's ``chain_method``, checked; ``None`` picks parallel when it can."""
+    devices = jax.local_device_count()
+    if chain_method is None:
+        # Parallel chains need one XLA device each (see inference.use_cpu_cores); without
+        # them run the chains one after the other rather than let NumPyro warn.
+        return "parallel" if devices >= num_chains else "sequential"
+    if chain_method not in CHAIN_METHODS:
+        raise ValueError(f"chain_method must be one of {CHAIN_METHODS}, got {chain_method!r}")
+    if chain_method == "parallel" and devices < num_chains:
+        raise ValueError(
+            f"chain_method='parallel' needs a device per chain: {num_chains} chains, "
+            f"{devices} devices (call inference.use_cpu_cores before JAX starts)"
+        )
+    return chain_method
 
 
 def fit(
@@ -101,6 +115,7 @@ def fit(
     value_jacobian: bool = True,
     mass_matrix: str = "diagonal",
     init_theta=None,
+    chain_method: str | None = None,
     progress_bar: bool = False,
 ) -> Posterior:
     """Fit the BIRL posterior over the reward.
@@ -146,6 +161,10 @@ def fit(
             prior's space, e.g. a MAP's ``map_params()[problem.param_site]``); in value
             space at their optimal values. Default: NumPyro's uniform initialisation.
             Not with ``mass_matrix="laplace"``, which starts from its own draws.
+        chain_method: NumPyro's: ``"parallel"`` (a device per chain), ``"sequential"``,
+            or ``"vectorized"`` (all chains in lockstep on one device: one ``vmap``,
+            the way to run many chains on one GPU); default parallel when there are
+            enough devices, else sequential.
         progress_bar: show NumPyro's progress bar.
 
     Returns:
@@ -172,6 +191,9 @@ def fit(
     _check_positive_int("num_warmup", num_warmup, minimum=0)
     _check_positive_int("seed", seed, minimum=0)
     _check_positive_int("num_restarts", num_restarts)
+    if chain_method == "vectorized" and method != "nuts":
+        raise ValueError(f"chain_method='vectorized' runs with nuts, not {method!r}")
+    chain_method = _chain_method(num_chains, chain_method)
     if map_steps is not None:
         _check_positive_int("map_steps", map_steps)
     problem = _problem(
@@ -222,7 +244,7 @@ def fit(
         num_warmup=num_warmup,
         num_samples=num_samples,
         num_chains=num_chains,
-        chain_method=_chain_method(num_chains),
+        chain_method=chain_method,
         progress_bar=progress_bar,
     )
     mcmc.run(

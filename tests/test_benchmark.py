@@ -5,7 +5,15 @@ import csv
 import numpy as np
 import pytest
 
-from experiments.benchmark import COLUMNS, agreement, run, valuewalk_reward, valuewalk_task
+from experiments.benchmark import (
+    COLUMNS,
+    TASK_DEFAULTS,
+    agreement,
+    kernel_mass_matrix,
+    run,
+    valuewalk_reward,
+    valuewalk_task,
+)
 
 
 def test_valuewalk_task_matches_its_specification():
@@ -39,6 +47,19 @@ def test_benchmark_writes_csv(tmp_path):
         run([2], ["nuts:full"], tmp_path, task="valuewalk")
     assert all(float(r["peak_memory_mb"]) > 0 and float(r["wall_s"]) > 0 for r in written)
     assert (tmp_path / "benchmark.md").read_text().startswith("| task | states | kernel")
+
+
+def test_metric_per_kernel_and_size():
+    """The task default switches value space to diagonal above its Laplace limit; an
+    explicit metric holds up to the dense-Hessian cap."""
+    default = TASK_DEFAULTS["valuewalk"]["mass_matrix"]
+    assert kernel_mass_matrix("nuts-values-nojac", default, 144) == "laplace"
+    assert kernel_mass_matrix("nuts-values-nojac", default, 1024) == "diagonal"
+    assert kernel_mass_matrix("nuts", default, 144) == "diagonal"
+    assert kernel_mass_matrix("nuts-values-nojac", "laplace", 1024) == "laplace"
+    assert kernel_mass_matrix("nuts-values-nojac", "laplace", 10_000) == "diagonal"
+    assert kernel_mass_matrix("mh-values", "laplace", 10) == "diagonal"
+    assert kernel_mass_matrix("map-values", default, 10) == "none"
 
 
 def test_benchmark_starts_chains_at_the_map(tmp_path):

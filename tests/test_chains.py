@@ -1,4 +1,4 @@
-"""``fit(init_theta=...)``: chains start where they are told, in either parameterisation."""
+"""``fit``'s chain options: ``init_theta`` (where chains start) and ``chain_method``."""
 
 import numpy as np
 import numpyro.distributions as dist
@@ -71,3 +71,35 @@ def test_bad_init_theta(task, theta, options, match):
     options = {"prior": dist.Normal(0.0, 1.0), **options}
     with pytest.raises(ValueError, match=match):
         fit(mdp, demo, init_theta=theta, **FROZEN, **options)
+
+
+def test_vectorized_chains_sample_the_exact_posterior():
+    """Four chains in lockstep on one device (one vmap) match the grid posterior mean."""
+    from conftest import mean_and_mcse, three_state_exact_posterior
+
+    mdp, demo, prior, exact_mean, _ = three_state_exact_posterior()
+    post = fit(
+        mdp,
+        demo,
+        prior,
+        eta=1.0,
+        num_warmup=300,
+        num_samples=1000,
+        num_chains=4,
+        chain_method="vectorized",
+        seed=2,
+    )
+    assert post.samples["reward"].shape == (4, 1000, 3)
+    assert post.diagnostics().max_rhat < 1.01
+    estimate, mcse = mean_and_mcse(post.samples["reward"])
+    assert np.all(np.abs(estimate - exact_mean) <= 4.0 * mcse + 2e-3), (estimate, exact_mean)
+
+
+def test_bad_chain_method(task):
+    mdp, demo = task
+    with pytest.raises(ValueError, match="chain_method must be one of"):
+        fit(mdp, demo, chain_method="threads", **FROZEN)
+    with pytest.raises(ValueError, match="device per chain"):
+        fit(mdp, demo, chain_method="parallel", num_warmup=0, num_samples=1, num_chains=64)
+    with pytest.raises(ValueError, match="runs with nuts"):
+        fit(mdp, demo, method="mh", chain_method="vectorized", **FROZEN)
