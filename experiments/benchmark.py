@@ -230,8 +230,10 @@ def planning_speed(mdp) -> dict:
     values = jnp.zeros(mdp.num_states, jnp.float32)
     sweep_s = _best_time(lambda: many_sweeps(values).block_until_ready()) / sweeps
     itemsize = 4
-    # probabilities, successor indices and gathered values, plus the [S, A] output
-    sweep_bytes = 3 * mdp.probs.size * itemsize + mdp.num_states * mdp.num_actions * itemsize
+    # probabilities, successor indices and gathered values, plus the [S, A] output;
+    # the shared form gathers one list per state, not one per action
+    gathered = mdp.indices[0].size if mdp.shared_successors else mdp.probs.size
+    sweep_bytes = (mdp.probs.size + 2 * gathered + mdp.num_states * mdp.num_actions) * itemsize
     row = {
         "forward_s": forward_s,
         "gradient_s": gradient_s,

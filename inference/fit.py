@@ -291,19 +291,23 @@ def _start_at(problem: BIRLProblem, theta, parameterisation: str):
 
 def _laplace_metric(key, model, problem: BIRLProblem, model_kwargs: dict, num_chains: int):
     """Kernel options for a fixed Laplace metric and per-chain starting points."""
-    from numpyro.infer.util import initialize_model
+    from numpyro.infer.util import initialize_model, potential_energy
 
-    key_init, key_starts = jax.random.split(key)
+    def potential(z):
+        return potential_energy(model, (problem,), model_kwargs, z)
 
-    @jax.jit
-    def approximate(key_init):
-        # traced inside jit: run eagerly, initialize_model compiles each of its
-        # operations on its own (seconds of compilation on a first call)
-        info = initialize_model(key_init, model, model_args=(problem,), model_kwargs=model_kwargs)
-        return info.param_info.z, laplace_approximation(info.potential_fn, info.param_info.z)
-
-    start, laplace = approximate(key_init)
-    starts = laplace_starts(laplace, key_starts, num_chains)
+    # The unconstrained sites' shapes, found abstractly: run eagerly, initialize_model
+    # compiles each of its operations on its own (seconds on a first call), and its
+    # search for a valid random start would be compiled into the Laplace step too.
+    # The search starts at z = 0 instead (the centre of a box prior, eta = 1 for a
+    # positive one, V = 0 in value space).
+    shapes = jax.eval_shape(
+        lambda k: initialize_model(k, model, model_args=(problem,), model_kwargs=model_kwargs)[0].z,
+        key,
+    )
+    start = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
+    laplace = jax.jit(lambda z: laplace_approximation(potential, z))(start)
+    starts = laplace_starts(laplace, key, num_chains)
     unravel = ravel_pytree(start)[1]
     init_params = jax.vmap(unravel)(starts)
     if num_chains == 1:
