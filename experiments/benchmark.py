@@ -338,8 +338,10 @@ def sample_speed(
     options = _fit_options(kernel, mass_matrix, policywalk_step)
     began = time.perf_counter()
     if start == "map":
-        search = {k: v for k, v in options.items() if k == "parameterisation"}
-        found = fit(mdp, demo, method="map", seed=seed, **task_options, **search)
+        parameterisation = options.get("parameterisation", "reward")
+        found = fit(
+            mdp, demo, method="map", parameterisation=parameterisation, seed=seed, **task_options
+        )
         options["init_theta"] = found.map_params()[found.problem.param_site]
     post = fit(
         mdp,

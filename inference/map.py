@@ -78,6 +78,13 @@ def _project(sites: dict, z: dict) -> dict:
     return {name: sites[name].project(value) for name, value in z.items()}
 
 
+def _best_restart(z_final: dict, log_joints):
+    """``(z of the best restart, log joints with NaN as -inf, its index)``."""
+    log_joints = jnp.where(jnp.isnan(log_joints), -jnp.inf, log_joints)
+    best = jnp.argmax(log_joints)
+    return jax.tree.map(lambda v: v[best], z_final), log_joints, best
+
+
 def _initial(key, problem: BIRLProblem, sites: dict, num_restarts: int) -> dict:
     """Restart points: uniform in the box, or on ``(-2, 2)`` in unconstrained space."""
     shapes = {problem.param_site: problem.reward_model.param_shape}
@@ -129,10 +136,8 @@ def find_map(
 
     z0 = _initial(key, problem, sites, num_restarts)
     z_final, log_joints, nonfinite = jax.vmap(run_one)(z0)
-    log_joints = jnp.where(jnp.isnan(log_joints), -jnp.inf, log_joints)
-    best = jnp.argmax(log_joints)
-    params = constrain(jax.tree.map(lambda v: v[best], z_final))
-    return MAPResult(params, log_joints[best], log_joints, nonfinite)
+    z_best, log_joints, best = _best_restart(z_final, log_joints)
+    return MAPResult(constrain(z_best), log_joints[best], log_joints, nonfinite)
 
 
 def find_value_space_map(
@@ -176,8 +181,7 @@ def find_value_space_map(
     check_value_space(problem)
     sites = _sites(problem)
     free_states = value_space_free_states(problem)
-    kind = problem.planning.get("backup_kind", "hard")
-    temperature = problem.planning.get("temperature", 1.0)
+    kind, temperature = problem.backup
 
     def loss(z):
         params = {"values": z["values"]}
@@ -199,9 +203,7 @@ def find_value_space_map(
         return z, -loss(z), nonfinite
 
     z_final, log_joints, nonfinite = jax.vmap(run_one)(z0)
-    log_joints = jnp.where(jnp.isnan(log_joints), -jnp.inf, log_joints)
-    best = jnp.argmax(log_joints)
-    z_best = jax.tree.map(lambda v: v[best], z_final)
+    z_best, log_joints, best = _best_restart(z_final, log_joints)
     reward, _ = q_from_values(
         problem.mdp, full_values(problem, z_best["values"]), kind, temperature
     )

@@ -105,7 +105,7 @@ class PolicyWalk(MCMCKernel):
         problem = model_args[0]
         if problem.latent_eta:
             raise ValueError("PolicyWalk samples the reward only: give a fixed eta")
-        if problem.planning.get("backup_kind", "hard") != "hard":
+        if problem.backup[0] != "hard":
             raise ValueError("PolicyWalk needs the hard (max) Bellman backup")
         return problem
 

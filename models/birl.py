@@ -104,6 +104,11 @@ class BIRLProblem:
     def latent_eta(self) -> bool:
         return self.eta_prior is not None
 
+    @property
+    def backup(self) -> tuple[str, float]:
+        """``(backup_kind, temperature)`` of the Bellman backup in ``planning``."""
+        return self.planning.get("backup_kind", "hard"), self.planning.get("temperature", 1.0)
+
     # -- pure functions ----------------------------------------------------------------
     def reward(self, theta):
         """``[S]`` or ``[S, A]`` reward for parameters ``theta``."""
@@ -184,8 +189,7 @@ def birl_model(
     if not value_jacobian:
         from models.value_space import log_abs_det_jacobian, value_space_free_states
 
-        kind = problem.planning.get("backup_kind", "hard")
-        temperature = problem.planning.get("temperature", 1.0)
+        kind, temperature = problem.backup
         log_det = log_abs_det_jacobian(
             problem.mdp, solution.values, kind, temperature, value_space_free_states(problem)
         )

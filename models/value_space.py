@@ -146,8 +146,7 @@ def value_space_model(problem: BIRLProblem, actions=None, jacobian: bool = True)
     deterministic ``reward``, ``eta`` when latent, and the observed ``actions`` in
     the plate ``pairs``, as in :func:`models.birl.birl_model`.
     """
-    kind = problem.planning.get("backup_kind", "hard")
-    temperature = problem.planning.get("temperature", 1.0)
+    kind, temperature = problem.backup
     mdp = problem.mdp
     actions = problem.demonstration.actions if actions is None else actions
     free = problem.reward_model.param_shape[0]
@@ -158,9 +157,9 @@ def value_space_model(problem: BIRLProblem, actions=None, jacobian: bool = True)
     reward, q_values = q_from_values(mdp, values, kind, temperature)
     numpyro.deterministic("reward", reward)
     free_states = value_space_free_states(problem)
-    partial = free_states is not None
-    theta = reward[free_states] if partial else reward
-    if partial:
+    some_fixed = free_states is not None
+    theta = reward[free_states] if some_fixed else reward
+    if some_fixed:
         numpyro.deterministic("theta", theta)
     numpyro.factor("reward_prior", problem.prior.log_prob(theta))
     if jacobian:

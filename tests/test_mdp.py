@@ -202,3 +202,14 @@ def test_problem_validation():
     other = Demonstration(gridworld(3), [0], [0])
     with pytest.raises(ValueError, match="built for 9 states"):
         BIRLProblem(mdp, other, uniform_box())
+
+
+def test_problem_backup_reads_planning():
+    """The backup every model uses: value iteration's defaults unless planning says otherwise."""
+    mdp = gridworld(2)
+    demo = Demonstration(mdp, [0], [0])
+    assert BIRLProblem(mdp, demo, uniform_box()).backup == ("hard", 1.0)
+    soft = BIRLProblem(
+        mdp, demo, uniform_box(), planning={"backup_kind": "soft", "temperature": 0.5}
+    )
+    assert soft.backup == ("soft", 0.5)
