@@ -57,6 +57,14 @@ import numpy as np
 
 from inference.fit import MASS_MATRICES
 
+PLANNING_COLUMNS = (
+    "forward_s",
+    "gradient_s",
+    "gradient_over_forward",
+    "sweep_gb_s",
+    "numpy_matvec_gb_s",
+)
+"""What :func:`planning_speed` measures; it depends on the size only."""
 COLUMNS = [
     "task",
     "states",
@@ -72,11 +80,7 @@ COLUMNS = [
     "s_per_ess",
     "max_rhat",
     "peak_memory_mb",
-    "forward_s",
-    "gradient_s",
-    "gradient_over_forward",
-    "sweep_gb_s",
-    "numpy_matvec_gb_s",
+    *PLANNING_COLUMNS,
 ]
 TABLE_COLUMNS = [
     "task",
@@ -476,19 +480,12 @@ def run(
     out = Path(out)
     rows = []
     context = multiprocessing.get_context("spawn")
-    planning_keys = (
-        "forward_s",
-        "gradient_s",
-        "gradient_over_forward",
-        "sweep_gb_s",
-        "numpy_matvec_gb_s",
-    )
     for size in sizes:
         planning = None  # planning speed depends on the size only: measure it once
         for kernel in methods:
             with ProcessPoolExecutor(max_workers=1, mp_context=context) as pool:
                 row = pool.submit(_measure, task, size, kernel, settings, planning).result()
-            planning = {k: row[k] for k in planning_keys}
+            planning = {k: row[k] for k in PLANNING_COLUMNS}
             rows.append(row)
             # every finished row is on disk before the next one starts
             write_csv(out / "benchmark.csv", rows, COLUMNS)
