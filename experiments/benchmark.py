@@ -21,9 +21,11 @@ action targets another 0.02), stored as sparse successor lists, discount 0.9:
 Kernels: ``nuts`` and ``mh`` sample the rewards (value iteration inside the
 likelihood); ``nuts-values`` and ``mh-values`` sample the optimal values
 (:mod:`models.value_space`, Jacobian included; add ``-nojac`` to drop it, which is
-ValueWalk's default); ``policywalk`` walks the reward lattice; ``map`` is the MAP
-search alone (wall time and memory only). The NUTS metric is the task's default
-for the parameterisation (on ``valuewalk``: Laplace in value space, see
+ValueWalk's default); ``nuts-nojac`` samples that no-Jacobian posterior on the
+rewards (a check of the value-space chains, which mixes badly beyond a few states:
+the dropped factor is piecewise constant); ``policywalk`` walks the reward
+lattice; ``map`` is the MAP search alone (wall time and memory only). The NUTS
+metric is the task's default for the parameterisation (on ``valuewalk``: Laplace in value space, see
 :mod:`inference.laplace`, diagonal on rewards), or ``--mass-matrix``, or per kernel
 as ``KERNEL:METRIC`` (e.g. ``nuts-values-nojac:diagonal``); it is recorded per row.
 The ``SLOW_KERNELS`` are skipped above ``--max-slow-states``.
@@ -63,6 +65,8 @@ PLANNING_COLUMNS = (
     "gradient_over_forward",
     "sweep_gb_s",
     "numpy_matvec_gb_s",
+    "sweeps_from_zero",
+    "sweeps_warm",
 )
 """What :func:`planning_speed` measures; it depends on the size only."""
 COLUMNS = [
@@ -102,6 +106,7 @@ KERNELS = (
     "map",
     "map-values",
     "nuts",
+    "nuts-nojac",
     "mh",
     "policywalk",
     "nuts-values",
@@ -131,10 +136,12 @@ TASK_DEFAULTS = {
         "mass_matrix": {"values": "laplace", "reward": "diagonal", "laplace_max_params": 512},
     },
 }
+WARM_START_STEP = 0.1
+"""The warm-start measurement's move: this fraction of the reward's sd per state."""
 DENSE_COMPARISON_STATES = 4096
 """Above this many states the NumPy dense matrix-vector comparison is skipped."""
 STARTS = ("prior", "map")
-SLOW_KERNELS = ("nuts", "mh", "policywalk", "nuts-values", "mh-values")
+SLOW_KERNELS = ("nuts", "nuts-nojac", "mh", "policywalk", "nuts-values", "mh-values")
 """Kernels whose cost grows fast with the states (value iteration inside the likelihood,
 lattice walks, or an exact Jacobian that stalls): skipped above ``max_slow_states``."""
 
@@ -210,17 +217,31 @@ TASKS = {"goal": goal_task, "valuewalk": valuewalk_task}
 
 
 def planning_speed(mdp) -> dict:
-    """Forward solve, gradient, and bandwidth of one Bellman sweep vs NumPy."""
+    """Forward solve, gradient, and bandwidth of one Bellman sweep vs NumPy.
+
+    Also the sweeps value iteration takes from zero and from a warm start: the
+    values of a reward :data:`WARM_START_STEP` of its sd away in every state, as
+    the previous leapfrog step of a sampler would leave them.
+    """
     import jax
     import jax.numpy as jnp
 
     from models.planning import bellman_q, value_iteration
 
-    reward = jnp.asarray(np.random.default_rng(0).uniform(-1, 1, mdp.num_states), jnp.float32)
+    # the MDP's own precision (float32 in the benchmark's processes), so that the
+    # sweep loop's carry keeps its dtype
+    dtype = mdp.probs.dtype
+    reward = jnp.asarray(np.random.default_rng(0).uniform(-1, 1, mdp.num_states), dtype)
     forward = jax.jit(lambda r: value_iteration(mdp, r).values)
     gradient = jax.jit(jax.grad(lambda r: jnp.sum(value_iteration(mdp, r).values)))
     forward_s = _best_time(lambda: forward(reward).block_until_ready())
     gradient_s = _best_time(lambda: gradient(reward).block_until_ready())
+
+    noise = jax.random.normal(jax.random.key(1), reward.shape, reward.dtype)
+    nearby = reward + WARM_START_STEP * jnp.std(reward) * noise
+    sweeps_to = jax.jit(lambda r, v0: value_iteration(mdp, r, values_init=v0).num_iterations)
+    sweeps_from_zero = int(sweeps_to(nearby, jnp.zeros_like(reward)))
+    sweeps_warm = int(sweeps_to(nearby, forward(reward)))
 
     sweeps = 200
     reward_sa = jnp.broadcast_to(reward[:, None], (mdp.num_states, mdp.num_actions))
@@ -231,19 +252,25 @@ def planning_speed(mdp) -> dict:
             0, sweeps, lambda _, v: jnp.max(bellman_q(mdp, reward_sa, v), -1), values
         )
 
-    values = jnp.zeros(mdp.num_states, jnp.float32)
+    values = jnp.zeros(mdp.num_states, dtype)
     sweep_s = _best_time(lambda: many_sweeps(values).block_until_ready()) / sweeps
-    itemsize = 4
-    # probabilities, successor indices and gathered values, plus the [S, A] output;
-    # the shared form gathers one list per state, not one per action
+    itemsize = dtype.itemsize
+    # probabilities, successor indices (int32) and gathered values, plus the [S, A]
+    # output; the shared form gathers one list per state, not one per action
     gathered = mdp.indices[0].size if mdp.shared_successors else mdp.probs.size
-    sweep_bytes = (mdp.probs.size + 2 * gathered + mdp.num_states * mdp.num_actions) * itemsize
+    sweep_bytes = (
+        mdp.probs.size * itemsize
+        + gathered * (4 + itemsize)
+        + mdp.num_states * mdp.num_actions * itemsize
+    )
     row = {
         "forward_s": forward_s,
         "gradient_s": gradient_s,
         "gradient_over_forward": gradient_s / forward_s,
         "sweep_gb_s": sweep_bytes / sweep_s / 1e9,
         "numpy_matvec_gb_s": "",
+        "sweeps_from_zero": sweeps_from_zero,
+        "sweeps_warm": sweeps_warm,
     }
     if mdp.num_states <= DENSE_COMPARISON_STATES:  # above, the dense matrix would not fit
         matrix = np.random.default_rng(0).random(

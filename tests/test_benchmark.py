@@ -7,9 +7,12 @@ import pytest
 
 from experiments.benchmark import (
     COLUMNS,
+    PLANNING_COLUMNS,
     TASK_DEFAULTS,
+    _fit_options,
     agreement,
     kernel_mass_matrix,
+    planning_speed,
     run,
     valuewalk_reward,
     valuewalk_task,
@@ -104,3 +107,39 @@ def test_agreement_compares_kernels_with_the_same_target():
     assert result["posterior"] == "exact"
     np.testing.assert_allclose(result["max_z_mean"], 0.5 / np.hypot(0.1, 0.1))
     assert result["max_sd_ratio_error"] == 0.0
+
+
+def test_no_jacobian_kernel_on_rewards():
+    """``nuts-nojac``: reward-space NUTS on the no-Jacobian posterior, compared with
+    the value-space chains of that posterior."""
+    assert _fit_options("nuts-nojac", "diagonal", 0.1) == {
+        "method": "nuts",
+        "value_jacobian": False,
+        "mass_matrix": "diagonal",
+    }
+    default = TASK_DEFAULTS["valuewalk"]["mass_matrix"]
+    assert kernel_mass_matrix("nuts-nojac", default, 144) == "diagonal"
+    rows = [
+        {
+            "task": "valuewalk",
+            "states": 5,
+            "kernel": kernel,
+            "mass_matrix": "diagonal",
+            "max_rhat": 1.0,
+            "min_ess": ess,
+            "moments": {"mean": np.zeros(2), "sd": np.ones(2), "mcse": np.full(2, 0.1)},
+        }
+        for kernel, ess in (("nuts-nojac", 100.0), ("nuts-values-nojac", 500.0))
+    ]
+    (result,) = agreement(rows)
+    assert (result["kernel"], result["posterior"]) == ("nuts-nojac:diagonal", "no-jacobian")
+
+
+def test_planning_row_counts_warm_start_sweeps():
+    """From the values of a nearby reward value iteration needs fewer sweeps than
+    from zero (the same count if ``values_init`` were ignored)."""
+    from models.gridworld import gridworld
+
+    row = planning_speed(gridworld(3, sparse=True, discount=0.9))
+    assert set(PLANNING_COLUMNS) <= set(row)
+    assert 0 < row["sweeps_warm"] < row["sweeps_from_zero"]
