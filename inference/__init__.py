@@ -1,25 +1,44 @@
-"""Fitting reward posteriors: NUTS, random-walk MH, PolicyWalk and MAP."""
+"""Fitting reward posteriors: kernels, parameterisations and metrics as objects, one ``fit``."""
 
 from inference.cores import use_cpu_cores
 from inference.diagnostics import ConvergenceWarning, Diagnostics, diagnose
-from inference.fit import METHODS, BatchMAP, fit, fit_batch
-from inference.map import MAPResult, find_map
+from inference.fit import BatchMAP, fit, fit_batch, make_problem
+from inference.kernels import MAP, MH, NUTS, Kernel, PolicyWalk
+from inference.map_estimate import MAPResult, find_map, find_value_space_map
+from inference.metric import Dense, Diagonal, Laplace, Metric
 from inference.mh import RandomWalkMH
-from inference.policywalk import PolicyWalk
-from inference.posterior import Posterior
+from inference.parameterisation import Parameterisation, Rewards, Values
+from inference.policywalk import PolicyWalkKernel
+from inference.posterior import MAPFit, Posterior
+from inference.programs import trace_counts
 
 __all__ = [
     "BatchMAP",
     "ConvergenceWarning",
+    "Dense",
     "Diagnostics",
+    "Diagonal",
+    "Kernel",
+    "Laplace",
+    "MAP",
+    "MAPFit",
     "MAPResult",
-    "METHODS",
+    "MH",
+    "Metric",
+    "NUTS",
+    "Parameterisation",
     "PolicyWalk",
+    "PolicyWalkKernel",
     "Posterior",
     "RandomWalkMH",
+    "Rewards",
+    "Values",
     "diagnose",
     "find_map",
+    "find_value_space_map",
     "fit",
     "fit_batch",
+    "make_problem",
+    "trace_counts",
     "use_cpu_cores",
 ]

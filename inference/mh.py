@@ -22,6 +22,8 @@ from numpyro.infer.mcmc import MCMCKernel
 from numpyro.infer.util import initialize_model
 from numpyro.util import identity, is_prng_key
 
+from inference.metropolis import metropolis_accept, running_mean
+
 __all__ = ["RandomWalkMH", "RandomWalkMHState"]
 
 RandomWalkMHState = namedtuple(
@@ -152,13 +154,8 @@ class RandomWalkMH(MCMCKernel):
         scale = adapt_state.mass_matrix_sqrt_inv
         step = scale @ eps if self._dense_mass else scale * eps
         proposal = unravel(z_flat + adapt_state.step_size * step)
-        proposal_potential = self._potential_fn(proposal)
-        # symmetric proposal: the Hastings ratio is the density ratio; NaN rejects
-        log_ratio = potential - proposal_potential
-        accept_prob = jnp.where(jnp.isnan(log_ratio), 0.0, jnp.minimum(1.0, jnp.exp(log_ratio)))
-        accept = random.uniform(key_accept) < accept_prob
-        z, potential = jax.lax.cond(
-            accept, lambda: (proposal, proposal_potential), lambda: (z, potential)
+        z, potential, accept_prob = metropolis_accept(
+            key_accept, z, potential, proposal, self._potential_fn(proposal)
         )
         adapt_state = jax.lax.cond(
             i < self._num_warmup,
@@ -166,11 +163,9 @@ class RandomWalkMH(MCMCKernel):
             identity,
             adapt_state,
         )
-        itr = i + 1
-        n = jnp.where(i < self._num_warmup, itr, itr - self._num_warmup)
-        mean_accept_prob = mean_accept_prob + (accept_prob - mean_accept_prob) / n
+        mean_accept_prob = running_mean(mean_accept_prob, accept_prob, i, self._num_warmup)
         return RandomWalkMHState(
-            itr, z, potential, accept_prob, mean_accept_prob, adapt_state, rng_key
+            i + 1, z, potential, accept_prob, mean_accept_prob, adapt_state, rng_key
         )
 
     def __getstate__(self):

@@ -24,18 +24,19 @@ from jax import random
 from numpyro.infer.mcmc import MCMCKernel
 from numpyro.util import is_prng_key
 
+from inference.metropolis import metropolis_accept, running_mean
 from models.birl import BIRLProblem, birl_model
-from models.likelihood import log_likelihood
+from models.demonstration import Demonstration
 from models.planning import policy_iteration
 from models.priors import box_bounds
 
-__all__ = ["PolicyWalk", "PolicyWalkState", "lattice_origin"]
+__all__ = ["PolicyWalkKernel", "PolicyWalkState", "lattice_origin"]
 
 PolicyWalkState = namedtuple(
     "PolicyWalkState",
     ["i", "z", "potential_energy", "accept_prob", "mean_accept_prob", "policy", "rng_key"],
 )
-PolicyWalkState.__doc__ = """State of :class:`PolicyWalk`.
+PolicyWalkState.__doc__ = """State of :class:`PolicyWalkKernel`.
 
  - **i** - iteration, warm-up included.
  - **z** - ``{site: theta}``, a lattice point (constrained space).
@@ -63,11 +64,13 @@ def lattice_origin(problem: BIRLProblem, step_size: float):
     return jnp.zeros(shape)
 
 
-class PolicyWalk(MCMCKernel):
+class PolicyWalkKernel(MCMCKernel):
     """PolicyWalk over the reward parameters of a :class:`BIRLProblem`.
 
-    The problem is read from the first model argument, so it runs as
-    ``MCMC(PolicyWalk(step_size), ...).run(key, problem)``.
+    The problem and the demonstration are read from the model arguments, so it runs
+    as ``MCMC(PolicyWalkKernel(step_size), ...).run(key, problem, demonstration)``.
+    It needs no NumPyro model: the log joint is the problem's, with the action values
+    from policy iteration warm-started at the current policy.
 
     Args:
         step_size: lattice spacing ``delta``.
@@ -90,6 +93,8 @@ class PolicyWalk(MCMCKernel):
 
     @property
     def model(self):
+        # the model whose posterior it samples (ArviZ's converter reads it); the
+        # kernel itself evaluates the problem's log joint, never this model
         return birl_model
 
     @property
@@ -99,22 +104,28 @@ class PolicyWalk(MCMCKernel):
     def get_diagnostics_str(self, state):
         return f"acc. prob={state.mean_accept_prob:.2f}"
 
-    def _problem_from(self, model_args) -> BIRLProblem:
-        if not model_args or not isinstance(model_args[0], BIRLProblem):
-            raise ValueError("PolicyWalk needs the BIRLProblem as the first model argument")
-        problem = model_args[0]
+    def _problem_from(self, model_args) -> tuple[BIRLProblem, Demonstration]:
+        if (
+            len(model_args) != 2
+            or not isinstance(model_args[0], BIRLProblem)
+            or not isinstance(model_args[1], Demonstration)
+        ):
+            raise ValueError(
+                "PolicyWalk needs the model arguments (BIRLProblem, Demonstration)"
+            )
+        problem, demonstration = model_args
         if problem.latent_eta:
             raise ValueError("PolicyWalk samples the reward only: give a fixed eta")
         if problem.backup[0] != "hard":
             raise ValueError("PolicyWalk needs the hard (max) Bellman backup")
-        return problem
+        return problem, demonstration
 
-    def _evaluate(self, problem: BIRLProblem, theta, policy):
+    def _evaluate(self, problem: BIRLProblem, demonstration: Demonstration, theta, policy):
         """``(-log p(theta, H), optimal policy)`` with policy iteration from ``policy``."""
         new_policy, _, q_values, _ = policy_iteration(problem.mdp, problem.reward(theta), policy)
-        demo = problem.demonstration
-        log_joint = problem.log_prior({problem.param_site: theta}) + log_likelihood(
-            q_values, problem.eta, demo.states, demo.actions
+        params = {problem.param_site: theta}
+        log_joint = problem.log_prior(params) + problem.log_likelihood(
+            params, demonstration, q_values
         )
         return -log_joint, new_policy
 
@@ -124,51 +135,48 @@ class PolicyWalk(MCMCKernel):
                 "PolicyWalk runs with chain_method='parallel' or 'sequential', not 'vectorized'"
             )
         self._num_warmup = num_warmup
-        problem = self._problem_from(model_args)
-        theta = lattice_origin(problem, self.step_size)
+        problem, demonstration = self._problem_from(model_args)
         if init_params is not None:
             theta = jnp.asarray(init_params[problem.param_site])
+        else:
+            theta = lattice_origin(problem, self.step_size)
         policy = jnp.zeros(problem.mdp.num_states, jnp.int32)
-        potential, policy = self._evaluate(problem, theta, policy)
+        potential, policy = self._evaluate(problem, demonstration, theta, policy)
         zero = jnp.zeros((), potential.dtype)
         z = {problem.param_site: theta}
         return PolicyWalkState(jnp.array(0), z, potential, zero, zero, policy, rng_key)
 
-    def _move(self, problem: BIRLProblem, carry, key):
+    def _move(self, problem: BIRLProblem, demonstration: Demonstration, carry, key):
         """One Metropolis-Hastings step on the lattice."""
         theta, potential, policy = carry
         key_index, key_sign, key_accept = random.split(key, 3)
         index = random.randint(key_index, (), 0, theta.size)
         sign = jnp.where(random.bernoulli(key_sign), 1.0, -1.0)
         proposal = (theta.ravel().at[index].add(sign * self.step_size)).reshape(theta.shape)
-        proposal_potential, proposal_policy = self._evaluate(problem, proposal, policy)
-        log_ratio = potential - proposal_potential  # -inf outside the prior's support
-        accept_prob = jnp.where(jnp.isnan(log_ratio), 0.0, jnp.minimum(1.0, jnp.exp(log_ratio)))
-        accept = random.uniform(key_accept) < accept_prob
-        carry = jax.lax.cond(
-            accept,
-            lambda: (proposal, proposal_potential, proposal_policy),
-            lambda: (theta, potential, policy),
+        # the potential is +inf outside the prior's support, so such steps are rejected
+        proposal_potential, proposal_policy = self._evaluate(
+            problem, demonstration, proposal, policy
         )
-        return carry, accept_prob
+        (theta, policy), potential, accept_prob = metropolis_accept(
+            key_accept, (theta, policy), potential, (proposal, proposal_policy), proposal_potential
+        )
+        return (theta, potential, policy), accept_prob
 
     def sample(self, state, model_args, model_kwargs):
-        problem = self._problem_from(model_args)
+        problem, demonstration = self._problem_from(model_args)
         i, z, potential, _, mean_accept_prob, policy, rng_key = state
         theta = z[problem.param_site]
         moves = self.moves_per_sample or theta.size
         rng_key, key_moves = random.split(rng_key)
         (theta, potential, policy), accept_probs = jax.lax.scan(
-            lambda carry, key: self._move(problem, carry, key),
+            lambda carry, key: self._move(problem, demonstration, carry, key),
             (theta, potential, policy),
             random.split(key_moves, moves),
         )
         accept_prob = jnp.mean(accept_probs)
-        itr = i + 1
-        n = jnp.where(i < self._num_warmup, itr, itr - self._num_warmup)
-        mean_accept_prob = mean_accept_prob + (accept_prob - mean_accept_prob) / n
+        mean_accept_prob = running_mean(mean_accept_prob, accept_prob, i, self._num_warmup)
         return PolicyWalkState(
-            itr,
+            i + 1,
             {problem.param_site: theta},
             potential,
             accept_prob,

@@ -1,4 +1,11 @@
-"""The result of a fit: posterior draws, the MAP reward, policies and diagnostics."""
+"""The results of a fit: posterior draws (:class:`Posterior`) or a MAP (:class:`MAPFit`).
+
+Both hold the problem and the demonstration they were fitted to and give the
+paper's point estimate (the MAP reward), its action values and greedy policy. The
+functions they evaluate are jitted once at module level with the problem as an
+argument, so asking a thousand posteriors of one structure for their policy
+compiles once.
+"""
 
 from __future__ import annotations
 
@@ -10,31 +17,114 @@ import numpy as np
 
 from inference.diagnostics import Diagnostics, diagnose
 from models.birl import BIRLProblem
+from models.demonstration import Demonstration, bucket_length
 from models.mdp import MDP
 
-__all__ = ["Posterior"]
+__all__ = ["Posterior", "MAPFit"]
+
+
+@jax.jit
+def _q_values(problem: BIRLProblem, theta, mdp: MDP):
+    return problem.solve(theta, mdp).q_values
+
+
+@jax.jit
+def _rewards(problem: BIRLProblem, theta):
+    return jax.vmap(problem.reward)(theta)
+
+
+@jax.jit
+def _log_joints(problem: BIRLProblem, demonstration: Demonstration, params: dict):
+    return jax.vmap(lambda p: problem.log_joint(p, demonstration))(params)
+
+
+class _PointEstimate:
+    """The MAP reward, its values and its greedy policy (needs ``map_params``)."""
+
+    problem: BIRLProblem
+
+    def map_params(self) -> dict:
+        raise NotImplementedError
+
+    def map_reward(self) -> np.ndarray:
+        """The reward of the MAP parameters, ``[S]`` (or ``[S, A]``): the paper's choice."""
+        theta = jnp.asarray(self.map_params()[self.problem.param_site])
+        return np.asarray(self.problem.reward(theta))
+
+    def q_values(self, mdp: MDP | None = None) -> np.ndarray:
+        """``[S, A]`` values of the MAP reward, planned in ``mdp`` (default: the teacher's)."""
+        theta = jnp.asarray(self.map_params()[self.problem.param_site])
+        return np.asarray(_q_values(self.problem, theta, mdp or self.problem.mdp))
+
+    def policy(self, mdp: MDP | None = None) -> np.ndarray:
+        """``[S]`` greedy action per state for the MAP reward."""
+        return np.argmax(self.q_values(mdp), axis=-1)
 
 
 @dataclass(eq=False)
-class Posterior:
-    """Posterior over the reward of a :class:`BIRLProblem`.
+class MAPFit(_PointEstimate):
+    """The MAP of a reward posterior (``fit(..., kernel=MAP())``).
 
     Attributes:
-        problem: what was fitted.
-        method: ``"nuts"``, ``"mh"``, ``"policywalk"`` or ``"map"``.
-        samples: ``{site: array [chains, draws, ...]}`` in the constrained space
-            (for ``"map"``: one chain of one draw, the optimum).
-        idata: ArviZ ``DataTree`` with ``posterior``, ``log_likelihood``,
-            ``sample_stats`` and ``observed_data`` (``None`` for ``"map"``).
-        mcmc: the ``numpyro.infer.MCMC`` object (``None`` for ``"map"``).
+        problem, demonstration: what was fitted.
+        kernel: the :class:`~inference.kernels.MAP` options used.
+        params: ``{site: value}`` constrained MAP parameters (``reward`` or
+            ``theta``, and ``eta`` when latent).
+        log_joint: ``log p(params, H)`` at the optimum.
+        restart_log_joints: ``[num_restarts]`` final log joint of every restart.
+        nonfinite_steps: ``[num_restarts]`` steps whose gradient was not finite.
     """
 
     problem: BIRLProblem
-    method: str
+    demonstration: Demonstration
+    kernel: object
+    params: dict
+    log_joint: float
+    restart_log_joints: np.ndarray
+    nonfinite_steps: np.ndarray
+
+    def map_params(self) -> dict:
+        return self.params
+
+
+@dataclass(eq=False)
+class Posterior(_PointEstimate):
+    """Posterior draws over the reward of a :class:`BIRLProblem`.
+
+    Attributes:
+        problem, demonstration: what was fitted.
+        kernel, parameterisation, metric: the objects that sampled it.
+        samples: ``{site: array [chains, draws, ...]}`` in the constrained space.
+        stats: ``{field: [chains, draws]}`` NumPyro's per-draw kernel fields.
+        pointwise_log_likelihood: ``[chains, draws, n]`` ``log L_r(x_i, a_i)``.
+        laplace: the Laplace approximation of a Laplace metric (else ``None``).
+    """
+
+    problem: BIRLProblem
+    demonstration: Demonstration
+    kernel: object
+    parameterisation: object
+    metric: object
     samples: dict
-    idata: object = None
-    mcmc: object = None
+    stats: dict
+    pointwise_log_likelihood: np.ndarray
+    laplace: object = None
+    _idata: object = field(default=None, repr=False)
     _map_params: dict | None = field(default=None, repr=False)
+
+    @property
+    def method(self) -> str:
+        """The kernel's name (``"nuts"``, ``"mh"``, ``"policywalk"``)."""
+        return self.kernel.name
+
+    @property
+    def idata(self):
+        """ArviZ ``DataTree`` (built on first use; see :func:`inference.datatree.to_datatree`)."""
+        if self._idata is None:
+            from inference.datatree import to_datatree
+
+            self._idata = to_datatree(self)
+        return self._idata
 
     # -- draws -------------------------------------------------------------------------
     @property
@@ -50,49 +140,30 @@ class Posterior:
         if "reward" in self.samples:
             return self._flat("reward")
         theta = jnp.asarray(self._flat(self.problem.param_site))
-        return np.asarray(jax.vmap(self.problem.reward)(theta))
+        return np.asarray(_rewards(self.problem, theta))
 
     def param_samples(self) -> dict:
-        """``{site: [draws, ...]}`` for the sampled sites, chains stacked."""
+        """``{site: [draws, ...]}`` for the reward parameters (and ``eta``), chains stacked."""
         names = [self.problem.param_site] + (["eta"] if self.problem.latent_eta else [])
         return {name: self._flat(name) for name in names}
 
-    def log_joint_samples(self, batch_size: int = 1024) -> np.ndarray:
+    def log_joint_samples(self) -> np.ndarray:
         """``[draws]`` log joint density ``log p(theta, H)`` of every draw."""
         params = {k: jnp.asarray(v) for k, v in self.param_samples().items()}
-        log_joint = jax.jit(jax.vmap(self.problem.log_joint))
-        n = next(iter(params.values())).shape[0]
-        parts = [
-            np.asarray(log_joint({k: v[i : i + batch_size] for k, v in params.items()}))
-            for i in range(0, n, batch_size)
-        ]
-        return np.concatenate(parts)
+        demo = self.demonstration.padded(bucket_length(len(self.demonstration)))
+        return np.asarray(_log_joints(self.problem, demo, params))
 
     # -- point estimates ---------------------------------------------------------------
     def map_params(self) -> dict:
-        """Parameters of the MAP: the optimum (``"map"``) or the best draw (MCMC)."""
+        """Parameters of the best draw (highest log joint): the sampled MAP."""
         if self._map_params is None:
             best = int(np.argmax(self.log_joint_samples()))
             self._map_params = {k: v[best] for k, v in self.param_samples().items()}
         return self._map_params
 
-    def map_reward(self) -> np.ndarray:
-        """The reward of the MAP parameters, ``[S]`` (or ``[S, A]``): the paper's choice."""
-        theta = jnp.asarray(self.map_params()[self.problem.param_site])
-        return np.asarray(self.problem.reward(theta))
-
     def mean_reward(self) -> np.ndarray:
         """Posterior mean reward ``[S]`` (or ``[S, A]``)."""
         return self.reward_samples().mean(axis=0)
-
-    def q_values(self, mdp: MDP | None = None) -> np.ndarray:
-        """``[S, A]`` values of the MAP reward, planned in ``mdp`` (default: the teacher's)."""
-        theta = jnp.asarray(self.map_params()[self.problem.param_site])
-        return np.asarray(self.problem.solve(theta, mdp).q_values)
-
-    def policy(self, mdp: MDP | None = None) -> np.ndarray:
-        """``[S]`` greedy action per state for the MAP reward."""
-        return np.argmax(self.q_values(mdp), axis=-1)
 
     # -- diagnostics -------------------------------------------------------------------
     def diagnostics(self, warn: bool = True) -> Diagnostics:
@@ -101,8 +172,6 @@ class Posterior:
         Warns (:class:`~inference.diagnostics.ConvergenceWarning`) when R-hat > 1.01,
         ESS per chain < 100, or there are divergences.
         """
-        if self.idata is None:
-            raise ValueError("a MAP fit has no chains to diagnose; use an MCMC method")
         names = [self.problem.param_site] + (["eta"] if self.problem.latent_eta else [])
         return diagnose(self.idata, names, warn=warn)
 

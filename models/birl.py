@@ -5,14 +5,17 @@ iteration in the (teacher's) world model; optionally ``eta ~ eta_prior``; each
 observed action ``a_i ~ Categorical(logits = eta * Q_r(x_i, .))``. The observed
 actions sit in a plate, so pointwise log-likelihoods (for PSIS-LOO) come for free.
 
-:class:`BIRLProblem` gathers what defines one posterior and offers both the NumPyro
-model (for NUTS and MH) and the same log joint density as a pure JAX function
-(for MAP, PolicyWalk and batched fits).
+Model and data apart: a :class:`BIRLProblem` is the static part (world model, reward
+model, prior, the likelihood's ``eta``, planning options) and the
+:class:`~models.demonstration.Demonstration` is the data; every density takes both,
+``log_joint(params, demonstration)``. Both are pytrees. Their *structure* (the
+MDP's size, the reward model, the prior's family, the planning options, whether
+``eta`` is latent, the number of pairs) decides a compiled program; their *values*
+(transition probabilities, prior parameters, a fixed ``eta``, the pairs) are its
+arguments. A loop of fits of one structure therefore compiles once.
 """
 
 from __future__ import annotations
-
-from dataclasses import dataclass, field
 
 import jax
 import jax.numpy as jnp
@@ -27,74 +30,138 @@ from models.planning import optimal_actions, value_iteration
 from models.priors import prior_for_shape
 from models.rewards import RewardModel, StateReward
 
-__all__ = ["BIRLProblem", "birl_model"]
+__all__ = ["BIRLProblem", "birl_model", "PLANNING_OPTIONS"]
+
+#: options of :func:`models.planning.value_iteration` a problem may fix
+PLANNING_OPTIONS = (
+    "backup_kind",
+    "soft_temperature",
+    "tolerance",
+    "max_iterations",
+    "adjoint",
+    "solver",
+)
 
 
-@dataclass(frozen=True, eq=False)
+def _float_leaves(tree):
+    """Array leaves as floating arrays (ints would make jit see another type)."""
+    dtype = jnp.result_type(float)
+
+    def convert(x):
+        x = jnp.asarray(x)
+        return x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.integer) else x
+
+    return jax.tree.map(convert, tree)
+
+
+def _check_eta_prior(eta_prior) -> None:
+    if not isinstance(eta_prior, dist.Distribution):
+        raise ValueError(f"eta_prior must be a numpyro Distribution, got {type(eta_prior).__name__}")
+    if eta_prior.batch_shape or eta_prior.event_shape:
+        raise ValueError("eta_prior must be a scalar distribution")
+    if float(getattr(eta_prior.support, "lower_bound", -np.inf)) < 0:
+        raise ValueError(
+            f"eta_prior must have non-negative support (eta > 0), got {eta_prior.support}"
+        )
+
+
+def _check_planning(planning) -> tuple:
+    planning = dict(planning or {})
+    for name, value in planning.items():
+        if name not in PLANNING_OPTIONS:
+            raise ValueError(f"planning option {name!r} is not one of {PLANNING_OPTIONS}")
+        try:
+            hash(value)
+        except TypeError:
+            raise ValueError(f"planning option {name!r} must be a plain value, got {value!r}")
+    return tuple(sorted(planning.items()))
+
+
+@jax.tree_util.register_pytree_node_class
 class BIRLProblem:
-    """Everything that defines a reward posterior.
+    """Everything that defines a reward posterior, except the demonstration.
 
     Args:
         mdp: the demonstrator's (teacher's) world model.
-        demonstration: the observed pairs.
         prior: NumPyro distribution over ``theta``; scalar means i.i.d. components.
-        eta: fixed confidence ``eta > 0`` (ignored when ``eta_prior`` is given).
-        eta_prior: optional hyperprior over ``eta`` (positive support).
+            Default ``Uniform(-1, 1)``, the paper's box.
+        eta: fixed confidence ``eta > 0`` of the Boltzmann likelihood.
+        eta_prior: hyperprior over ``eta`` (positive support); ``eta`` is then latent
+            and ``eta`` above is not used (give one or the other).
         reward_model: maps ``theta`` to the reward (default: state reward).
-        planning: keyword options of :func:`models.planning.value_iteration`.
+        planning: options of :func:`models.planning.value_iteration`
+            (:data:`PLANNING_OPTIONS`), e.g. ``{"backup_kind": "soft"}``.
     """
 
-    mdp: MDP
-    demonstration: Demonstration
-    prior: dist.Distribution
-    eta: float = 1.0
-    eta_prior: dist.Distribution | None = None
-    reward_model: RewardModel | None = None
-    planning: dict = field(default_factory=dict)
-
-    def __post_init__(self):
-        if not isinstance(self.mdp, MDP):
-            raise ValueError(f"mdp must be an MDP, got {type(self.mdp).__name__}")
-        if not isinstance(self.demonstration, Demonstration):
+    def __init__(
+        self,
+        mdp: MDP,
+        prior: dist.Distribution | None = None,
+        *,
+        eta: float | None = None,
+        eta_prior: dist.Distribution | None = None,
+        reward_model: RewardModel | None = None,
+        planning: dict | None = None,
+    ):
+        if not isinstance(mdp, MDP):
+            raise ValueError(f"mdp must be an MDP, got {type(mdp).__name__}")
+        reward_model = reward_model or StateReward(mdp.num_states)
+        if not isinstance(reward_model, RewardModel):
             raise ValueError(
-                f"demonstration must be a Demonstration, got {type(self.demonstration).__name__}"
+                f"reward_model must be a RewardModel, got {type(reward_model).__name__}"
             )
-        demo = self.demonstration
-        if (demo.num_states, demo.num_actions) != (self.mdp.num_states, self.mdp.num_actions):
-            raise ValueError(
-                f"the demonstration was built for {demo.num_states} states and "
-                f"{demo.num_actions} actions, the MDP has {self.mdp.num_states} and "
-                f"{self.mdp.num_actions}"
-            )
-        reward_model = self.reward_model or StateReward(self.mdp.num_states)
-        object.__setattr__(self, "reward_model", reward_model)
-        object.__setattr__(self, "prior", prior_for_shape(self.prior, reward_model.param_shape))
-        if self.eta_prior is None:
-            eta = np.asarray(self.eta, dtype=float)
-            if eta.shape != () or not np.isfinite(eta) or eta <= 0:
-                raise ValueError(f"eta must be a positive finite number, got {self.eta}")
-            object.__setattr__(self, "eta", float(eta))
-        elif not isinstance(self.eta_prior, dist.Distribution):
-            raise ValueError(
-                f"eta_prior must be a numpyro Distribution, got {type(self.eta_prior).__name__}"
-            )
-        elif self.eta_prior.batch_shape or self.eta_prior.event_shape:
-            raise ValueError("eta_prior must be a scalar distribution")
-        elif float(getattr(self.eta_prior.support, "lower_bound", -np.inf)) < 0:
-            raise ValueError(
-                f"eta_prior must have non-negative support (eta > 0), got {self.eta_prior.support}"
-            )
-        reward = reward_model(self.prior.sample(jax.random.key(0)))
-        if reward.shape not in (
-            (self.mdp.num_states,),
-            (self.mdp.num_states, self.mdp.num_actions),
-        ):
+        prior = dist.Uniform(-1.0, 1.0) if prior is None else prior
+        prior = _float_leaves(prior_for_shape(prior, reward_model.param_shape))
+        if eta_prior is not None:
+            _check_eta_prior(eta_prior)
+            if eta is not None:
+                raise ValueError("give a fixed eta or an eta_prior, not both")
+            eta = 1.0  # a placeholder leaf: the latent eta is sampled
+        eta = 1.0 if eta is None else eta
+        eta_value = np.asarray(eta, dtype=float)
+        if eta_value.shape != () or not np.isfinite(eta_value) or eta_value <= 0:
+            raise ValueError(f"eta must be a positive finite number, got {eta}")
+        self.mdp = mdp
+        self.prior = prior
+        self.eta = jnp.asarray(float(eta_value), jnp.result_type(float))
+        self.eta_prior = None if eta_prior is None else _float_leaves(eta_prior)
+        self.reward_model = reward_model
+        self._planning = _check_planning(planning)
+        reward = jax.eval_shape(reward_model, jnp.zeros(reward_model.param_shape))
+        if reward.shape not in ((mdp.num_states,), (mdp.num_states, mdp.num_actions)):
             raise ValueError(
                 f"reward_model gives rewards of shape {reward.shape}; expected "
-                f"[{self.mdp.num_states}] or [{self.mdp.num_states}, {self.mdp.num_actions}]"
+                f"[{mdp.num_states}] or [{mdp.num_states}, {mdp.num_actions}]"
             )
 
+    # -- pytree ------------------------------------------------------------------------
+    def tree_flatten(self):
+        return (self.mdp, self.prior, self.eta, self.eta_prior), (
+            self.reward_model,
+            self._planning,
+        )
+
+    @classmethod
+    def tree_unflatten(cls, aux, children):
+        problem = object.__new__(cls)
+        problem.mdp, problem.prior, problem.eta, problem.eta_prior = children
+        problem.reward_model, problem._planning = aux
+        return problem
+
+    def __repr__(self) -> str:
+        eta = "latent" if self.latent_eta else float(self.eta)
+        return (
+            f"BIRLProblem(states={self.mdp.num_states}, actions={self.mdp.num_actions}, "
+            f"prior={type(self.prior).__name__}, eta={eta}, "
+            f"reward_model={type(self.reward_model).__name__})"
+        )
+
     # -- names -------------------------------------------------------------------------
+    @property
+    def planning(self) -> dict:
+        """Options of :func:`models.planning.value_iteration` for this problem."""
+        return dict(self._planning)
+
     @property
     def param_site(self) -> str:
         """Name of the sampled reward parameter: ``reward``, or ``theta`` when mapped."""
@@ -106,8 +173,23 @@ class BIRLProblem:
 
     @property
     def backup(self) -> tuple[str, float]:
-        """``(backup_kind, temperature)`` of the Bellman backup in ``planning``."""
-        return self.planning.get("backup_kind", "hard"), self.planning.get("temperature", 1.0)
+        """``(backup_kind, soft_temperature)`` of the Bellman backup."""
+        planning = self.planning
+        return planning.get("backup_kind", "hard"), planning.get("soft_temperature", 1.0)
+
+    def check_demonstration(self, demonstration: Demonstration) -> Demonstration:
+        """``demonstration``, checked to be one of this problem's world."""
+        if not isinstance(demonstration, Demonstration):
+            raise ValueError(
+                f"demonstration must be a Demonstration, got {type(demonstration).__name__}"
+            )
+        seen = (demonstration.num_states, demonstration.num_actions)
+        if seen != (self.mdp.num_states, self.mdp.num_actions):
+            raise ValueError(
+                f"the demonstration was built for {seen[0]} states and {seen[1]} actions, "
+                f"the MDP has {self.mdp.num_states} and {self.mdp.num_actions}"
+            )
+        return demonstration
 
     # -- pure functions ----------------------------------------------------------------
     def reward(self, theta):
@@ -134,22 +216,22 @@ class BIRLProblem:
             )
         return lp
 
-    def pointwise_log_likelihood(self, params, actions=None, states=None):
-        """``[n]`` log-likelihood of each pair; ``actions``/``states`` may replace H's."""
-        actions = self.demonstration.actions if actions is None else actions
-        states = self.demonstration.states if states is None else states
-        q_values = self.solve(params[self.param_site]).q_values
-        return pointwise_log_likelihood(q_values, self.eta_of(params), states, actions)
-
-    def log_joint(self, params, actions=None, states=None):
-        """``log p(theta, eta) + log L_r(H)`` in the constrained space (no Jacobian).
-
-        ``actions`` and ``states`` (``[n]`` each) replace the demonstration's, so one
-        problem can be ``vmap``-ed over many demonstrations of the same length.
-        """
-        return self.log_prior(params) + jnp.sum(
-            self.pointwise_log_likelihood(params, actions, states)
+    def pointwise_log_likelihood(self, params, demonstration: Demonstration, q_values=None):
+        """``[n]`` ``log L_r(x_i, a_i)`` of each pair (unweighted)."""
+        if q_values is None:
+            q_values = self.solve(params[self.param_site]).q_values
+        return pointwise_log_likelihood(
+            q_values, self.eta_of(params), demonstration.states, demonstration.actions
         )
+
+    def log_likelihood(self, params, demonstration: Demonstration, q_values=None):
+        """``sum_i w_i log L_r(x_i, a_i)`` (the weights drop padded pairs)."""
+        pointwise = self.pointwise_log_likelihood(params, demonstration, q_values)
+        return jnp.sum(demonstration.weights * pointwise)
+
+    def log_joint(self, params, demonstration: Demonstration):
+        """``log p(theta, eta) + log L_r(H)`` in the constrained space (no Jacobian)."""
+        return self.log_prior(params) + self.log_likelihood(params, demonstration)
 
     def greedy_policy(self, theta, mdp: MDP | None = None):
         """``[S]`` argmax action of ``Q_r`` (the first among ties)."""
@@ -160,25 +242,33 @@ class BIRLProblem:
         return optimal_actions(self.solve(theta, mdp).q_values, atol)
 
 
-def birl_model(
-    problem: BIRLProblem, actions=None, record: bool = False, value_jacobian: bool = True
-):
-    """The NumPyro model of a :class:`BIRLProblem`.
+def observe_actions(demonstration: Demonstration, logits):
+    """The observed ``actions`` site: ``a_i ~ Categorical(logits[x_i])``, weighted by ``w_i``.
+
+    Args:
+        demonstration: the pairs (``[n]`` states, actions, weights).
+        logits: ``[S, A]`` ``eta * Q``.
+    """
+    with numpyro.plate("pairs", demonstration.states.shape[0]):
+        with numpyro.handlers.scale(scale=demonstration.weights):
+            numpyro.sample(
+                "actions",
+                dist.Categorical(logits=logits[demonstration.states]),
+                obs=demonstration.actions,
+            )
+
+
+def birl_model(problem: BIRLProblem, demonstration: Demonstration, record: bool = False):
+    """The NumPyro model of a reward posterior, sampled in reward space.
 
     Sites: ``reward`` (or ``theta`` plus a deterministic ``reward``), ``eta`` when
     latent, and the observed ``actions`` inside the plate ``pairs``. With
     ``record=True`` also deterministic ``q_values [S, A]`` and ``policy [S, A]``
     (the Boltzmann policy).
 
-    Args:
-        problem: the posterior's definition.
-        actions: ``[n]`` observed actions (default: the demonstration's).
-        record: add the deterministic sites.
-        value_jacobian: ``False`` adds the factor ``-log det(I - gamma P_pi(r))``, so
-            that the rewards follow the posterior that value-space sampling without
-            its Jacobian targets (:mod:`models.value_space`; state rewards only).
+    Returns:
+        the :class:`~models.planning.Solution` of the sampled reward.
     """
-    actions = problem.demonstration.actions if actions is None else actions
     theta = numpyro.sample(problem.param_site, problem.prior)
     reward = problem.reward(theta)
     if not problem.reward_model.is_identity:
@@ -186,18 +276,9 @@ def birl_model(
     eta = numpyro.sample("eta", problem.eta_prior) if problem.latent_eta else problem.eta
     solution = value_iteration(problem.mdp, reward, **problem.planning)
     q_values = solution.q_values
-    if not value_jacobian:
-        from models.value_space import log_abs_det_jacobian, value_space_free_states
-
-        kind, temperature = problem.backup
-        log_det = log_abs_det_jacobian(
-            problem.mdp, solution.values, kind, temperature, value_space_free_states(problem)
-        )
-        numpyro.factor("value_jacobian", -log_det)
     logits = eta * q_values
     if record:
         numpyro.deterministic("q_values", q_values)
         numpyro.deterministic("policy", jax.nn.softmax(logits, axis=-1))
-    states = problem.demonstration.states
-    with numpyro.plate("pairs", states.shape[0]):
-        numpyro.sample("actions", dist.Categorical(logits=logits[states]), obs=actions)
+    observe_actions(demonstration, logits)
+    return solution

@@ -1,4 +1,12 @@
-"""The demonstration ``H = {(x_1, a_1), ..., (x_n, a_n)}`` of state-action pairs."""
+"""The demonstration ``H = {(x_1, a_1), ..., (x_n, a_n)}`` of state-action pairs.
+
+A demonstration is a pytree of three ``[n]`` arrays (states, actions, per-pair
+weights), so it is an *argument* of compiled programs, never a constant baked into
+them: a second fit on other pairs of the same length reuses the program, and many
+demonstrations at once are a ``vmap``. Lengths are padded to a few bucket sizes
+(:func:`bucket_length`) with pairs of weight zero, so demonstrations of different
+lengths share programs too.
+"""
 
 from __future__ import annotations
 
@@ -10,7 +18,19 @@ import numpy as np
 
 from models.mdp import MDP
 
-__all__ = ["Demonstration"]
+__all__ = ["Demonstration", "bucket_length", "MIN_BUCKET"]
+
+#: the smallest padded length; above it lengths are padded to the next power of two
+MIN_BUCKET = 8
+
+
+def bucket_length(num_pairs: int) -> int:
+    """The padded length of ``num_pairs`` pairs: ``max(8, next power of two)``.
+
+    At most twice the pairs are evaluated, and a loop over lengths 1..1000 compiles
+    eight programs rather than a thousand.
+    """
+    return max(MIN_BUCKET, 1 << max(0, int(num_pairs) - 1).bit_length())
 
 
 def _as_indices(items, lookup, what: str) -> np.ndarray:
@@ -29,13 +49,16 @@ class Demonstration:
         mdp: the world in which the pairs are interpreted (gives range and labels).
         states: ``n`` state indices or state labels.
         actions: ``n`` action indices or action labels.
+        weights: optional ``n`` non-negative weights of the pairs in the likelihood,
+            ``sum_i w_i log L_r(x_i, a_i)`` (default all one; zero drops a pair).
 
     Attributes:
         states: ``[n]`` int32 array.
         actions: ``[n]`` int32 array.
+        weights: ``[n]`` float array.
     """
 
-    def __init__(self, mdp: MDP, states: Sequence, actions: Sequence):
+    def __init__(self, mdp: MDP, states: Sequence, actions: Sequence, weights=None):
         if not isinstance(mdp, MDP):
             raise ValueError(f"Demonstration needs an MDP, got {type(mdp).__name__}")
         states = _as_indices(states, mdp.state_index, "state")
@@ -47,8 +70,18 @@ class Demonstration:
             )
         if states.size == 0:
             raise ValueError("the demonstration is empty: give at least one (state, action) pair")
+        if weights is None:
+            weights = np.ones(states.shape)
+        weights = np.asarray(weights, dtype=float)
+        if weights.shape != states.shape:
+            raise ValueError(
+                f"weights must have one entry per pair ({states.size}), got {weights.shape}"
+            )
+        if not np.all(np.isfinite(weights)) or np.any(weights < 0):
+            raise ValueError("weights must be finite and non-negative")
         self.states = jnp.asarray(states)
         self.actions = jnp.asarray(actions)
+        self.weights = jnp.asarray(weights, dtype=jnp.result_type(float))
         self.num_states = mdp.num_states
         self.num_actions = mdp.num_actions
 
@@ -67,20 +100,34 @@ class Demonstration:
     def __repr__(self) -> str:
         return f"Demonstration(pairs={len(self)})"
 
+    def padded(self, length: int) -> Demonstration:
+        """The same pairs followed by ``length - n`` pairs ``(0, 0)`` of weight zero."""
+        extra = int(length) - len(self)
+        if extra < 0:
+            raise ValueError(f"cannot pad {len(self)} pairs to {length}")
+        if extra == 0:
+            return self
+        demo = object.__new__(Demonstration)
+        demo.num_states, demo.num_actions = self.num_states, self.num_actions
+        demo.states = jnp.concatenate([self.states, jnp.zeros(extra, self.states.dtype)])
+        demo.actions = jnp.concatenate([self.actions, jnp.zeros(extra, self.actions.dtype)])
+        demo.weights = jnp.concatenate([self.weights, jnp.zeros(extra, self.weights.dtype)])
+        return demo
+
     def counts(self):
-        """``[S, A]`` number of times each action was shown in each state."""
+        """``[S, A]`` number of times each action was shown in each state (weight > 0)."""
         return (
             jnp.zeros((self.num_states, self.num_actions), jnp.int32)
             .at[self.states, self.actions]
-            .add(1)
+            .add((self.weights > 0).astype(jnp.int32))
         )
 
     def tree_flatten(self):
-        return (self.states, self.actions), (self.num_states, self.num_actions)
+        return (self.states, self.actions, self.weights), (self.num_states, self.num_actions)
 
     @classmethod
     def tree_unflatten(cls, aux, children):
         demo = object.__new__(cls)
-        demo.states, demo.actions = children
+        demo.states, demo.actions, demo.weights = children
         demo.num_states, demo.num_actions = aux
         return demo

@@ -80,7 +80,7 @@ def bellman_q(mdp: MDP, reward_sa, values):
     return reward_sa + mdp.discount * mdp.expected_next(values)
 
 
-def backup(q_values, kind: str = "hard", temperature: float = 1.0):
+def backup(q_values, kind: str = "hard", soft_temperature: float = 1.0):
     """Bellman backup over actions: ``max_a`` (hard) or ``tau * logsumexp_a(./tau)`` (soft).
 
     Args:
@@ -92,11 +92,11 @@ def backup(q_values, kind: str = "hard", temperature: float = 1.0):
     if kind == "hard":
         return jnp.max(q_values, axis=-1)
     if kind == "soft":
-        return temperature * jax.nn.logsumexp(q_values / temperature, axis=-1)
+        return soft_temperature * jax.nn.logsumexp(q_values / soft_temperature, axis=-1)
     raise ValueError(f"backup must be 'hard' or 'soft', got {kind!r}")
 
 
-def backup_policy(q_values, kind: str = "hard", temperature: float = 1.0):
+def backup_policy(q_values, kind: str = "hard", soft_temperature: float = 1.0):
     """``d backup / d Q``: the policy that the backup follows, ``[S, A]``.
 
     For the hard backup it is the greedy policy, one-hot on ``argmax`` (the first
@@ -110,7 +110,7 @@ def backup_policy(q_values, kind: str = "hard", temperature: float = 1.0):
         return jax.nn.one_hot(
             jnp.argmax(q_values, axis=-1), q_values.shape[-1], dtype=q_values.dtype
         )
-    return jax.nn.softmax(q_values / temperature, axis=-1)
+    return jax.nn.softmax(q_values / soft_temperature, axis=-1)
 
 
 def _default_tolerance(dtype) -> float:
@@ -121,7 +121,7 @@ def _default_tolerance(dtype) -> float:
 
 class _Config(NamedTuple):
     kind: str
-    temperature: float
+    soft_temperature: float
     tolerance: float
     max_iterations: int
     adjoint: str
@@ -129,7 +129,7 @@ class _Config(NamedTuple):
 
 
 def _sweep(config: _Config, values, reward_sa, mdp: MDP):
-    return backup(bellman_q(mdp, reward_sa, values), config.kind, config.temperature)
+    return backup(bellman_q(mdp, reward_sa, values), config.kind, config.soft_temperature)
 
 
 def _contract(config: _Config, update, start):
@@ -189,7 +189,7 @@ def _fixed_point_fwd(config, reward_sa, mdp, values_init):
 
 
 def _adjoint_direct(config, values, reward_sa, mdp, cotangent):
-    policy = backup_policy(bellman_q(mdp, reward_sa, values), config.kind, config.temperature)
+    policy = backup_policy(bellman_q(mdp, reward_sa, values), config.kind, config.soft_temperature)
     jacobian = mdp.discount * mdp.policy_transitions(policy)  # dT/dV = gamma P_pi
     identity = jnp.eye(values.shape[0], dtype=values.dtype)
     return jnp.linalg.solve((identity - jacobian).T, cotangent)
@@ -233,7 +233,7 @@ def value_iteration(
     reward,
     *,
     backup_kind: str = "hard",
-    temperature: float = 1.0,
+    soft_temperature: float = 1.0,
     tolerance: float | None = None,
     max_iterations: int = 10_000,
     values_init=None,
@@ -246,7 +246,7 @@ def value_iteration(
         mdp: the world model.
         reward: ``[S]`` state reward or ``[S, A]`` state-action reward.
         backup_kind: ``"hard"`` (the paper's max) or ``"soft"`` (log-sum-exp).
-        temperature: ``tau`` of the soft backup.
+        soft_temperature: ``tau`` of the soft backup.
         tolerance: stop when successive sweeps differ by at most
             ``tolerance * max(1, max|V|)``; default 1e-6 (float32) or 1e-10 (float64).
         max_iterations: cap on the number of sweeps; ``Solution.converged`` tells
@@ -271,8 +271,8 @@ def value_iteration(
         adjoint = "direct" if mdp.num_states <= DIRECT_ADJOINT_MAX_STATES else "neumann"
     if adjoint not in ("direct", "neumann"):
         raise ValueError(f"adjoint must be 'auto', 'direct' or 'neumann', got {adjoint!r}")
-    if not temperature > 0:
-        raise ValueError(f"temperature must be positive, got {temperature}")
+    if not soft_temperature > 0:
+        raise ValueError(f"soft_temperature must be positive, got {soft_temperature}")
     if solver not in ("value_iteration", "policy_iteration"):
         raise ValueError(f"solver must be 'value_iteration' or 'policy_iteration', got {solver!r}")
     if solver == "policy_iteration" and backup_kind != "hard":
@@ -289,14 +289,14 @@ def value_iteration(
     if tolerance is None:
         tolerance = _default_tolerance(dtype)
     config = _Config(
-        backup_kind, float(temperature), float(tolerance), int(max_iterations), adjoint, solver
+        backup_kind, float(soft_temperature), float(tolerance), int(max_iterations), adjoint, solver
     )
     if values_init is None:
         values_init = jnp.zeros(mdp.num_states, dtype)
     values, num_iterations = _fixed_point(config, reward_sa, mdp, jnp.asarray(values_init, dtype))
     q_values = bellman_q(mdp, reward_sa, values)
     residual = lax.stop_gradient(
-        jnp.max(jnp.abs(backup(q_values, backup_kind, temperature) - values))
+        jnp.max(jnp.abs(backup(q_values, backup_kind, soft_temperature) - values))
     )
     scale = lax.stop_gradient(jnp.maximum(1.0, jnp.max(jnp.abs(values))))
     # One sweep after stopping contracts the last change by gamma, so the residual

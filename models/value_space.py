@@ -17,14 +17,17 @@ Change of variables. ``r = g(V)`` with Jacobian ``dg/dV = I - gamma P_pi``, wher
 
     p(V | H) = p(r = g(V) | H) * |det(I - gamma P_pi)|,
 
-and ``det(I - gamma P_pi) > 0`` (a strictly diagonally dominant M-matrix). The
-Jacobian term is included by default (``jacobian=True``), so the draws of ``r``
-are from the same posterior as NUTS on rewards; for the hard backup it is piecewise
-constant in ``V`` (it changes only where the greedy policy does), and its jumps stall
-NUTS beyond a few dozen states (README, Benchmark): there, NUTS on rewards is the
-exact sampler. ``jacobian=False`` drops it, as ValueWalk does: a smooth target that
-NUTS samples fast (with ``mass_matrix="laplace"``), but then the implied prior on
-``r`` is ``p(r) / det(I - gamma P_pi(r))``, not the stated one.
+and ``det(I - gamma P_pi) > 0`` (a strictly diagonally dominant M-matrix). Two
+posteriors are offered (the ``posterior`` argument of the models):
+
+* ``"stated"`` includes the Jacobian, so the draws of ``r`` are from the posterior
+  the user wrote down, the same as sampling rewards. For the hard backup the
+  Jacobian is piecewise constant in ``V`` (it changes only where the greedy policy
+  does), and its jumps stall NUTS beyond a few dozen states (README, Benchmark).
+* ``"valuewalk"`` drops it, as ValueWalk does: a smooth target that NUTS samples
+  fast, but the implied prior on ``r`` is ``p(r) / det(I - gamma P_pi(r))``, not the
+  stated one. :func:`valuewalk_reward_model` samples that same posterior on rewards,
+  so the two can be checked against each other.
 
 Only state rewards qualify (``StateReward``, or ``PartialStateReward`` whose fixed
 states are absorbing: there ``V(x) = r(x) / (1 - gamma)`` is known, only the free
@@ -34,16 +37,14 @@ of unbounded support.
 
 from __future__ import annotations
 
-from functools import partial
-
-import jax
 import jax.numpy as jnp
 import numpy as np
 import numpyro
 import numpyro.distributions as dist
 from numpyro.distributions import constraints
 
-from models.birl import BIRLProblem
+from models.birl import BIRLProblem, birl_model, observe_actions
+from models.demonstration import Demonstration
 from models.mdp import MDP
 from models.planning import backup, backup_policy, bellman_q
 from models.rewards import PartialStateReward, StateReward
@@ -53,36 +54,47 @@ __all__ = [
     "q_from_values",
     "log_abs_det_jacobian",
     "value_space_model",
+    "valuewalk_reward_model",
+    "POSTERIORS",
     "check_state_reward",
     "check_value_space",
     "value_space_free_states",
 ]
 
 
-def reward_from_values(mdp: MDP, values, backup_kind: str = "hard", temperature: float = 1.0):
+#: the two posteriors a value-space model can target
+POSTERIORS = ("stated", "valuewalk")
+
+
+def check_posterior(posterior: str) -> str:
+    if posterior not in POSTERIORS:
+        raise ValueError(f"posterior must be one of {POSTERIORS}, got {posterior!r}")
+    return posterior
+
+
+def reward_from_values(
+    mdp: MDP, values, backup_kind: str = "hard", soft_temperature: float = 1.0
+):
     """``r = g(V)``: the state reward whose optimal values are ``values`` ``[S]``."""
     continuation = mdp.discount * mdp.expected_next(values)  # [S, A]
-    return values - backup(continuation, backup_kind, temperature)
+    return values - backup(continuation, backup_kind, soft_temperature)
 
 
-# jitted so that running the model eagerly (NumPyro's initialisation, ArviZ's model
-# trace) compiles one program here instead of one per operation
-@partial(jax.jit, static_argnames=("backup_kind", "temperature"))
-def q_from_values(mdp: MDP, values, backup_kind: str = "hard", temperature: float = 1.0):
+def q_from_values(mdp: MDP, values, backup_kind: str = "hard", soft_temperature: float = 1.0):
     """``(r [S], Q [S, A])`` of the reward whose optimal values are ``values``."""
-    reward = reward_from_values(mdp, values, backup_kind, temperature)
+    reward = reward_from_values(mdp, values, backup_kind, soft_temperature)
     return reward, bellman_q(mdp, reward[:, None], values)
 
 
 def log_abs_det_jacobian(
-    mdp: MDP, values, backup_kind: str = "hard", temperature: float = 1.0, free_states=None
+    mdp: MDP, values, backup_kind: str = "hard", soft_temperature: float = 1.0, free_states=None
 ):
     """``log det(I - gamma P_pi)``, the log Jacobian of ``V -> r`` (dense ``O(S^3)``).
 
     With ``free_states`` only that block: the Jacobian of ``V[free] -> r[free]``.
     """
     continuation = mdp.discount * mdp.expected_next(values)
-    policy = backup_policy(continuation, backup_kind, temperature)
+    policy = backup_policy(continuation, backup_kind, soft_temperature)
     identity = jnp.eye(mdp.num_states, dtype=values.dtype)
     matrix = identity - mdp.discount * mdp.policy_transitions(policy)
     if free_states is not None:
@@ -139,22 +151,24 @@ def check_value_space(problem: BIRLProblem) -> None:
         )
 
 
-def value_space_model(problem: BIRLProblem, actions=None, jacobian: bool = True):
+def value_space_model(
+    problem: BIRLProblem, demonstration: Demonstration, posterior: str = "stated"
+):
     """NumPyro model of the reward posterior, parameterised by the optimal values.
 
     Sites: ``values`` (improper flat base, reweighted by the factors), the
     deterministic ``reward``, ``eta`` when latent, and the observed ``actions`` in
-    the plate ``pairs``, as in :func:`models.birl.birl_model`.
+    the plate ``pairs``, as in :func:`models.birl.birl_model`. ``posterior``:
+    ``"stated"`` (with the Jacobian) or ``"valuewalk"`` (without).
     """
-    kind, temperature = problem.backup
+    kind, soft_temperature = problem.backup
     mdp = problem.mdp
-    actions = problem.demonstration.actions if actions is None else actions
     free = problem.reward_model.param_shape[0]
     free_values = numpyro.sample(
         "values", dist.ImproperUniform(constraints.real_vector, (), (free,))
     )
     values = full_values(problem, free_values)
-    reward, q_values = q_from_values(mdp, values, kind, temperature)
+    reward, q_values = q_from_values(mdp, values, kind, soft_temperature)
     numpyro.deterministic("reward", reward)
     free_states = value_space_free_states(problem)
     some_fixed = free_states is not None
@@ -162,11 +176,24 @@ def value_space_model(problem: BIRLProblem, actions=None, jacobian: bool = True)
     if some_fixed:
         numpyro.deterministic("theta", theta)
     numpyro.factor("reward_prior", problem.prior.log_prob(theta))
-    if jacobian:
+    if posterior == "stated":
         numpyro.factor(
-            "jacobian", log_abs_det_jacobian(mdp, values, kind, temperature, free_states)
+            "jacobian", log_abs_det_jacobian(mdp, values, kind, soft_temperature, free_states)
         )
     eta = numpyro.sample("eta", problem.eta_prior) if problem.latent_eta else problem.eta
-    states = problem.demonstration.states
-    with numpyro.plate("pairs", states.shape[0]):
-        numpyro.sample("actions", dist.Categorical(logits=eta * q_values[states]), obs=actions)
+    observe_actions(demonstration, eta * q_values)
+
+
+def valuewalk_reward_model(problem: BIRLProblem, demonstration: Demonstration):
+    """ValueWalk's posterior ``p(r | H) / det(I - gamma P_pi(r))``, sampled on rewards.
+
+    The reward-space twin of ``value_space_model(posterior="valuewalk")`` (state
+    rewards only). The factor is piecewise constant in ``r`` (it jumps where the
+    greedy policy changes), so NUTS mixes well on it only on small MDPs.
+    """
+    values = birl_model(problem, demonstration).values
+    kind, soft_temperature = problem.backup
+    log_det = log_abs_det_jacobian(
+        problem.mdp, values, kind, soft_temperature, value_space_free_states(problem)
+    )
+    numpyro.factor("valuewalk_correction", -log_det)

@@ -6,8 +6,9 @@ box prior (the paper's uniform) the MAP often lies on the boundary, which a
 sigmoid reparameterisation only approaches asymptotically; box-constrained sites
 are therefore optimised by projected Adam (clip to the box after every step), and
 other sites on unconstrained ``z`` with ``theta = T(z)`` for the bijection ``T``
-onto the prior's support. Everything is a pure JAX function: ``jit`` it, and
-``vmap`` it over a batch of observed action arrays to fit many demonstrations at once.
+onto the prior's support. Everything is a pure JAX function of the problem and the
+demonstration (both pytrees): ``jit`` it, and ``vmap`` it over a batch of
+demonstrations to fit many at once (:func:`inference.fit_batch`).
 """
 
 from __future__ import annotations
@@ -21,7 +22,16 @@ from numpyro.distributions.transforms import biject_to
 
 from inference.adam import adam, cosine_rates
 from models.birl import BIRLProblem
+from models.demonstration import Demonstration
+from models.planning import value_iteration
 from models.priors import box_bounds
+from models.value_space import (
+    check_value_space,
+    full_values,
+    q_from_values,
+    value_space_free_states,
+    value_space_model,
+)
 
 __all__ = ["MAPResult", "find_map", "find_value_space_map"]
 
@@ -99,24 +109,22 @@ def _initial(key, problem: BIRLProblem, sites: dict, num_restarts: int) -> dict:
 
 def find_map(
     problem: BIRLProblem,
+    demonstration: Demonstration,
     key,
     *,
     num_restarts: int = 8,
     num_steps: int = 500,
     learning_rate: float = 0.05,
-    actions=None,
-    states=None,
 ) -> MAPResult:
     """MAP estimate of the reward (and ``eta`` when latent) by Adam from several starts.
 
     Args:
         problem: the posterior to maximise.
+        demonstration: the observed pairs.
         key: PRNG key for the restart points.
         num_restarts: independent starts; the best final point is returned.
         num_steps: Adam steps per start.
         learning_rate: Adam step size (in the box, or in unconstrained space).
-        actions, states: ``[n]`` pairs replacing the demonstration's (vmap over them to
-            fit many demonstrations at once; see :func:`inference.fit_batch`).
 
     Returns:
         a :class:`MAPResult`.
@@ -127,7 +135,7 @@ def find_map(
         return {name: sites[name].constrain(value) for name, value in z.items()}
 
     def loss(z):
-        return -problem.log_joint(constrain(z), actions=actions, states=states)
+        return -problem.log_joint(constrain(z), demonstration)
 
     def run_one(z0):
         rates = jnp.full(num_steps, learning_rate, dtype=jnp.result_type(float))
@@ -142,6 +150,7 @@ def find_map(
 
 def find_value_space_map(
     problem: BIRLProblem,
+    demonstration: Demonstration,
     key,
     *,
     num_restarts: int = 8,
@@ -169,25 +178,18 @@ def find_value_space_map(
     """
     from numpyro.infer.util import log_density
 
-    from models.planning import value_iteration
-    from models.value_space import (
-        check_value_space,
-        full_values,
-        q_from_values,
-        value_space_free_states,
-        value_space_model,
-    )
-
     check_value_space(problem)
     sites = _sites(problem)
     free_states = value_space_free_states(problem)
-    kind, temperature = problem.backup
+    kind, soft_temperature = problem.backup
 
     def loss(z):
         params = {"values": z["values"]}
         if problem.latent_eta:
             params["eta"] = sites["eta"].constrain(z["eta"])
-        log_joint, _ = log_density(value_space_model, (problem,), {"jacobian": False}, params)
+        log_joint, _ = log_density(
+            value_space_model, (problem, demonstration), {"posterior": "valuewalk"}, params
+        )
         return -log_joint
 
     def start(theta):
@@ -205,7 +207,7 @@ def find_value_space_map(
     z_final, log_joints, nonfinite = jax.vmap(run_one)(z0)
     z_best, log_joints, best = _best_restart(z_final, log_joints)
     reward, _ = q_from_values(
-        problem.mdp, full_values(problem, z_best["values"]), kind, temperature
+        problem.mdp, full_values(problem, z_best["values"]), kind, soft_temperature
     )
     params = {problem.param_site: reward if free_states is None else reward[free_states]}
     if problem.latent_eta:

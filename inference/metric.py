@@ -1,0 +1,91 @@
+"""Metrics: the NUTS mass matrix (the MH proposal covariance), and where chains start.
+
+* :class:`Diagonal` and :class:`Dense` are adapted over the warm-up (NumPyro's
+  windowed adaptation); chains start at NumPyro's uniform initialisation, or at the
+  ``init_theta`` given to :func:`inference.fit`.
+* :class:`Laplace` fixes the metric at the inverse Hessian of the potential at its
+  mode (:mod:`inference.laplace`) and starts chains at independent draws from that
+  Gaussian; the warm-up adapts only the step size. NUTS only.
+
+A metric is a frozen dataclass (part of a compiled program's identity).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+from jax.flatten_util import ravel_pytree
+
+from inference.laplace import laplace_approximation, laplace_starts
+
+__all__ = ["Metric", "Diagonal", "Dense", "Laplace"]
+
+
+class Metric:
+    """Interface: ``options`` for the kernel and, for :class:`Laplace`, the starts."""
+
+    #: whether :meth:`prepare` chooses the chains' starting points
+    sets_starts: bool = False
+
+    def options(self) -> dict:
+        """Kernel keyword options (``dense_mass``...)."""
+        return {}
+
+
+@dataclass(frozen=True)
+class Diagonal(Metric):
+    """A diagonal metric adapted over the warm-up."""
+
+    def options(self) -> dict:
+        return {"dense_mass": False}
+
+
+@dataclass(frozen=True)
+class Dense(Metric):
+    """A dense metric adapted over the warm-up."""
+
+    def options(self) -> dict:
+        return {"dense_mass": True}
+
+
+@dataclass(frozen=True)
+class Laplace(Metric):
+    """The inverse Hessian at the mode, fixed; chains start from the Laplace Gaussian.
+
+    Args:
+        adam_steps: Adam steps toward the mode before the quasi-Newton polish.
+        max_iterations: iterations of the quasi-Newton polish.
+    """
+
+    adam_steps: int = 500
+    max_iterations: int = 1000
+    sets_starts = True
+
+    def prepare(self, potential_fn, z_start: dict, key, num_chains: int):
+        """``(kernel options, [num_chains] starts)`` from the mode near ``z_start``.
+
+        Args:
+            potential_fn: ``U(z)`` over the unconstrained sites.
+            z_start: ``{site: array}`` where the search for the mode starts.
+            key: PRNG key for the starts.
+            num_chains: how many starts.
+        """
+        laplace = laplace_approximation(
+            potential_fn, z_start, adam_steps=self.adam_steps, max_iterations=self.max_iterations
+        )
+        unravel = ravel_pytree(z_start)[1]
+        starts = jax.vmap(unravel)(laplace_starts(laplace, key, num_chains))
+        options = {
+            "dense_mass": True,
+            # over the flattened sites, in the order ravel_pytree flattens them
+            "inverse_mass_matrix": laplace.inverse_mass_matrix,
+            "adapt_mass_matrix": False,
+        }
+        return options, starts, laplace
+
+
+def zeros_like_sites(z: dict) -> dict:
+    """The search start of :class:`Laplace`: ``z = 0`` (a box's centre, ``V = 0``)."""
+    return jax.tree.map(jnp.zeros_like, z)

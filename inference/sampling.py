@@ -1,0 +1,165 @@
+"""Running MCMC chains as one compiled program: initialise, warm up, sample, score.
+
+:func:`sample_chains` is what :func:`inference.fit` runs for every MCMC kernel. The
+whole run -- NumPyro's initialisation of each chain, a Laplace metric when asked
+for, the warm-up, the draws, their pointwise log-likelihood -- is one ``jit`` of a
+pure function of ``(problem, demonstration, key, init_theta)``, with the kernel,
+parameterisation, metric and sizes as its static plan (:mod:`inference.programs`).
+The kernels are NumPyro ``MCMCKernel`` objects used through their ``init`` and
+``sample`` methods, as ``numpyro.infer.MCMC`` uses them.
+
+Chains: ``"sequential"`` maps one chain after the other inside the program;
+``"vectorized"`` runs them in lockstep (``vmap``); ``"parallel"`` gives each device
+its chain (``shard_map`` over a one-axis mesh of the local devices).
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+from numpyro.infer import init_to_uniform, init_to_value, log_likelihood
+from numpyro.infer.util import initialize_model
+
+from inference.kernels import MCMCKernelSpec, PolicyWalk
+from inference.metric import Metric, zeros_like_sites
+from inference.parameterisation import Parameterisation
+from inference.programs import count_trace
+
+__all__ = ["Plan", "Draws", "sample_chains"]
+
+
+class Plan(NamedTuple):
+    """The static part of a run: hashable, so it names a compiled program."""
+
+    kernel: MCMCKernelSpec
+    parameterisation: Parameterisation
+    metric: Metric
+    num_warmup: int
+    num_samples: int
+    num_chains: int
+    chain_method: str
+    #: whether chains start at given reward parameters (``init_theta``)
+    start: bool
+
+
+class Draws(NamedTuple):
+    """What a run returns, every array ``[chains, draws, ...]``."""
+
+    samples: dict
+    """``{site: draws}`` in the constrained space, deterministic sites included."""
+    stats: dict
+    """``{field: draws}`` of the kernel's state fields (``Kernel.extra_fields``)."""
+    pointwise_log_likelihood: jax.Array
+    """``[chains, draws, n]`` ``log L_r(x_i, a_i)`` of each (padded) pair."""
+    laplace: object
+    """The :class:`~inference.laplace.LaplaceApproximation` of a Laplace metric, or ``None``."""
+
+
+def _run_chain(kernel, plan: Plan, key, z_init, model_args, postprocess):
+    """Warm up and sample one chain; ``(samples, stats)`` of ``num_samples`` draws."""
+    state = kernel.init(key, plan.num_warmup, z_init, model_args, {})
+
+    def warm(_, state):
+        return kernel.sample(state, model_args, {})
+
+    state = lax.fori_loop(0, plan.num_warmup, warm, state)
+
+    def draw(state, _):
+        state = kernel.sample(state, model_args, {})
+        fields = {name: getattr(state, name) for name in plan.kernel.extra_fields}
+        return state, (postprocess(getattr(state, kernel.sample_field)), fields)
+
+    _, (samples, stats) = lax.scan(draw, state, None, length=plan.num_samples)
+    return samples, stats
+
+
+def _map_chains(chain, plan: Plan, keys, starts):
+    """Run ``chain(key, start)`` for every chain by ``plan.chain_method``."""
+    if plan.chain_method == "sequential":
+        return lax.map(lambda x: chain(*x), (keys, starts))
+    if plan.chain_method == "vectorized":
+        return jax.vmap(chain)(keys, starts)
+    from jax.sharding import Mesh, PartitionSpec
+
+    mesh = Mesh(np.array(jax.local_devices()[: plan.num_chains]), ("chain",))
+    spec = PartitionSpec("chain")
+    return jax.shard_map(
+        lambda k, s: jax.vmap(chain)(k, s), mesh=mesh, in_specs=(spec, spec), out_specs=spec
+    )(keys, starts)
+
+
+def _program(plan: Plan, problem, demonstration, key, init_theta) -> Draws:
+    count_trace("sample")
+    args = (problem, demonstration)
+    key_laplace, key_chains = jax.random.split(key)
+    keys = jax.random.split(key_chains, plan.num_chains)
+    if isinstance(plan.kernel, PolicyWalk):
+        kernel = plan.kernel.mcmc_kernel()
+        # the lattice origin, found (and checked against the box) before tracing
+        starts = jnp.broadcast_to(init_theta, (plan.num_chains,) + init_theta.shape)
+
+        def chain(key, start):
+            return _run_chain(
+                kernel, plan, key, {problem.param_site: start}, args, lambda z: z
+            )
+
+        samples, stats = _map_chains(chain, plan, keys, starts)
+        laplace = None
+    else:
+        model = plan.parameterisation.model()
+        if plan.start:
+            strategy = init_to_value(values=plan.parameterisation.start(problem, init_theta))
+        else:
+            strategy = init_to_uniform
+        info, potential_fn, postprocess, _ = initialize_model(
+            key_laplace, model, model_args=args, init_strategy=strategy
+        )
+        options, laplace = {}, None
+        if plan.metric.sets_starts:
+            options, starts, laplace = plan.metric.prepare(
+                potential_fn, zeros_like_sites(info.z), key_laplace, plan.num_chains
+            )
+        else:
+            # each chain's own NumPyro initialisation, from its own key
+            def initial(key):
+                return initialize_model(
+                    key, model, model_args=args, init_strategy=strategy
+                )[0].z
+
+            starts = jax.vmap(initial)(keys)
+        kernel = plan.kernel.mcmc_kernel(
+            potential_fn=potential_fn, metric=plan.metric, **options
+        )
+        chain = partial(_run_chain, kernel, plan, model_args=(), postprocess=postprocess)
+        samples, stats = _map_chains(chain, plan, keys, starts)
+    model = plan.parameterisation.model()
+    pointwise = log_likelihood(model, samples, *args, batch_ndims=2)["actions"]
+    return Draws(samples, stats, pointwise, laplace)
+
+
+_compiled = jax.jit(_program, static_argnums=0)
+
+
+def sample_chains(plan: Plan, problem, demonstration, key, init_theta=None) -> Draws:
+    """Run ``plan`` on ``(problem, demonstration)`` (one compiled program per structure).
+
+    Args:
+        plan: kernel, parameterisation, metric and sizes.
+        problem: a :class:`~models.birl.BIRLProblem`.
+        demonstration: a (padded) :class:`~models.demonstration.Demonstration`.
+        key: PRNG key.
+        init_theta: reward parameters to start every chain at (with ``plan.start``;
+            PolicyWalk's lattice origin).
+
+    Returns:
+        the :class:`Draws`, as NumPy arrays.
+    """
+    if init_theta is None:
+        init_theta = jnp.zeros(problem.reward_model.param_shape)
+    draws = _compiled(plan, problem, demonstration, key, init_theta)
+    return jax.tree.map(np.asarray, draws)
