@@ -44,12 +44,18 @@ PLANNING_OPTIONS = (
 
 
 def _float_leaves(tree):
-    """Array leaves as floating arrays (ints would make jit see another type)."""
+    """Numeric leaves as arrays of the default float dtype, not weakly typed.
+
+    ``uniform_box(-2, 2)`` holds Python ints and ``uniform_box()`` Python floats; jit
+    would see ``i32``, weak ``f32`` or ``f32`` and compile a program for each.
+    """
     dtype = jnp.result_type(float)
 
     def convert(x):
         x = jnp.asarray(x)
-        return x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.integer) else x
+        if jnp.issubdtype(x.dtype, jnp.integer) or jnp.issubdtype(x.dtype, jnp.floating):
+            return jnp.asarray(x, dtype)
+        return x
 
     return jax.tree.map(convert, tree)
 

@@ -1,0 +1,94 @@
+"""A second fit of the same structure runs the compiled program again: no new trace."""
+
+import numpy as np
+import numpyro.distributions as dist
+import pytest
+
+from inference import (
+    MAP,
+    MH,
+    NUTS,
+    Laplace,
+    PolicyWalk,
+    Values,
+    fit,
+    fit_batch,
+    trace_counts,
+)
+from models import MDP, Demonstration
+from models.demonstration import bucket_length
+from models.priors import uniform_box
+
+TRANSITIONS = np.array(
+    [
+        [[0.9, 0.1, 0.0], [0.0, 0.9, 0.1], [0.1, 0.0, 0.9]],
+        [[0.1, 0.9, 0.0], [0.0, 0.1, 0.9], [0.9, 0.0, 0.1]],
+    ]
+)
+
+SIZES = {"num_warmup": 30, "num_samples": 20, "num_chains": 1}
+
+KERNELS = {
+    "nuts": ({"kernel": NUTS()}, SIZES),
+    "mh": ({"kernel": MH()}, SIZES),
+    "policywalk": ({"kernel": PolicyWalk()}, SIZES),
+    "map": ({"kernel": MAP(num_steps=50)}, {}),
+    "nuts-values": ({"kernel": NUTS(), "parameterisation": Values()}, SIZES),
+    "nuts-values-laplace": (
+        {"kernel": NUTS(), "parameterisation": Values(posterior="valuewalk"), "metric": Laplace()},
+        SIZES,
+    ),
+}
+
+
+def _demo(mdp, rng, num_pairs):
+    return Demonstration(mdp, rng.integers(0, 3, num_pairs), rng.integers(0, 2, num_pairs))
+
+
+@pytest.mark.parametrize("name", sorted(KERNELS))
+def test_second_fit_does_not_trace(name):
+    options, sizes = KERNELS[name]
+    rng = np.random.default_rng(0)
+    unbounded = "parameterisation" in options
+    first_mdp = MDP(TRANSITIONS, discount=0.9)
+    prior = dist.Normal(0.0, 1.0) if unbounded else uniform_box(-1.0, 1.0)
+    fit(first_mdp, _demo(first_mdp, rng, 6), prior, seed=0, **options, **sizes)
+    before = trace_counts()
+    # other values of everything that is data: the transition probabilities, the
+    # prior's parameters, eta, the pairs (and their number, within one bucket)
+    other = TRANSITIONS * 0.5 + 0.5 * TRANSITIONS[:, :, ::-1]
+    other_mdp = MDP(other, discount=0.8)
+    prior = dist.Normal(0.5, 2.0) if unbounded else uniform_box(-2, 3)
+    posterior = fit(other_mdp, _demo(other_mdp, rng, 7), prior, eta=2.5, seed=1, **options, **sizes)
+    np.asarray(posterior.map_reward())
+    assert trace_counts() == before
+
+
+def test_fit_batch_does_not_trace_again():
+    mdp = MDP(TRANSITIONS, discount=0.9)
+    rng = np.random.default_rng(1)
+    demos = [_demo(mdp, rng, n) for n in (3, 6, 8)]
+    fit_batch(mdp, demos, kernel=MAP(num_steps=30), seed=0)
+    before = trace_counts()
+    fit_batch(mdp, [_demo(mdp, rng, n) for n in (8, 2, 5)], kernel=MAP(num_steps=30), seed=1)
+    assert trace_counts() == before
+
+
+def test_lengths_share_a_bucket():
+    assert [bucket_length(n) for n in (1, 7, 8, 9, 16, 17, 1000)] == [8, 8, 8, 16, 16, 32, 1024]
+
+
+def test_same_seed_same_draws_and_padding_changes_nothing():
+    mdp = MDP(TRANSITIONS, discount=0.9)
+    demo = Demonstration(mdp, [0, 1, 1, 2, 0], [1, 1, 1, 0, 0])
+    a = fit(mdp, demo, seed=3, **SIZES)
+    b = fit(mdp, demo, seed=3, **SIZES)
+    np.testing.assert_array_equal(a.samples["reward"], b.samples["reward"])
+    # the padded pairs have weight zero: the log joint is that of the five pairs
+    params = {"reward": np.array([0.3, -0.2, 0.7])}
+    padded = demo.padded(bucket_length(len(demo)))
+    assert len(padded) == 8
+    np.testing.assert_allclose(
+        float(a.problem.log_joint(params, padded)), float(a.problem.log_joint(params, demo))
+    )
+    assert a.pointwise_log_likelihood.shape == (1, 20, 5)
