@@ -57,7 +57,7 @@ from pathlib import Path
 
 import numpy as np
 
-from inference.fit import MASS_MATRICES
+from inference import MAP, MH, NUTS, Dense, Diagonal, Laplace, PolicyWalk, Rewards, Values
 
 PLANNING_COLUMNS = (
     "forward_s",
@@ -102,18 +102,22 @@ TABLE_COLUMNS = [
     "sweep_gb_s",
     "numpy_matvec_gb_s",
 ]
-KERNELS = (
-    "map",
-    "map-values",
-    "nuts",
-    "nuts-nojac",
-    "mh",
-    "policywalk",
-    "nuts-values",
-    "mh-values",
-    "nuts-values-nojac",
-    "mh-values-nojac",
-)
+KERNELS = {
+    # name in the CSV's kernel column -> (kernel, parameterisation); PolicyWalk's
+    # lattice step is the task's, so it is set in kernel_objects
+    "map": (MAP(), Rewards()),
+    "map-values": (MAP(), Values()),
+    "nuts": (NUTS(), Rewards()),
+    "nuts-nojac": (NUTS(), Rewards(posterior="valuewalk")),
+    "mh": (MH(), Rewards()),
+    "policywalk": (PolicyWalk(), Rewards()),
+    "nuts-values": (NUTS(), Values()),
+    "mh-values": (MH(), Values()),
+    "nuts-values-nojac": (NUTS(), Values(posterior="valuewalk")),
+    "mh-values-nojac": (MH(), Values(posterior="valuewalk")),
+}
+"""The benchmark's kernels by name: the objects that :func:`inference.fit` runs."""
+METRICS = {"diagonal": Diagonal(), "dense": Dense(), "laplace": Laplace()}
 TASK_DEFAULTS = {
     "goal": {
         "warmup": 500,
@@ -287,32 +291,44 @@ def parse_kernel(spec: str) -> tuple[str, str | None]:
     kernel, _, metric = spec.partition(":")
     if kernel not in KERNELS:
         raise ValueError(f"unknown kernel {kernel!r}; choose from {list(KERNELS)}")
-    if metric and metric not in MASS_MATRICES:
-        raise ValueError(f"unknown metric {metric!r} in {spec!r}; choose from {MASS_MATRICES}")
+    if metric and metric not in METRICS:
+        raise ValueError(f"unknown metric {metric!r} in {spec!r}; choose from {list(METRICS)}")
+    if metric and not KERNELS[kernel][0].__class__.metrics:
+        raise ValueError(f"{kernel} takes no metric, got {spec!r}")
     return kernel, metric or None
 
 
-def kernel_mass_matrix(kernel: str, mass_matrix, num_params: int) -> str:
-    """The metric a kernel runs with.
+def kernel_objects(kernel: str, policywalk_step: float):
+    """``(kernel, parameterisation)`` objects of the benchmark kernel ``kernel``."""
+    sampler, parameterisation = KERNELS[kernel]
+    if isinstance(sampler, PolicyWalk):
+        sampler = PolicyWalk(step_size=policywalk_step)
+    return sampler, parameterisation
 
-    ``mass_matrix`` is one metric or a task's default, ``{parameterisation: metric}``
-    with an optional ``"laplace_max_params"`` above which the default Laplace metric
-    gives way to the diagonal one. Laplace is for NUTS with at most
-    :data:`inference.laplace.MAX_DIMENSION` parameters (a dense Hessian); MH and
-    larger problems fall back to diagonal.
+
+def kernel_mass_matrix(kernel: str, mass_matrix, num_params: int) -> str:
+    """The name of the metric a kernel runs with (``"none"`` for MAP and PolicyWalk).
+
+    ``mass_matrix`` is one metric, asked for (a kernel that does not take it is an
+    error), or a task's default, ``{parameterisation: metric}`` with an optional
+    ``"laplace_max_params"``: the default applies where the kernel takes it and the
+    problem has at most that many parameters (a dense Hessian), else the diagonal
+    metric.
     """
     from inference.laplace import MAX_DIMENSION
 
+    sampler, parameterisation = KERNELS[kernel]
+    if not sampler.metrics:
+        return "none"
     if isinstance(mass_matrix, dict):
         limit = mass_matrix.get("laplace_max_params", MAX_DIMENSION)
-        mass_matrix = mass_matrix["values" if "values" in kernel else "reward"]
-        if mass_matrix == "laplace" and num_params > limit:
-            mass_matrix = "diagonal"
-    method = kernel.split("-")[0]
-    if method in ("policywalk", "map"):
-        return "none"
-    if mass_matrix == "laplace" and (method == "mh" or num_params > MAX_DIMENSION):
-        return "diagonal"
+        name = mass_matrix["values" if isinstance(parameterisation, Values) else "reward"]
+        takes = isinstance(METRICS[name], sampler.metrics)
+        if not takes or (name == "laplace" and num_params > min(limit, MAX_DIMENSION)):
+            name = "diagonal"
+        return name
+    if not isinstance(METRICS[mass_matrix], sampler.metrics):
+        raise ValueError(f"{kernel} does not take the {mass_matrix} metric")
     return mass_matrix
 
 
@@ -320,25 +336,9 @@ def kernel_start(kernel: str, mass_matrix: str, start: str) -> str:
     """Where a kernel's chains start: ``"map"`` or ``"prior"`` (NumPyro's uniform
     initialisation) as asked, ``"laplace"`` (draws of the Laplace approximation)
     with that metric, ``"none"`` for the MAP search and PolicyWalk (its own start)."""
-    if kernel.split("-")[0] in ("map", "policywalk"):
+    if not KERNELS[kernel][0].metrics:
         return "none"
     return "laplace" if mass_matrix == "laplace" else start
-
-
-def _fit_options(kernel: str, mass_matrix: str, policywalk_step: float) -> dict:
-    method = kernel.split("-")[0]
-    options = {"method": method}
-    if "values" in kernel:
-        options["parameterisation"] = "values"
-    if method == "map":
-        return options
-    if kernel.endswith("-nojac"):
-        options["value_jacobian"] = False
-    if method == "policywalk":
-        options["kernel_kwargs"] = {"step_size": policywalk_step}
-    else:
-        options["mass_matrix"] = mass_matrix
-    return options
 
 
 def sample_speed(
@@ -366,12 +366,23 @@ def sample_speed(
 
     from inference import fit
 
-    options = _fit_options(kernel, mass_matrix, policywalk_step)
+    sampler, parameterisation = kernel_objects(kernel, policywalk_step)
+    options = {"kernel": sampler, "parameterisation": parameterisation}
     began = time.perf_counter()
+    if isinstance(sampler, MAP):
+        found = fit(mdp, demo, seed=seed, **task_options, **options)
+        np.asarray(found.map_reward())  # materialised
+        return {
+            "wall_s": time.perf_counter() - began,
+            "min_ess": "",
+            "s_per_ess": "",
+            "max_rhat": "",
+        }
+    if mass_matrix != "none":
+        options["metric"] = METRICS[mass_matrix]
     if start == "map":
-        parameterisation = options.get("parameterisation", "reward")
         found = fit(
-            mdp, demo, method="map", parameterisation=parameterisation, seed=seed, **task_options
+            mdp, demo, kernel=MAP(), parameterisation=parameterisation, seed=seed, **task_options
         )
         options["init_theta"] = found.map_params()[found.problem.param_site]
     post = fit(
@@ -386,8 +397,6 @@ def sample_speed(
     )
     draws = np.asarray(post.samples[post.problem.param_site])  # materialised
     wall = time.perf_counter() - began
-    if options["method"] == "map":
-        return {"wall_s": wall, "min_ess": "", "s_per_ess": "", "max_rhat": ""}
     with warnings.catch_warnings():
         # a chain stuck at one point has zero variance: ArviZ warns and R-hat is inf,
         # which the row reports
@@ -502,8 +511,8 @@ def run(
     }
     if start not in STARTS:
         raise ValueError(f"start must be one of {STARTS}, got {start!r}")
-    if isinstance(settings["mass_matrix"], str) and settings["mass_matrix"] not in MASS_MATRICES:
-        raise ValueError(f"mass_matrix must be one of {MASS_MATRICES}, got {mass_matrix!r}")
+    if isinstance(settings["mass_matrix"], str) and settings["mass_matrix"] not in METRICS:
+        raise ValueError(f"mass_matrix must be one of {list(METRICS)}, got {mass_matrix!r}")
     out = Path(out)
     rows = []
     context = multiprocessing.get_context("spawn")
@@ -593,14 +602,20 @@ def agreement(rows: list[dict]) -> list[dict]:
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--task", choices=sorted(TASKS), default="goal")
+    parser.add_argument(
+        "--task",
+        choices=sorted(TASKS) + ["fit-loop"],
+        default="goal",
+        help="fit-loop: a loop of fits of one structure (experiments/fit_loop.py)",
+    )
+    parser.add_argument("--fits", type=int, default=1000, help="fit-loop: fits per kernel")
     parser.add_argument("--sizes", type=int, nargs="+", default=[3, 6, 12])
     parser.add_argument(
         "--methods",
         nargs="+",
         default=None,
         help=f"kernels to run, KERNEL or KERNEL:METRIC (default depends on the task); "
-        f"kernels: {', '.join(KERNELS)}; metrics: {', '.join(MASS_MATRICES)}",
+        f"kernels: {', '.join(KERNELS)}; metrics: {', '.join(METRICS)}",
     )
     parser.add_argument("--out", type=Path, default=Path("results/benchmark"))
     parser.add_argument("--warmup", type=int, default=None)
@@ -609,10 +624,9 @@ def main(argv=None):
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
         "--mass-matrix",
-        choices=MASS_MATRICES,
+        choices=list(METRICS),
         default=None,
-        help="NUTS metric (MH: proposal covariance; laplace falls back to diagonal); "
-        "default: the task's",
+        help="NUTS metric (MH: proposal covariance; laplace is NUTS only); default: the task's",
     )
     parser.add_argument("--policywalk-step", type=float, default=None)
     parser.add_argument(
@@ -629,6 +643,13 @@ def main(argv=None):
         "Laplace-metric chains start from the Laplace draws",
     )
     args = parser.parse_args(argv)
+    if args.task == "fit-loop":
+        from experiments.fit_loop import FitLoopConfig, write
+        from experiments.fit_loop import run as run_loop
+
+        config = FitLoopConfig(num_fits=args.fits, seed=args.seed)
+        print(write(run_loop(config), args.out))
+        return
     run(
         args.sizes,
         args.methods,

@@ -11,14 +11,15 @@ traced, and the resident memory and memory-map count of the process after 1, 10,
 
 from __future__ import annotations
 
+import csv
 import os
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
-import jax
 import numpy as np
 
-__all__ = ["FitLoopConfig", "KERNELS", "run", "resident_mb", "memory_maps"]
+__all__ = ["FitLoopConfig", "KERNELS", "run", "write", "resident_mb", "memory_maps"]
 
 #: name -> keyword arguments of ``fit`` (objects built in :func:`_kernels`)
 KERNELS = ("nuts", "mh", "policywalk", "map", "nuts-values")
@@ -110,8 +111,26 @@ def run(config: FitLoopConfig) -> list[dict]:
                 row[f"resident_mb_after_{i + 1}"] = round(resident_mb(), 1)
                 row[f"memory_maps_after_{i + 1}"] = memory_maps()
         row["first_fit_s"] = round(times[0], 3)
-        row["later_fit_median_s"] = round(float(np.median(times[1:])), 4) if len(times) > 1 else None
+        row["later_fit_median_s"] = (
+            round(float(np.median(times[1:])), 4) if len(times) > 1 else None
+        )
         row["speedup"] = round(times[0] / row["later_fit_median_s"], 1) if len(times) > 1 else None
         row["programs_traced"] = sum(trace_counts().values()) - traces_before
         rows.append(row)
     return rows
+
+
+def write(rows: list[dict], out: Path) -> str:
+    """``fit_loop.csv`` in ``out``; returns the rows as a markdown table."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    columns = list(dict.fromkeys(key for row in rows for key in row))
+    with open(out / "fit_loop.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=columns)
+        writer.writeheader()
+        writer.writerows(rows)
+    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    lines += ["| " + " | ".join(str(row.get(c, "")) for c in columns) + " |" for row in rows]
+    table = "\n".join(lines)
+    (out / "fit_loop.md").write_text(table + "\n")
+    return table

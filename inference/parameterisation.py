@@ -67,7 +67,9 @@ def _interior(problem: BIRLProblem, theta):
         return theta
     low, high = (jnp.asarray(b, theta.dtype) for b in box)
     margin = 1e-6 * (high - low)
-    return jnp.where((theta >= low) & (theta <= high), jnp.clip(theta, low + margin, high - margin), theta)
+    return jnp.where(
+        (theta >= low) & (theta <= high), jnp.clip(theta, low + margin, high - margin), theta
+    )
 
 
 @dataclass(frozen=True)

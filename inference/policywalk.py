@@ -110,9 +110,7 @@ class PolicyWalkKernel(MCMCKernel):
             or not isinstance(model_args[0], BIRLProblem)
             or not isinstance(model_args[1], Demonstration)
         ):
-            raise ValueError(
-                "PolicyWalk needs the model arguments (BIRLProblem, Demonstration)"
-            )
+            raise ValueError("PolicyWalk needs the model arguments (BIRLProblem, Demonstration)")
         problem, demonstration = model_args
         if problem.latent_eta:
             raise ValueError("PolicyWalk samples the reward only: give a fixed eta")

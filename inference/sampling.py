@@ -104,9 +104,7 @@ def _program(plan: Plan, problem, demonstration, key, init_theta) -> Draws:
         starts = jnp.broadcast_to(init_theta, (plan.num_chains,) + init_theta.shape)
 
         def chain(key, start):
-            return _run_chain(
-                kernel, plan, key, {problem.param_site: start}, args, lambda z: z
-            )
+            return _run_chain(kernel, plan, key, {problem.param_site: start}, args, lambda z: z)
 
         samples, stats = _map_chains(chain, plan, keys, starts)
         laplace = None
@@ -127,14 +125,10 @@ def _program(plan: Plan, problem, demonstration, key, init_theta) -> Draws:
         else:
             # each chain's own NumPyro initialisation, from its own key
             def initial(key):
-                return initialize_model(
-                    key, model, model_args=args, init_strategy=strategy
-                )[0].z
+                return initialize_model(key, model, model_args=args, init_strategy=strategy)[0].z
 
             starts = jax.vmap(initial)(keys)
-        kernel = plan.kernel.mcmc_kernel(
-            potential_fn=potential_fn, metric=plan.metric, **options
-        )
+        kernel = plan.kernel.mcmc_kernel(potential_fn=potential_fn, metric=plan.metric, **options)
         chain = partial(_run_chain, kernel, plan, model_args=(), postprocess=postprocess)
         samples, stats = _map_chains(chain, plan, keys, starts)
     model = plan.parameterisation.model()

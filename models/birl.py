@@ -62,7 +62,9 @@ def _float_leaves(tree):
 
 def _check_eta_prior(eta_prior) -> None:
     if not isinstance(eta_prior, dist.Distribution):
-        raise ValueError(f"eta_prior must be a numpyro Distribution, got {type(eta_prior).__name__}")
+        raise ValueError(
+            f"eta_prior must be a numpyro Distribution, got {type(eta_prior).__name__}"
+        )
     if eta_prior.batch_shape or eta_prior.event_shape:
         raise ValueError("eta_prior must be a scalar distribution")
     if float(getattr(eta_prior.support, "lower_bound", -np.inf)) < 0:

@@ -72,9 +72,7 @@ def check_posterior(posterior: str) -> str:
     return posterior
 
 
-def reward_from_values(
-    mdp: MDP, values, backup_kind: str = "hard", soft_temperature: float = 1.0
-):
+def reward_from_values(mdp: MDP, values, backup_kind: str = "hard", soft_temperature: float = 1.0):
     """``r = g(V)``: the state reward whose optimal values are ``values`` ``[S]``."""
     continuation = mdp.discount * mdp.expected_next(values)  # [S, A]
     return values - backup(continuation, backup_kind, soft_temperature)
