@@ -89,7 +89,13 @@ def _map_chains(chain, plan: Plan, keys, starts):
     mesh = Mesh(np.array(jax.local_devices()[: plan.num_chains]), ("chain",))
     spec = PartitionSpec("chain")
     return jax.shard_map(
-        lambda k, s: jax.vmap(chain)(k, s), mesh=mesh, in_specs=(spec, spec), out_specs=spec
+        lambda k, s: jax.vmap(chain)(k, s),
+        mesh=mesh,
+        in_specs=(spec, spec),
+        out_specs=spec,
+        # the chains' while loops carry values that differ by chain from constants
+        # that do not; that is what a chain is, not an error
+        check_vma=False,
     )(keys, starts)
 
 

@@ -79,7 +79,6 @@ post = fit(
     demo,
     uniform_box(-1.0, 1.0),
     eta=ETA,
-    method="nuts",
     num_warmup=NUM_WARMUP,
     num_samples=NUM_SAMPLES,
     num_chains=2,

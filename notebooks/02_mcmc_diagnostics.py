@@ -40,7 +40,7 @@ import numpy as np
 import pandas as pd
 
 from experiments import plots
-from inference import fit
+from inference import MH, NUTS, PolicyWalk, fit
 from models.gridworld import goal_reward, gridworld, sample_demonstration
 from models.planning import value_iteration
 from models.priors import uniform_box
@@ -69,14 +69,14 @@ print(f"{len(demo)} pairs; states (row, col): {labels}")
 
 # %%
 posteriors, seconds = {}, {}
-for method in ("nuts", "mh", "policywalk"):
+for method, kernel in {"nuts": NUTS(), "mh": MH(), "policywalk": PolicyWalk()}.items():
     start = time.perf_counter()
     posteriors[method] = fit(
         mdp,
         demo,
         uniform_box(-1.0, 1.0),
         eta=ETA,
-        method=method,
+        kernel=kernel,
         num_warmup=NUM_WARMUP,
         num_samples=NUM_SAMPLES,
         num_chains=2,
