@@ -73,7 +73,7 @@ def three_state_exact_posterior():
     mdp = MDP(transitions, discount=0.9)
     demo = Demonstration(mdp, [0, 1, 1, 2], [1, 1, 1, 0])
     prior = dist.Normal(0.0, 1.0)
-    problem = BIRLProblem(mdp, demo, prior, eta=1.0)
+    problem = BIRLProblem(mdp, prior, eta=1.0)
     axis = -5 + (np.arange(50) + 0.5) * 0.2
     mesh = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3)
 
@@ -81,7 +81,7 @@ def three_state_exact_posterior():
         fn = jax.jit(jax.vmap(fn))
         return np.concatenate([np.asarray(fn(jnp.asarray(c))) for c in np.array_split(mesh, 5)])
 
-    logp = on_mesh(lambda r: problem.log_joint({"reward": r}))
+    logp = on_mesh(lambda r: problem.log_joint({"reward": r}, demo))
     logdet = on_mesh(lambda r: log_abs_det_jacobian(mdp, value_iteration(mdp, r).values))
 
     def moments(logw):

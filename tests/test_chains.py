@@ -4,7 +4,7 @@ import numpy as np
 import numpyro.distributions as dist
 import pytest
 
-from inference import fit
+from inference import MH, NUTS, Laplace, PolicyWalk, Rewards, Values, fit
 from models import MDP, Demonstration
 
 TRANSITIONS = np.array(
@@ -13,9 +13,10 @@ TRANSITIONS = np.array(
         [[0.1, 0.9, 0.0], [0.0, 0.1, 0.9], [0.9, 0.0, 0.1]],
     ]
 )
-# a frozen kernel (one tiny fixed step, no warm-up) draws its start back, up to 1e-5
+# a frozen kernel (one tiny fixed step, no warm-up) draws its start back, up to 1e-5;
+# without warm-up (and without NumPyro's heuristic search) the step size stays 1e-6
 FROZEN = {"num_warmup": 0, "num_samples": 1, "num_chains": 1}
-FROZEN_KERNEL = {"step_size": 1e-6, "adapt_step_size": False, "max_tree_depth": 1}
+FROZEN_KERNEL = NUTS(step_size=1e-6, max_tree_depth=1)
 
 
 @pytest.fixture(scope="module")
@@ -24,7 +25,7 @@ def task():
     return mdp, Demonstration(mdp, states=[0, 1, 2], actions=[1, 1, 0])
 
 
-@pytest.mark.parametrize("parameterisation", ["reward", "values"])
+@pytest.mark.parametrize("parameterisation", [Rewards(), Values()], ids=["reward", "values"])
 def test_chains_start_at_init_theta(task, parameterisation):
     """In value space the start is the optimal values of ``init_theta``; its reward comes back."""
     mdp, demo = task
@@ -35,7 +36,7 @@ def test_chains_start_at_init_theta(task, parameterisation):
         dist.Normal(0.0, 1.0),
         parameterisation=parameterisation,
         init_theta=theta,
-        kernel_kwargs=FROZEN_KERNEL,
+        kernel=FROZEN_KERNEL,
         **FROZEN,
     )
     np.testing.assert_allclose(post.samples["reward"][0, 0], theta, atol=1e-3)
@@ -48,7 +49,7 @@ def test_a_map_on_the_box_boundary_is_moved_inside(task):
         demo,
         dist.Uniform(-1.0, 1.0),
         init_theta=np.array([1.0, -1.0, 0.0]),
-        kernel_kwargs=FROZEN_KERNEL,
+        kernel=FROZEN_KERNEL,
         **FROZEN,
     )
     draw = post.samples["reward"][0, 0]
@@ -62,8 +63,8 @@ def test_a_map_on_the_box_boundary_is_moved_inside(task):
         (np.zeros(2), {}, "shape"),
         (np.array([0.0, np.nan, 0.0]), {}, "non-finite"),
         (np.array([0.0, 3.0, 0.0]), {"prior": dist.Uniform(-1.0, 1.0)}, "support"),
-        (np.zeros(3), {"mass_matrix": "laplace"}, "Laplace"),
-        (np.zeros(3), {"method": "policywalk"}, "nuts and mh"),
+        (np.zeros(3), {"metric": Laplace()}, "Laplace"),
+        (np.zeros(3), {"kernel": PolicyWalk()}, "NUTS and MH"),
     ],
 )
 def test_bad_init_theta(task, theta, options, match):
@@ -101,5 +102,5 @@ def test_bad_chain_method(task):
         fit(mdp, demo, chain_method="threads", **FROZEN)
     with pytest.raises(ValueError, match="device per chain"):
         fit(mdp, demo, chain_method="parallel", num_warmup=0, num_samples=1, num_chains=64)
-    with pytest.raises(ValueError, match="runs with nuts"):
-        fit(mdp, demo, method="mh", chain_method="vectorized", **FROZEN)
+    with pytest.raises(ValueError, match="runs with NUTS, not MH"):
+        fit(mdp, demo, kernel=MH(), chain_method="vectorized", **FROZEN)

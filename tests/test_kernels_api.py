@@ -5,6 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import numpyro.distributions as dist
 import pytest
+from conftest import mean_and_mcse, three_state_exact_posterior
 from numpyro.infer import MCMC
 from scipy import stats
 
@@ -23,8 +24,6 @@ from inference import (
 )
 from models import MDP, BIRLProblem, Demonstration, birl_model
 from models.priors import uniform_box
-
-from conftest import mean_and_mcse, three_state_exact_posterior
 
 TRANSITIONS = np.array(
     [

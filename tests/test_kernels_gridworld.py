@@ -6,7 +6,7 @@ import numpyro.distributions as dist
 import pytest
 from conftest import mean_and_mcse
 
-from inference import fit
+from inference import MAP, MH, NUTS, PolicyWalk, fit
 from models import Demonstration
 from models.gridworld import gridworld
 from models.planning import optimal_actions, value_iteration
@@ -34,7 +34,7 @@ def nuts(world):
         demo,
         dist.Uniform(-1.0, 1.0),
         eta=3.0,
-        method="nuts",
+        kernel=NUTS(),
         num_warmup=500,
         num_samples=2000,
         num_chains=2,
@@ -49,7 +49,7 @@ def test_mh_agrees_with_nuts(world, nuts):
         demo,
         dist.Uniform(-1.0, 1.0),
         eta=3.0,
-        method="mh",
+        kernel=MH(),
         num_warmup=2000,
         num_samples=20000,
         num_chains=2,
@@ -72,12 +72,11 @@ def test_policywalk_agrees_with_nuts(world, nuts):
         demo,
         dist.Uniform(-1.0, 1.0),
         eta=3.0,
-        method="policywalk",
+        kernel=PolicyWalk(step_size=0.1, moves_per_sample=16),
         num_warmup=500,
         num_samples=6000,
         num_chains=2,
         seed=2,
-        kernel_kwargs={"step_size": 0.1, "moves_per_sample": 16},
     )
     assert pw.diagnostics().max_rhat < 1.01
     (m1, e1), (m2, e2) = _mean_and_mcse(nuts), _mean_and_mcse(pw)
@@ -97,10 +96,8 @@ def test_map_recovers_expert_policy():
         demo,
         dist.Uniform(-1.0, 1.0),
         eta=10.0,
-        method="map",
+        kernel=MAP(num_restarts=4, num_steps=400),
         seed=0,
-        num_restarts=4,
-        map_steps=400,
     )
     learned = post.policy()
     assert optimal_actions(q)[np.arange(16), learned].all()
@@ -111,15 +108,17 @@ def test_map_recovers_expert_policy():
 
 def test_fit_rejects_bad_arguments(world):
     mdp, demo = world
-    with pytest.raises(ValueError, match="method must be one of"):
-        fit(mdp, demo, method="gibbs")
+    with pytest.raises(ValueError, match="kernel must be one of inference.kernels"):
+        fit(mdp, demo, kernel="gibbs")
     with pytest.raises(ValueError, match="num_samples must be an integer >= 1"):
         fit(mdp, demo, num_samples=0)
+    with pytest.raises(ValueError, match="num_warmup does not apply to MAP"):
+        fit(mdp, demo, kernel=MAP(), num_warmup=10)
     with pytest.raises(ValueError, match="fixed eta"):
         fit(
             mdp,
             demo,
-            method="policywalk",
+            kernel=PolicyWalk(),
             eta_prior=dist.Gamma(2.0, 1.0),
             num_samples=5,
             num_warmup=5,
@@ -139,7 +138,7 @@ def test_latent_eta_and_linear_reward(world):
         dist.Normal(0.0, 1.0),
         eta_prior=dist.Gamma(4.0, 1.0),
         reward_model=LinearReward(features),
-        method="nuts",
+        kernel=NUTS(),
         num_warmup=300,
         num_samples=500,
         num_chains=2,
@@ -162,17 +161,16 @@ def test_fit_batch_matches_one_at_a_time():
     mdp = gridworld(3, discount=0.9)
     rng = np.random.default_rng(0)
     demos = [Demonstration(mdp, rng.integers(0, 9, 12), rng.integers(0, 5, 12)) for _ in range(3)]
-    batch = fit_batch(
-        mdp, demos, dist.Uniform(-1.0, 1.0), eta=3.0, seed=0, num_restarts=2, map_steps=300
-    )
+    kernel = MAP(num_restarts=2, num_steps=300)
+    batch = fit_batch(mdp, demos, dist.Uniform(-1.0, 1.0), eta=3.0, seed=0, kernel=kernel)
     assert batch.rewards.shape == (3, 9) and batch.policies.shape == (3, 9)
     keys = jax.random.split(jax.random.key(0), 3)
     from inference import find_map
     from models import BIRLProblem
 
     for i, demo in enumerate(demos):
-        problem = BIRLProblem(mdp, demo, dist.Uniform(-1.0, 1.0), eta=3.0)
-        single = find_map(problem, keys[i], num_restarts=2, num_steps=300)
+        problem = BIRLProblem(mdp, dist.Uniform(-1.0, 1.0), eta=3.0)
+        single = find_map(problem, demo, keys[i], num_restarts=2, num_steps=300)
         np.testing.assert_allclose(batch.log_joints[i], single.log_joint, rtol=1e-6)
         np.testing.assert_allclose(batch.rewards[i], single.params["reward"], atol=1e-6)
     # the batch of 3 was padded to 4 and sharded over the 2 CPU devices (conftest);
@@ -184,11 +182,23 @@ def test_fit_batch_matches_one_at_a_time():
         dist.Uniform(-1.0, 1.0),
         eta=3.0,
         seed=0,
-        num_restarts=2,
-        map_steps=300,
+        kernel=kernel,
         devices=jax.devices()[:1],
     )
     np.testing.assert_allclose(alone.rewards, batch.rewards, atol=1e-6)
     np.testing.assert_array_equal(alone.policies, batch.policies)
-    with pytest.raises(ValueError, match="same length"):
-        fit_batch(mdp, [demos[0], Demonstration(mdp, [0], [0])])
+    # demonstrations of different lengths: padded with pairs of weight zero, each fit
+    # is still the one of its own pairs
+    short = Demonstration(mdp, [0, 4, 8], [2, 1, 4])
+    mixed = fit_batch(
+        mdp, [demos[0], short], dist.Uniform(-1.0, 1.0), eta=3.0, seed=0, kernel=kernel
+    )
+    keys = jax.random.split(jax.random.key(0), 2)
+    for i, demo in enumerate([demos[0], short]):
+        single = find_map(problem, demo, keys[i], num_restarts=2, num_steps=300)
+        np.testing.assert_allclose(mixed.log_joints[i], single.log_joint, rtol=1e-6)
+        np.testing.assert_allclose(mixed.rewards[i], single.params["reward"], atol=1e-6)
+    with pytest.raises(ValueError, match="fit_batch runs the MAP"):
+        fit_batch(mdp, demos, kernel=NUTS())
+    with pytest.raises(ValueError, match="at least one demonstration"):
+        fit_batch(mdp, [])

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from conftest import mean_and_mcse, three_state_exact_posterior
 
-from inference import fit
+from inference import MAP, MH, NUTS, Dense, Laplace, PolicyWalk, Values, fit
 from inference.laplace import MAX_DIMENSION, laplace_approximation, laplace_starts
 
 Z = 4.0
@@ -61,9 +61,9 @@ def test_too_many_parameters_for_a_dense_hessian():
 @pytest.mark.parametrize(
     "options",
     [
-        {"method": "nuts"},
-        {"method": "nuts", "parameterisation": "values"},
-        {"method": "nuts", "parameterisation": "values", "value_jacobian": False},
+        {"kernel": NUTS()},
+        {"kernel": NUTS(), "parameterisation": Values()},
+        {"kernel": NUTS(), "parameterisation": Values(posterior="valuewalk")},
     ],
     ids=["nuts-reward", "nuts-values", "nuts-values-nojac"],
 )
@@ -75,7 +75,7 @@ def test_laplace_metric_samples_the_exact_posterior(exact, options):
         demo,
         prior,
         eta=1.0,
-        mass_matrix="laplace",
+        metric=Laplace(),
         num_warmup=300,
         num_samples=2000,
         num_chains=2,
@@ -83,33 +83,53 @@ def test_laplace_metric_samples_the_exact_posterior(exact, options):
         **options,
     )
     assert post.diagnostics().max_rhat < 1.01
-    target = exact_mean if options.get("value_jacobian", True) else exact_mean_no_jacobian
+    stated = options.get("parameterisation", Values()).posterior == "stated"
+    target = exact_mean if stated else exact_mean_no_jacobian
     estimate, mcse = mean_and_mcse(post.samples["reward"])
     # 2e-3: the grid's truncation and quadrature error
     assert np.all(np.abs(estimate - target) <= Z * mcse + 2e-3), (estimate, target)
 
 
 def test_laplace_metric_is_the_inverse_hessian_at_the_mode(exact):
-    """After warm-up the kernel's metric is still ``H^{-1}`` at the mode, found here anew."""
+    """The fit's fixed metric is ``H^{-1}`` at the mode, found here anew; warm-up keeps it."""
     from jax.scipy.optimize import minimize
+    from numpyro.infer import MCMC
 
     mdp, demo, prior, *_ = exact
-    post = fit(mdp, demo, prior, mass_matrix="laplace", num_warmup=50, num_samples=10, num_chains=1)
-    (metric,) = post.mcmc.last_state.adapt_state.inverse_mass_matrix.values()
+    post = fit(mdp, demo, prior, metric=Laplace(), num_warmup=50, num_samples=10, num_chains=1)
+    metric = np.asarray(post.laplace.inverse_mass_matrix)
 
     def potential(r):
-        return -post.problem.log_joint({"reward": r})
+        return -post.problem.log_joint({"reward": r}, demo)
 
     mode = minimize(potential, jnp.zeros(3), method="BFGS").x
     expected = np.linalg.inv(np.asarray(jax.hessian(potential)(mode)))
     np.testing.assert_allclose(metric, expected, rtol=1e-3, atol=1e-6)
+    # the kernel built from the Laplace metric's options adapts only its step size:
+    # after warm-up its inverse mass matrix is still the one it was given
+    options, starts, _ = Laplace().prepare(
+        lambda z: potential(z["reward"]), {"reward": jnp.zeros(3)}, jax.random.key(0), 1
+    )
+    kernel = NUTS().mcmc_kernel(
+        potential_fn=lambda z: potential(z["reward"]), metric=Laplace(), **options
+    )
+    mcmc = MCMC(kernel, num_warmup=50, num_samples=10, progress_bar=False)
+    mcmc.run(jax.random.key(1), init_params=jax.tree.map(lambda x: x[0], starts))
+    adapted = mcmc.last_state.adapt_state.inverse_mass_matrix
+    if isinstance(adapted, dict):
+        (adapted,) = adapted.values()
+    assert mcmc.last_state.adapt_state.step_size != 1.0  # the warm-up did run
+    np.testing.assert_allclose(adapted, options["inverse_mass_matrix"], rtol=1e-12)
+    np.testing.assert_allclose(adapted, expected, rtol=1e-3, atol=1e-6)
 
 
 def test_mass_matrix_is_checked(exact):
     mdp, demo, prior, *_ = exact
-    with pytest.raises(ValueError, match="mass_matrix must be one of"):
-        fit(mdp, demo, prior, mass_matrix="full")
-    with pytest.raises(ValueError, match="applies to nuts"):
-        fit(mdp, demo, prior, method="mh", mass_matrix="laplace")
-    with pytest.raises(ValueError, match="applies to nuts and mh"):
-        fit(mdp, demo, prior, method="policywalk", mass_matrix="dense")
+    with pytest.raises(ValueError, match="metric must be Diagonal"):
+        fit(mdp, demo, prior, metric="full")
+    with pytest.raises(ValueError, match=r"Laplace\(\) is not a metric of MH"):
+        fit(mdp, demo, prior, kernel=MH(), metric=Laplace())
+    with pytest.raises(ValueError, match="PolicyWalk takes no metric"):
+        fit(mdp, demo, prior, kernel=PolicyWalk(), metric=Dense())
+    with pytest.raises(ValueError, match="metric does not apply to MAP"):
+        fit(mdp, demo, prior, kernel=MAP(), metric=Laplace())

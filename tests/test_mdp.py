@@ -190,26 +190,24 @@ def test_bad_demonstration(states, actions, match):
 
 def test_problem_validation():
     mdp = gridworld(2)
-    demo = Demonstration(mdp, [0], [0])
     with pytest.raises(ValueError, match="eta must be a positive finite"):
-        BIRLProblem(mdp, demo, uniform_box(), eta=0.0)
+        BIRLProblem(mdp, uniform_box(), eta=0.0)
     with pytest.raises(ValueError, match="eta must be a positive finite"):
-        BIRLProblem(mdp, demo, uniform_box(), eta=float("nan"))
+        BIRLProblem(mdp, uniform_box(), eta=float("nan"))
     with pytest.raises(ValueError, match="does not broadcast"):
         import numpyro.distributions as dist
 
-        BIRLProblem(mdp, demo, dist.Normal(np.zeros(3), 1.0))
+        BIRLProblem(mdp, dist.Normal(np.zeros(3), 1.0))
     other = Demonstration(gridworld(3), [0], [0])
     with pytest.raises(ValueError, match="built for 9 states"):
-        BIRLProblem(mdp, other, uniform_box())
+        BIRLProblem(mdp, uniform_box()).check_demonstration(other)
 
 
 def test_problem_backup_reads_planning():
     """The backup every model uses: value iteration's defaults unless planning says otherwise."""
     mdp = gridworld(2)
-    demo = Demonstration(mdp, [0], [0])
-    assert BIRLProblem(mdp, demo, uniform_box()).backup == ("hard", 1.0)
+    assert BIRLProblem(mdp, uniform_box()).backup == ("hard", 1.0)
     soft = BIRLProblem(
-        mdp, demo, uniform_box(), planning={"backup_kind": "soft", "temperature": 0.5}
+        mdp, uniform_box(), planning={"backup_kind": "soft", "soft_temperature": 0.5}
     )
     assert soft.backup == ("soft", 0.5)

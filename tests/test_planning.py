@@ -53,12 +53,12 @@ def test_soft_backup_is_the_soft_bellman_fixed_point(rng):
     probs = random_mdp_arrays(rng, 6, 4)
     reward = rng.normal(size=6)
     mdp = MDP(probs, 0.9)
-    sol = value_iteration(mdp, reward, backup_kind="soft", temperature=0.5)
+    sol = value_iteration(mdp, reward, backup_kind="soft", soft_temperature=0.5)
     q = reward[:, None] + 0.9 * np.einsum("axy,y->xa", probs, np.asarray(sol.values))
     soft_v = 0.5 * np.log(np.exp(q / 0.5).sum(1))
     np.testing.assert_allclose(sol.values, soft_v, atol=1e-8)
     # small temperatures approach the hard backup
-    cold = value_iteration(mdp, reward, backup_kind="soft", temperature=1e-3)
+    cold = value_iteration(mdp, reward, backup_kind="soft", soft_temperature=1e-3)
     hard = value_iteration(mdp, reward)
     np.testing.assert_allclose(cold.values, hard.values, atol=1e-2)
 

@@ -12,7 +12,7 @@ import numpyro.distributions as dist
 import pytest
 from conftest import mean_and_mcse
 
-from inference import ConvergenceWarning, fit
+from inference import MAP, MH, NUTS, ConvergenceWarning, PolicyWalk, fit
 from models import MDP, BIRLProblem, Demonstration
 
 # |N(0, 1)| > 4 has probability 6e-5: no false alarms over the few dozen comparisons
@@ -30,14 +30,18 @@ ETA = 2.0
 @pytest.fixture(scope="module")
 def problem():
     mdp = MDP(TRANSITIONS, discount=0.9)
-    demo = Demonstration(mdp, states=[0, 1, 1, 2], actions=[1, 1, 1, 0])
-    return BIRLProblem(mdp, demo, dist.Uniform(-1.0, 1.0), eta=ETA)
+    return BIRLProblem(mdp, dist.Uniform(-1.0, 1.0), eta=ETA)
 
 
-def grid_moments(problem, axis_points):
+@pytest.fixture(scope="module")
+def demo(problem):
+    return Demonstration(problem.mdp, states=[0, 1, 1, 2], actions=[1, 1, 1, 0])
+
+
+def grid_moments(problem, demo, axis_points):
     """Exact posterior mean and sd by summing the density over a product grid."""
     mesh = np.stack(np.meshgrid(*[axis_points] * 3, indexing="ij"), -1).reshape(-1, 3)
-    log_joint = jax.jit(jax.vmap(lambda r: problem.log_joint({"reward": r})))
+    log_joint = jax.jit(jax.vmap(lambda r: problem.log_joint({"reward": r}, demo)))
     logp = np.concatenate([np.asarray(log_joint(jnp.asarray(c))) for c in np.array_split(mesh, 8)])
     weights = np.exp(logp - logp.max())
     weights /= weights.sum()
@@ -47,10 +51,10 @@ def grid_moments(problem, axis_points):
 
 
 @pytest.fixture(scope="module")
-def exact(problem):
+def exact(problem, demo):
     """Midpoint rule on 60^3 cells; the 40^3 rule bounds its quadrature error."""
-    fine = grid_moments(problem, -1 + (np.arange(60) + 0.5) / 30)
-    coarse = grid_moments(problem, -1 + (np.arange(40) + 0.5) / 20)
+    fine = grid_moments(problem, demo, -1 + (np.arange(60) + 0.5) / 30)
+    coarse = grid_moments(problem, demo, -1 + (np.arange(40) + 0.5) / 20)
     quadrature_error = np.abs(fine[0] - coarse[0])
     return fine[0], fine[1], quadrature_error
 
@@ -67,13 +71,13 @@ def test_grid_is_fine_enough(exact):
     assert np.all(sd > 0.3)  # a broad posterior: the test is not about a point mass
 
 
-def test_nuts_matches_exact_posterior(problem, exact):
+def test_nuts_matches_exact_posterior(problem, demo, exact):
     post = fit(
         problem.mdp,
-        problem.demonstration,
+        demo,
         dist.Uniform(-1.0, 1.0),
         eta=ETA,
-        method="nuts",
+        kernel=NUTS(),
         num_warmup=500,
         num_samples=2000,
         num_chains=2,
@@ -86,13 +90,13 @@ def test_nuts_matches_exact_posterior(problem, exact):
     np.testing.assert_allclose(sd, exact[1], rtol=0.1)
 
 
-def test_mh_matches_exact_posterior(problem, exact):
+def test_mh_matches_exact_posterior(problem, demo, exact):
     post = fit(
         problem.mdp,
-        problem.demonstration,
+        demo,
         dist.Uniform(-1.0, 1.0),
         eta=ETA,
-        method="mh",
+        kernel=MH(),
         num_warmup=2000,
         num_samples=20000,
         num_chains=2,
@@ -104,22 +108,21 @@ def test_mh_matches_exact_posterior(problem, exact):
     assert_mean_matches(post, exact[0], exact[2])
 
 
-def test_policywalk_matches_exact_lattice_posterior(problem):
+def test_policywalk_matches_exact_lattice_posterior(problem, demo):
     """PolicyWalk samples the posterior on its lattice; that is computed exactly."""
     step = 0.25
     centres = -1 + step * (np.arange(8) + 0.5)
-    lattice_mean, _, _, _ = grid_moments(problem, centres)
+    lattice_mean, _, _, _ = grid_moments(problem, demo, centres)
     post = fit(
         problem.mdp,
-        problem.demonstration,
+        demo,
         dist.Uniform(-1.0, 1.0),
         eta=ETA,
-        method="policywalk",
+        kernel=PolicyWalk(step_size=step),
         num_warmup=500,
         num_samples=6000,
         num_chains=2,
         seed=3,
-        kernel_kwargs={"step_size": step},
     )
     draws = post.reward_samples()
     on_lattice = np.abs((draws + 1) / step - 0.5 - np.round((draws + 1) / step - 0.5))
@@ -128,49 +131,47 @@ def test_policywalk_matches_exact_lattice_posterior(problem):
     assert_mean_matches(post, lattice_mean, 0.0)
 
 
-def test_map_finds_the_grid_maximum(problem):
+def test_map_finds_the_grid_maximum(problem, demo):
     post = fit(
         problem.mdp,
-        problem.demonstration,
+        demo,
         dist.Uniform(-1.0, 1.0),
         eta=ETA,
-        method="map",
+        kernel=MAP(num_restarts=8, num_steps=1000),
         seed=0,
-        num_restarts=8,
-        map_steps=1000,
     )
     best = post.map_params()
-    _, _, grid_best, grid_max = grid_moments(problem, np.linspace(-1, 1, 41))
-    assert float(problem.log_joint(best)) >= grid_max - 1e-3
+    _, _, grid_best, grid_max = grid_moments(problem, demo, np.linspace(-1, 1, 41))
+    assert float(problem.log_joint(best, demo)) >= grid_max - 1e-3
     np.testing.assert_allclose(post.map_reward(), grid_best, atol=0.1)
 
 
-def test_log_joint_matches_numpyro_log_density(problem):
+def test_log_joint_matches_numpyro_log_density(problem, demo):
     from numpyro.infer.util import log_density
 
     from models.birl import birl_model
 
     reward = jnp.array([0.3, -0.2, 0.7])
-    expected, _ = log_density(birl_model, (problem,), {}, {"reward": reward})
-    np.testing.assert_allclose(problem.log_joint({"reward": reward}), expected, rtol=1e-12)
+    expected, _ = log_density(birl_model, (problem, demo), {}, {"reward": reward})
+    np.testing.assert_allclose(problem.log_joint({"reward": reward}, demo), expected, rtol=1e-12)
 
 
-def test_same_seed_same_draws(problem):
+def test_same_seed_same_draws(problem, demo):
     kwargs = dict(eta=ETA, num_warmup=50, num_samples=50, num_chains=2)
-    for method in ("nuts", "mh", "policywalk"):
-        a = fit(problem.mdp, problem.demonstration, method=method, seed=7, **kwargs)
-        b = fit(problem.mdp, problem.demonstration, method=method, seed=7, **kwargs)
+    for kernel in (NUTS(), MH(), PolicyWalk()):
+        a = fit(problem.mdp, demo, kernel=kernel, seed=7, **kwargs)
+        b = fit(problem.mdp, demo, kernel=kernel, seed=7, **kwargs)
         np.testing.assert_array_equal(a.reward_samples(), b.reward_samples())
-    c = fit(problem.mdp, problem.demonstration, method=method, seed=8, **kwargs)
+    c = fit(problem.mdp, demo, kernel=kernel, seed=8, **kwargs)
     assert not np.array_equal(a.reward_samples(), c.reward_samples())
 
 
-def test_idata_and_diagnostics(problem):
+def test_idata_and_diagnostics(problem, demo):
     post = fit(
         problem.mdp,
-        problem.demonstration,
+        demo,
         eta=ETA,
-        method="nuts",
+        kernel=NUTS(),
         num_warmup=20,
         num_samples=30,
         num_chains=2,
@@ -184,7 +185,7 @@ def test_idata_and_diagnostics(problem):
     # the plate's pointwise log-likelihood is the Boltzmann log-probability
     draw = {"reward": jnp.asarray(post.samples["reward"][0, 0])}
     np.testing.assert_allclose(
-        np.asarray(ll[0, 0]), problem.pointwise_log_likelihood(draw), rtol=1e-10
+        np.asarray(ll[0, 0]), problem.pointwise_log_likelihood(draw, demo), rtol=1e-10
     )
 
 
@@ -194,14 +195,16 @@ def test_batched_map_gradients_stay_finite():
     from models.gridworld import gridworld
 
     mdp = gridworld(3)
-    demo = Demonstration(mdp, np.arange(9), np.zeros(9, int))
-    problem = BIRLProblem(mdp, demo, dist.Uniform(-1.0, 1.0), eta=2.0)
-    actions = jax.random.randint(jax.random.key(0), (64, 9), 0, 5)
+    problem = BIRLProblem(mdp, dist.Uniform(-1.0, 1.0), eta=2.0)
+    actions = np.asarray(jax.random.randint(jax.random.key(0), (64, 9), 0, 5))
+    demos = [Demonstration(mdp, np.arange(9), a) for a in actions]
+    stacked = jax.tree.map(lambda *x: jnp.stack(x), *demos)
     batched = jax.jit(
         jax.vmap(
-            lambda a: find_map(problem, jax.random.key(1), num_restarts=2, num_steps=20, actions=a)
+            lambda d: find_map(problem, d, jax.random.key(1), num_restarts=2, num_steps=20)
         )
     )
-    result = batched(actions)
+    result = batched(stacked)
+    assert result.log_joint.shape == (64,)
     assert int(result.nonfinite_steps.sum()) == 0
     assert np.all(np.isfinite(result.log_joint))

@@ -50,7 +50,7 @@ def test_goal_prior_puts_the_mass_on_one_state():
 
 
 def test_goal_prior_runs_under_mcmc():
-    from inference import fit
+    from inference import MH, fit
     from models import Demonstration
     from models.gridworld import gridworld
 
@@ -61,7 +61,7 @@ def test_goal_prior_runs_under_mcmc():
         demo,
         goal_prior(4, scale=1.0, concentration=0.2),
         eta=10.0,
-        method="mh",
+        kernel=MH(),
         num_warmup=1000,
         num_samples=2000,
         num_chains=2,

@@ -7,7 +7,7 @@ import numpyro.distributions as dist
 import pytest
 from conftest import mean_and_mcse, random_mdp_arrays, three_state_exact_posterior
 
-from inference import fit
+from inference import MAP, NUTS, PolicyWalk, Rewards, Values, fit
 from models import MDP, Demonstration
 from models.planning import value_iteration
 from models.value_space import log_abs_det_jacobian, q_from_values, reward_from_values
@@ -46,8 +46,8 @@ def test_value_space_nuts_matches_exact_posterior():
         demo,
         prior,
         eta=1.0,
-        method="nuts",
-        parameterisation="values",
+        kernel=NUTS(),
+        parameterisation=Values(),
         num_warmup=1000,
         num_samples=4000,
         num_chains=2,
@@ -60,9 +60,8 @@ def test_value_space_nuts_matches_exact_posterior():
         demo,
         prior,
         eta=1.0,
-        method="nuts",
-        parameterisation="values",
-        value_jacobian=False,
+        kernel=NUTS(),
+        parameterisation=Values(posterior="valuewalk"),
         num_warmup=500,
         num_samples=2000,
         num_chains=2,
@@ -72,14 +71,14 @@ def test_value_space_nuts_matches_exact_posterior():
 
 
 def test_reward_space_without_value_jacobian_matches_value_space():
-    """``value_jacobian=False`` on rewards: the grid mean of p(r | H) / det(I - gamma P_pi)."""
+    """``Rewards(posterior="valuewalk")``: the grid mean of p(r | H) / det(I - gamma P_pi)."""
     mdp, demo, prior, _, exact_mean_no_jacobian = three_state_exact_posterior()
     post = fit(
         mdp,
         demo,
         prior,
         eta=1.0,
-        value_jacobian=False,
+        parameterisation=Rewards(posterior="valuewalk"),
         num_warmup=500,
         num_samples=2000,
         num_chains=2,
@@ -87,8 +86,12 @@ def test_reward_space_without_value_jacobian_matches_value_space():
     )
     assert post.diagnostics().max_rhat < 1.01
     assert_matches(post, exact_mean_no_jacobian)
-    with pytest.raises(ValueError, match="nuts or mh"):
-        fit(mdp, demo, prior, method="map", value_jacobian=False)
+    with pytest.raises(ValueError, match="'valuewalk' is not available with MAP"):
+        fit(mdp, demo, prior, kernel=MAP(), parameterisation=Rewards(posterior="valuewalk"))
+    with pytest.raises(ValueError, match="'valuewalk' is not available with PolicyWalk"):
+        fit(
+            mdp, demo, prior, kernel=PolicyWalk(), parameterisation=Rewards(posterior="valuewalk")
+        )
 
 
 def assert_matches(post, exact_mean):
@@ -110,40 +113,35 @@ def _three_state_normal_problem(eta_prior=None):
         0.9,
     )
     demo = Demonstration(mdp, states=[0, 1, 1, 2, 0], actions=[1, 1, 1, 0, 1])
-    return BIRLProblem(mdp, demo, dist.Normal(0.0, 1.0), eta=2.0, eta_prior=eta_prior)
+    eta = None if eta_prior is not None else 2.0
+    return BIRLProblem(mdp, dist.Normal(0.0, 1.0), eta=eta, eta_prior=eta_prior), demo
 
 
 def test_value_space_map_finds_the_grid_maximum():
     """Searching over V finds the reward MAP: at least the best of a 61^3 reward grid."""
-    problem = _three_state_normal_problem()
-    post = fit(
-        problem.mdp,
-        problem.demonstration,
-        problem.prior,
-        eta=2.0,
-        method="map",
-        parameterisation="values",
-        seed=0,
-    )
+    problem, demo = _three_state_normal_problem()
+    post = fit(problem, demo, kernel=MAP(), parameterisation=Values(), seed=0)
     axis = np.linspace(-3.0, 3.0, 61)
     mesh = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3)
-    log_joint = np.asarray(jax.jit(jax.vmap(lambda r: problem.log_joint({"reward": r})))(mesh))
-    found = float(problem.log_joint(post.map_params()))
+    log_joint = np.asarray(
+        jax.jit(jax.vmap(lambda r: problem.log_joint({"reward": r}, demo)))(mesh)
+    )
+    found = float(problem.log_joint(post.map_params(), demo))
     assert found >= log_joint.max() - 1e-4
     np.testing.assert_allclose(post.map_reward(), mesh[np.argmax(log_joint)], atol=0.1)
 
 
 def test_value_space_map_agrees_with_the_reward_space_search():
     """Latent eta too: both searches reach the same log joint and the same optimum."""
-    problem = _three_state_normal_problem(eta_prior=dist.Gamma(2.0, 1.0))
-    from inference.map import find_map, find_value_space_map
+    problem, demo = _three_state_normal_problem(eta_prior=dist.Gamma(2.0, 1.0))
+    from inference.map_estimate import find_map, find_value_space_map
 
     key = jax.random.key(1)
-    on_rewards = jax.jit(lambda k: find_map(problem, k, num_steps=3000))(key)
-    on_values = jax.jit(lambda k: find_value_space_map(problem, k))(key)
+    on_rewards = jax.jit(lambda k: find_map(problem, demo, k, num_steps=3000))(key)
+    on_values = jax.jit(lambda k: find_value_space_map(problem, demo, k))(key)
     np.testing.assert_allclose(float(on_values.log_joint), float(on_rewards.log_joint), atol=1e-3)
     np.testing.assert_allclose(
-        float(problem.log_joint(on_values.params)), float(on_values.log_joint), atol=1e-4
+        float(problem.log_joint(on_values.params, demo)), float(on_values.log_joint), atol=1e-4
     )
     for site in ("reward", "eta"):
         np.testing.assert_allclose(on_values.params[site], on_rewards.params[site], atol=0.02)
@@ -153,11 +151,11 @@ def test_value_space_rejects_what_it_cannot_do():
     mdp = MDP(np.ones((2, 2, 2)) / 2, 0.5)
     demo = Demonstration(mdp, [0], [1])
     with pytest.raises(ValueError, match="unbounded support"):
-        fit(mdp, demo, dist.Uniform(-1.0, 1.0), parameterisation="values")
-    with pytest.raises(ValueError, match="nuts, mh or map"):
-        fit(mdp, demo, dist.Normal(0.0, 1.0), method="policywalk", parameterisation="values")
+        fit(mdp, demo, dist.Uniform(-1.0, 1.0), parameterisation=Values())
+    with pytest.raises(ValueError, match="PolicyWalk samples Rewards, not Values"):
+        fit(mdp, demo, dist.Normal(0.0, 1.0), kernel=PolicyWalk(), parameterisation=Values())
     with pytest.raises(ValueError, match="unbounded support"):
-        fit(mdp, demo, dist.Uniform(-1.0, 1.0), method="map", parameterisation="values")
+        fit(mdp, demo, dist.Uniform(-1.0, 1.0), kernel=MAP(), parameterisation=Values())
     from models import StateActionReward
 
     with pytest.raises(ValueError, match="state reward"):
@@ -166,7 +164,7 @@ def test_value_space_rejects_what_it_cannot_do():
             demo,
             dist.Normal(0.0, 1.0),
             reward_model=StateActionReward(2, 2),
-            parameterisation="values",
+            parameterisation=Values(),
         )
     with pytest.raises(ValueError, match="state reward"):  # the same check on rewards
         fit(
@@ -174,7 +172,7 @@ def test_value_space_rejects_what_it_cannot_do():
             demo,
             dist.Normal(0.0, 1.0),
             reward_model=StateActionReward(2, 2),
-            value_jacobian=False,
+            parameterisation=Rewards(posterior="valuewalk"),
         )
 
 
@@ -188,7 +186,7 @@ def test_partial_reward_with_absorbing_state_in_value_space():
     model = PartialStateReward(5, {4: 0.0})
     kwargs = dict(eta=1.0, reward_model=model, num_warmup=500, num_samples=2000, num_chains=2)
     prior = dist.Normal(0.0, 3.0)
-    by_values = fit(mdp, demo, prior, parameterisation="values", seed=0, **kwargs)
+    by_values = fit(mdp, demo, prior, parameterisation=Values(), seed=0, **kwargs)
     by_reward = fit(mdp, demo, prior, seed=1, **kwargs)
     assert np.all(by_values.reward_samples()[:, 4] == 0.0)
     mean_a, mcse_a = mean_and_mcse(by_values.samples["theta"])
@@ -201,5 +199,5 @@ def test_partial_reward_with_absorbing_state_in_value_space():
             demo,
             prior,
             reward_model=PartialStateReward(5, {0: 0.0}),
-            parameterisation="values",
+            parameterisation=Values(),
         )
