@@ -79,3 +79,56 @@ def test_box_bounds():
     assert (float(low), float(high)) == (-2.0, 3.0)
     assert box_bounds(prior_for_shape(normal(), (4,)).support) is None
     assert box_bounds(dist.Gamma(2.0, 1.0).support) is None  # bounded below only
+
+
+@pytest.mark.parametrize("num_states, scale, concentration", [(3, 1.0, 0.1), (4, 2.5, 0.7)])
+def test_goal_prior_density_is_the_scaled_dirichlet(num_states, scale, concentration):
+    """``log p(r) = log Dirichlet(r / scale) - (S - 1) log(scale)``, one number per draw."""
+    from scipy.stats import dirichlet
+
+    prior = goal_prior(num_states, scale=scale, concentration=concentration)
+    draws = np.asarray(prior.sample(jax.random.key(1), (5,)), dtype=np.float64)
+    draws = scale * draws / draws.sum(-1, keepdims=True)  # exactly on the scaled simplex
+    logp = np.asarray(prior.log_prob(jnp.asarray(draws)))
+    assert logp.shape == (5,)
+    alpha = np.full(num_states, concentration)
+    expected = [dirichlet.logpdf(w, alpha) for w in draws / scale]
+    expected = np.asarray(expected) - (num_states - 1) * np.log(scale)
+    np.testing.assert_allclose(logp, expected, rtol=1e-10)
+    assert prior.log_prob(jnp.asarray(draws[0])).shape == ()
+
+
+def test_goal_prior_in_a_model_has_a_scalar_log_density():
+    import numpyro
+    from numpyro.infer.util import log_density, potential_energy
+
+    scale = 2.0
+    prior = goal_prior(3, scale=scale, concentration=0.5)
+
+    def model():
+        numpyro.sample("r", prior)
+
+    r = jnp.array([0.5, 1.2, 0.3])
+    logp, _ = log_density(model, (), {}, {"r": r})
+    expected = dist.Dirichlet(jnp.full(3, 0.5)).log_prob(r / scale) - 2 * np.log(scale)
+    assert jnp.shape(logp) == ()
+    np.testing.assert_allclose(logp, expected, rtol=1e-10)
+    # In the sampler's unconstrained space the scale cancels: U(z) is minus the log
+    # Dirichlet density of w = stick_breaking(z) plus its Jacobian, for any scale.
+    z = jnp.array([0.3, -0.4])
+    stick = dist.transforms.StickBreakingTransform()
+    w = stick(z)
+    expected_u = -(dist.Dirichlet(jnp.full(3, 0.5)).log_prob(w) + stick.log_abs_det_jacobian(z, w))
+    u = potential_energy(model, (), {}, {"r": z})
+    np.testing.assert_allclose(u, expected_u, rtol=1e-10)
+
+
+def test_prior_parameters_are_default_floats():
+    """Integer parameters would be int32 leaves and retrace a jitted function given floats."""
+    for prior in (uniform_box(-2, 2), normal(0, 1), dist.Laplace(jnp.arange(3), 1)):
+        leaves = jax.tree.leaves(prior_for_shape(prior, (3,)))
+        assert leaves and all(jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating) for x in leaves)
+        assert all(jnp.asarray(x).dtype == jnp.result_type(float) for x in leaves)
+    prior = prior_for_shape(uniform_box(-2, 2), (3,))
+    np.testing.assert_allclose(prior.log_prob(jnp.zeros(3)), -3 * np.log(4.0))
+    assert all(isinstance(x, jax.Array) for x in jax.tree.leaves(goal_prior(3)))
