@@ -10,6 +10,53 @@ Two storage forms are supported:
   arrays of shape ``[A, S, K]``. A Bellman sweep then costs ``O(A S K)``
   instead of ``O(A S^2)``, which is what makes 100x100 gridworlds cheap.
 
+A dense array that is mostly zeros is stored as successor lists automatically
+(``storage="auto"``, see :func:`prefers_sparse`); ``storage="dense"`` or
+``"sparse"`` forces either form. ``probs`` is the stored array, ``[A, S, S]`` or
+``[A, S, K]`` (so a gradient with respect to the MDP comes in the stored layout,
+with no entries for the zeros that the sparse form drops); :meth:`MDP.dense_transitions`
+gives ``[A, S, S]`` whatever the storage.
+
+Why the threshold. Jitted, float32, on 2 shared CPU cores (XLA CPU, jax 0.12), per
+Bellman sweep (soft backup, averaged over 100 sweeps in a ``fori_loop``), per VJP of
+a sweep, and for ``value_iteration`` plus its reward gradient (implicit adjoint),
+in microseconds, dense / sparse. ``K`` is the stored width; grids are gridworlds
+(A = 5, the shared form: every action of a state lists the same successors, so a
+sweep gathers ``S K`` values), random ones have ``K`` random successors per
+``(a, x)`` (A = 5, per-action lists: ``A S K`` gathered values)::
+
+    MDP            S     K   sweep d/s     vjp d/s      VI+grad d/s
+    grid 3x3       9     5   0.9 / 0.6    0.3 / 0.5     120 / 170
+    grid 4x4      17     5   1.7 / 0.8    0.6 / 0.9     222 / 198
+    grid 5x5      25     5   3.8 / 1.1    1.1 / 1.3     514 / 243
+    grid 6x6      36     5   2.8 / 1.4    1.2 / 1.3     247 / 334
+    grid 7x7      49     5  11.8 / 3.0    1.9 / 2.1    1076 / 352
+    grid 12x12   145     5  62.5 / 5.5   10.0 / 4.4    6043 / 1161
+    grid 32x32  1024     5  8864 / 40    1077 / 39    1.24e6 / 7668
+    random        32     4   1.4 / 0.9    0.5 / 0.8     151 / 129
+    random        32     8   1.1 / 1.2    0.5 / 1.2     155 / 169
+    random        48     6   2.6 / 2.3    1.6 / 4.4     386 / 279
+    random        64     5   4.9 / 1.9    1.6 / 3.6     666 / 356
+    random        64    16   6.5 / 6.2    1.3 / 4.6     762 / 770
+    random       128    16  18.6 / 17.2   4.4 / 10.8   2435 / 1591
+    random       128    32  20.6 / 23.9   4.5 / 15.9   2867 / 2334
+    random       256     5   144 / 16     20 / 15     20212 / 2383
+    random       256    32   175 / 53     20 / 33     20011 / 7782
+    random       256    64   149 / 114    24 / 183    21247 / 13680
+    random       512    64  1448 / 148   175 / 303   151094 / 56381
+    random       512   128  1480 / 366   202 / 606   145321 / 94466
+    shared       128   128  19.7 / 33.9   4.4 / 37.7   2440 / 5734
+    dense random 145   145  47.3 / 52.4   7.8 / 50.0   6080 / 7245
+
+A gathered value (and its scatter-add in the VJP) costs several times a dense
+multiply-add, so sparse storage pays once it gathers at most an eighth of the
+``A S^2`` dense entries: ``K <= S / 8`` for per-action lists, ``K <= A S / 8`` for
+the shared form. Below about 48 states the winner flips from run to run (a sweep
+takes 1-4 microseconds either way: grid 3x3 and 6x6 favour dense, 4x4 and 5x5
+sparse), so small MDPs stay dense, which also keeps hand-built worlds in the
+layout their ``probs[a, x, y]`` readers index. The dense VJP is the cheapest
+column: code dominated by backward sweeps alone would prefer dense for longer.
+
 The class is a JAX pytree (``jit``/``vmap`` see the arrays as leaves), and is
 validated when built from concrete arrays; pytree reconstruction inside JAX
 transformations skips validation because the leaves may be tracers.
@@ -23,9 +70,63 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["MDP", "ROW_SUM_TOLERANCE", "shared_successors"]
+__all__ = [
+    "MDP",
+    "ROW_SUM_TOLERANCE",
+    "MIN_SPARSE_STATES",
+    "SPARSE_GATHER_FRACTION",
+    "prefers_sparse",
+    "shared_successors",
+]
 
 ROW_SUM_TOLERANCE = 1e-5
+
+STORAGE = ("auto", "dense", "sparse")
+
+MIN_SPARSE_STATES = 48
+"""``storage="auto"`` keeps MDPs with fewer states dense (measured: no consistent winner)."""
+
+SPARSE_GATHER_FRACTION = 1 / 8
+"""``storage="auto"`` goes sparse when a sweep gathers at most this fraction of ``A S^2``."""
+
+
+def prefers_sparse(num_actions: int, num_states: int, gathered: int) -> bool:
+    """Whether successor lists beat the dense tensor (the measurements in the module docstring).
+
+    Args:
+        num_actions: ``A``.
+        num_states: ``S``.
+        gathered: values of ``V`` one sweep of the sparse form gathers: ``S K`` for the
+            shared form, ``A S K`` for per-action lists.
+    """
+    dense_entries = num_actions * num_states**2
+    return num_states >= MIN_SPARSE_STATES and gathered <= SPARSE_GATHER_FRACTION * dense_entries
+
+
+def _successor_lists(probs: np.ndarray):
+    """Dense ``[A, S, S]`` to ``(successors [A, S, K], probs [A, S, K])``.
+
+    ``K`` is the largest number of non-zero entries in a row; shorter rows are padded
+    with their own state at probability 0. Only exact zeros are dropped, so the
+    lists describe exactly the same distributions.
+    """
+    positive = probs > 0
+    width = max(int(positive.sum(-1).max()), 1)
+    # stable sort: each row's non-zero columns first, in increasing order
+    order = np.argsort(~positive, axis=-1, kind="stable")[..., :width]
+    taken = np.take_along_axis(probs, order, axis=-1)
+    own = np.arange(probs.shape[1])[None, :, None]
+    return np.where(taken > 0, order, own), taken
+
+
+def _dense_from_lists(successors: np.ndarray, probs: np.ndarray) -> np.ndarray:
+    """Successor lists ``[A, S, K]`` to the dense ``[A, S, S]`` tensor (NumPy)."""
+    num_actions, num_states, _ = successors.shape
+    dense = np.zeros((num_actions, num_states, num_states), probs.dtype)
+    a = np.arange(num_actions)[:, None, None]
+    x = np.arange(num_states)[None, :, None]
+    np.add.at(dense, (a, x, successors), probs)
+    return dense
 
 
 def _check_labels(labels, count: int, what: str) -> tuple[str, ...] | None:
@@ -83,6 +184,15 @@ class MDP:
         state_labels: optional ``S`` unique names of the states.
         action_labels: optional ``A`` unique names of the actions.
         tolerance: how far a row sum may be from one.
+        storage: ``"auto"`` (default: a dense array is stored as successor lists when
+            :func:`prefers_sparse` says so; successor lists stay lists), ``"dense"``
+            or ``"sparse"`` to force the stored form whichever was given.
+
+    Attributes:
+        probs: the stored probabilities, ``[A, S, S]`` (dense) or ``[A, S, K]``.
+        indices: ``[A, S, K]`` int32 successor states, ``None`` when dense.
+        shared_successors: whether every action of a state lists the same successors.
+        discount: ``gamma``, a scalar of ``probs``' dtype.
     """
 
     def __init__(
@@ -95,7 +205,10 @@ class MDP:
         state_labels: Sequence[str] | None = None,
         action_labels: Sequence[str] | None = None,
         tolerance: float = ROW_SUM_TOLERANCE,
+        storage: str = "auto",
     ):
+        if storage not in STORAGE:
+            raise ValueError(f"storage must be 'auto', 'dense' or 'sparse', got {storage!r}")
         dense = transitions is not None
         sparse = successors is not None or successor_probs is not None
         if dense == sparse:
@@ -117,6 +230,17 @@ class MDP:
                 )
             _check_probabilities(probs, "transitions", tolerance)
             indices = shared = None
+            if storage != "dense":
+                lists = _successor_lists(probs)
+                shared = shared_successors(*lists)
+                candidate = lists if shared is None else shared
+                num_actions, num_states, width = candidate[0].shape
+                gathered = num_states * width if shared is not None else candidate[0].size
+                if storage == "sparse" or prefers_sparse(num_actions, num_states, gathered):
+                    indices, probs = candidate
+                    indices = jnp.asarray(indices, dtype=jnp.int32)
+                else:
+                    shared = None
         else:
             if successors is None or successor_probs is None:
                 raise ValueError("the sparse form needs both successors and successor_probs")
@@ -139,10 +263,14 @@ class MDP:
                     f"[0, {num_states})"
                 )
             _check_probabilities(probs, "successor_probs", tolerance)
-            shared = shared_successors(indices, probs)
-            if shared is not None:
-                indices, probs = shared
-            indices = jnp.asarray(indices, dtype=jnp.int32)
+            if storage == "dense":
+                probs = _dense_from_lists(indices, probs)
+                indices = shared = None
+            else:
+                shared = shared_successors(indices, probs)
+                if shared is not None:
+                    indices, probs = shared
+                indices = jnp.asarray(indices, dtype=jnp.int32)
         self.probs = jnp.asarray(probs)
         self.indices = indices
         # every action's row of state x lists the same successors: gather them once
@@ -167,6 +295,11 @@ class MDP:
     @property
     def is_sparse(self) -> bool:
         return self.indices is not None
+
+    @property
+    def storage(self) -> str:
+        """``"sparse"`` (successor lists) or ``"dense"``: the form ``probs`` is in."""
+        return "sparse" if self.is_sparse else "dense"
 
     @property
     def num_actions(self) -> int:

@@ -7,6 +7,8 @@ from conftest import random_mdp_arrays
 
 from models import MDP, BIRLProblem, Demonstration, uniform_box
 from models.gridworld import gridworld
+from models.mdp import MIN_SPARSE_STATES, prefers_sparse
+from models.planning import value_iteration
 
 
 def test_dense_and_sparse_forms_agree(rng):
@@ -64,7 +66,7 @@ def test_shared_successor_gradient_matches_the_dense_one(rng):
     """d/dV and d/dP of the shared form's backup equal the dense einsum's."""
     grid = gridworld(4, slip=0.2, sparse=True, absorbing_goal=3)
     assert grid.shared_successors
-    dense = MDP(np.asarray(grid.dense_transitions()), 0.9)
+    dense = MDP(np.asarray(grid.dense_transitions()), 0.9, storage="dense")
     weights = rng.normal(size=(grid.num_states, grid.num_actions))
     values = rng.normal(size=grid.num_states).astype(np.float32)
 
@@ -93,12 +95,119 @@ def test_wide_successor_lists_keep_their_form():
 def test_stay_probabilities_match_the_dense_diagonal():
     """Sparse successor lists (K < S) and the dense tensor give the same P_a(x, x)."""
     sparse = gridworld(3, slip=0.2, sparse=True, absorbing_goal=2)
-    dense = MDP(np.asarray(sparse.dense_transitions()), 0.9)
+    dense = MDP(np.asarray(sparse.dense_transitions()), 0.9, storage="dense")
     diagonal = np.einsum("axx->ax", np.asarray(dense.probs))
     for state in range(sparse.num_states):
         np.testing.assert_allclose(sparse.stay_probabilities(state), diagonal[:, state], atol=1e-7)
         np.testing.assert_allclose(dense.stay_probabilities(state), diagonal[:, state])
     np.testing.assert_allclose(sparse.stay_probabilities(9), 1.0)  # the absorbing state
+
+
+def _disjoint_lists(rng, num_actions, num_states, width):
+    """``[A, S, S]`` dense tensor whose actions lead to disjoint ``width`` successors each,
+    so no shared form exists and the sparse form gathers ``A S width`` values."""
+    successors = (
+        np.arange(num_states)[None, :, None]
+        + width * np.arange(num_actions)[:, None, None]
+        + np.arange(width)
+    ) % num_states
+    probs = rng.dirichlet(np.ones(width), size=(num_actions, num_states))
+    return _dense_from_successors(successors, probs, num_states)
+
+
+def _storage_cases():
+    """``(name, dense [A, S, S], storage the auto rule must pick)``."""
+    rng = np.random.default_rng(3)
+    grid = np.array(gridworld(7, slip=0.2, sparse=True).dense_transitions(), np.float64)
+    grid /= grid.sum(-1, keepdims=True)
+    big = gridworld(12, slip=0.1, sparse=True, absorbing_goal=5)
+    big = np.array(big.dense_transitions(), np.float64)
+    big /= big.sum(-1, keepdims=True)
+    return [
+        ("gridworld 7x7", grid, "sparse"),
+        ("gridworld 12x12 + absorbing", big, "sparse"),
+        ("per-action lists K = S / 8", _disjoint_lists(rng, 3, 64, 8), "sparse"),
+        ("dense random", random_mdp_arrays(rng, 50, 3), "dense"),
+        ("half zeros", random_mdp_arrays(rng, 60, 2, sparsity=0.5), "dense"),
+    ]
+
+
+STORAGE_CASES = _storage_cases()
+
+
+@pytest.mark.parametrize("name, probs, expected", STORAGE_CASES, ids=[c[0] for c in STORAGE_CASES])
+def test_auto_storage_keeps_values_q_values_and_gradients(name, probs, expected):
+    """The stored form is an implementation detail: value iteration cannot tell them apart."""
+    dense = MDP(probs, 0.9, storage="dense")
+    other = MDP(probs, 0.9, storage="sparse" if expected == "dense" else "auto")
+    assert MDP(probs, 0.9).storage == expected
+    assert dense.storage == "dense" and other.storage == "sparse"
+    np.testing.assert_allclose(other.dense_transitions(), probs, atol=1e-15)
+    reward = np.random.default_rng(1).normal(size=probs.shape[1])
+    for kind in ("hard", "soft"):
+        solutions = [value_iteration(m, reward, backup_kind=kind) for m in (dense, other)]
+        np.testing.assert_allclose(solutions[1].values, solutions[0].values, rtol=1e-9)
+        np.testing.assert_allclose(solutions[1].q_values, solutions[0].q_values, rtol=1e-9)
+    weights = np.random.default_rng(2).normal(size=probs.shape[1])
+
+    def objective(reward, mdp):
+        return jax.numpy.sum(weights * value_iteration(mdp, reward, backup_kind="soft").values)
+
+    (dr_dense, dm_dense), (dr_other, dm_other) = [
+        jax.grad(objective, (0, 1), allow_int=True)(reward, m) for m in (dense, other)
+    ]
+    np.testing.assert_allclose(dr_other, dr_dense, rtol=1e-8, atol=1e-12)
+    np.testing.assert_allclose(dm_other.discount, dm_dense.discount, rtol=1e-8)
+    # d/dP in the stored layout: the dense gradient at the entries the lists keep (the
+    # zero-probability padding slots repeat a listed state, and carry its gradient)
+    kept = np.where(np.asarray(other.probs) > 0, np.asarray(dm_other.probs), 0.0)
+    dp_other = _dense_from_successors(np.asarray(other.indices), kept, probs.shape[1])
+    dp_dense = np.where(probs > 0, np.asarray(dm_dense.probs), 0.0)
+    np.testing.assert_allclose(dp_other, dp_dense, rtol=1e-8, atol=1e-10)
+
+
+def test_auto_storage_follows_the_measured_threshold(rng):
+    """Sparse from 48 states once a sweep gathers at most an eighth of the dense entries."""
+    assert prefers_sparse(3, 64, 3 * 64 * 8) and not prefers_sparse(3, 64, 3 * 64 * 9)
+    assert not prefers_sparse(5, MIN_SPARSE_STATES - 1, MIN_SPARSE_STATES - 1)
+    assert MDP(_disjoint_lists(rng, 3, 64, 8), 0.9).storage == "sparse"
+    assert MDP(_disjoint_lists(rng, 3, 64, 9), 0.9).storage == "dense"
+    # the shared form gathers S K values, not A S K: K = 20 of S = 64 is still cheap
+    shared = np.zeros((3, 64, 64))
+    for a in range(3):
+        shared[a] = _disjoint_lists(rng, 1, 64, 20)[0]
+    mdp = MDP(shared, 0.9)
+    assert mdp.storage == "sparse" and mdp.shared_successors and mdp.num_successors == 20
+    assert MDP(np.asarray(gridworld(6).dense_transitions()), 0.9).storage == "dense"  # 36 states
+    assert gridworld(7).storage == "sparse"
+
+
+def test_storage_forces_the_form(rng):
+    probs = random_mdp_arrays(rng, 5, 3, sparsity=0.5)
+    sparse = MDP(probs, 0.9, storage="sparse")
+    assert sparse.is_sparse and sparse.num_successors <= 5
+    np.testing.assert_allclose(sparse.dense_transitions(), probs, atol=1e-7)
+    large = np.asarray(gridworld(12, sparse=True).dense_transitions())
+    assert not MDP(large, 0.9, storage="dense").is_sparse
+    lists = gridworld(3, sparse=True)
+    succ, succ_probs = np.asarray(lists.indices), np.asarray(lists.probs)
+    as_dense = MDP(successors=succ, successor_probs=succ_probs, discount=0.9, storage="dense")
+    assert as_dense.storage == "dense" and as_dense.probs.shape == (5, 9, 9)
+    np.testing.assert_allclose(as_dense.probs, lists.dense_transitions(), atol=1e-7)
+    assert MDP(successors=succ, successor_probs=succ_probs, discount=0.9).is_sparse
+
+
+def test_bad_storage_and_validation_before_conversion():
+    with pytest.raises(ValueError, match="storage must be 'auto', 'dense' or 'sparse'"):
+        MDP(np.ones((1, 2, 2)) / 2, 0.9, storage="csr")
+    # a mostly-zero tensor that auto would store sparse is checked in its dense form
+    probs = np.array(gridworld(12, sparse=True).dense_transitions(), np.float64)
+    probs[3, 70] *= 0.5
+    with pytest.raises(ValueError, match=r"transitions is not stochastic: .*action 3, state 70"):
+        MDP(probs, 0.9)
+    probs[3, 70, 0] = -0.1
+    with pytest.raises(ValueError, match=r"transitions\[3, 70, 0\] is negative"):
+        MDP(probs, 0.9, storage="sparse")
 
 
 def test_mdp_is_a_pytree(rng):
