@@ -12,7 +12,8 @@ inverse mass matrix ``H^{-1}`` needs far shorter trees (measured in
 
 What is computed, in the sampler's unconstrained space ``z [D]``:
 
-1. the mode ``z*``: Adam from the model's initial point, then BFGS;
+1. the mode ``z*``: Adam from the model's initial point, then BFGS
+   (``optimistix.BFGS``, see below);
 2. ``H = d^2 U / dz^2`` at ``z*`` by forward-over-reverse differentiation (the
    implicit gradient of value iteration is itself differentiable);
 3. ``H = U diag(w) U^T`` and the metric ``H^{-1} = U diag(1 / max(|w|, floor)) U^T``:
@@ -24,6 +25,29 @@ The metric only changes how fast a chain mixes, never what it samples: NUTS with
 any fixed positive-definite metric leaves the posterior invariant. Chains start
 at independent draws from ``N(z*, H^{-1})``, so they do not all start at one point.
 ``H`` is a dense ``D x D`` matrix, so this is for ``D`` up to a few thousand.
+
+Which BFGS. Measured (float64, 2 CPU cores) from the point Adam's 500 steps reach,
+as the change of ``U`` and the time of the jitted search:
+
+=====================  ========================  ========================  =====================
+problem                ``jax.scipy`` BFGS        ``optax.lbfgs`` (zoom)    ``optimistix.BFGS``
+=====================  ========================  ========================  =====================
+Gaussian, D = 4        0 (at the mode), 0.1 ms   0, 0.0 ms                 0, 0.0 ms
+3 states, rewards      0, 0.1 ms                 +2e-15, 0.2 ms            0, 0.2 ms
+3 states, values       -6.45e-6, 0.2 ms          -6.45e-6, 0.1 ms          -6.45e-6, 0.1 ms
+ValueWalk 5x5, D = 25  -1.49e-3, 13 ms (failed)  -1.63e-3, 1460 ms (cap)   -1.63e-3, 8 ms
+ValueWalk 8x8, D = 64  **+0.34**, 2 ms (failed)  -3.0e-5, 3300 ms (cap)    -1.5e-4, 110 ms
+goal 7x7, D = 49       **+0.12**, 2 ms (failed)  -2.7e-5, 2900 ms (cap)    -7.7e-6, 62 ms
+=====================  ========================  ========================  =====================
+
+On the hard-max kinks ``jax.scipy``'s line search fails after one step and its last
+point can be *worse* than the start; ``optax.lbfgs`` descends but never meets a
+gradient tolerance there (the gradient jumps across a kink), so it runs to the
+iteration cap; ``optimistix.BFGS`` stops on small changes of ``z`` and ``U`` and
+reaches the lowest potential or within 2e-5 of it, in a few tens of milliseconds.
+Hence ``optimistix``. A result is kept only when it is finite and no higher than its
+start. Nothing here is hand-written but the metric's eigenvalue floor, for which no
+library has an equivalent.
 """
 
 from __future__ import annotations
@@ -32,8 +56,8 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import optimistix as optx
 from jax.flatten_util import ravel_pytree
-from jax.scipy.optimize import minimize
 
 from inference.adam import adam, cosine_rates
 
@@ -53,7 +77,8 @@ class LaplaceApproximation(NamedTuple):
     potential: jax.Array
     """``U(mode)``, the potential energy at the mode."""
     converged: jax.Array
-    """Whether BFGS met its gradient tolerance (a preconditioner is still usable if not)."""
+    """Whether BFGS met its tolerance on the steps' changes of ``z`` and ``U`` (a
+    preconditioner is still usable if not)."""
     num_clipped: jax.Array
     """How many Hessian eigenvalues were non-positive or below the floor."""
 
@@ -66,6 +91,28 @@ def _regularised_inverse(hessian, floor: float):
     clipped = jnp.maximum(jnp.abs(eigenvalues), threshold)
     num_clipped = jnp.sum((eigenvalues <= 0) | (eigenvalues < threshold))
     return (eigenvectors / clipped) @ eigenvectors.T, num_clipped
+
+
+def _bfgs_tolerance(dtype) -> float:
+    # relative and absolute, on successive z and U: well above each precision's rounding
+    return 1e-8 if jnp.finfo(dtype).bits == 64 else 1e-5
+
+
+def _bfgs(flat_potential, start, max_iterations: int):
+    """``(z, converged)``: BFGS from ``start [D]``; ``z`` never worse than ``start``."""
+    tolerance = _bfgs_tolerance(start.dtype)
+    solution = optx.minimise(
+        lambda z, _: flat_potential(z),
+        optx.BFGS(rtol=tolerance, atol=tolerance),
+        start,
+        max_steps=max_iterations,
+        throw=False,  # a failed search still leaves a usable point
+    )
+    z = solution.value
+    # a search can end on a NaN step or, past a kink, above where it began
+    better = jnp.all(jnp.isfinite(z)) & (flat_potential(z) <= flat_potential(start))
+    converged = solution.result == optx.RESULTS.successful
+    return jnp.where(better, z, start), converged & better
 
 
 def laplace_approximation(
@@ -104,10 +151,7 @@ def laplace_approximation(
         nearer, _ = adam(flat_potential, start, rates.astype(start.dtype), lambda z: z)
         start = jnp.where(flat_potential(nearer) < flat_potential(start), nearer, start)
     if max_iterations:
-        result = minimize(flat_potential, start, method="BFGS", options={"maxiter": max_iterations})
-        # BFGS can end on a NaN step; fall back to its start rather than return NaNs
-        mode = jnp.where(jnp.all(jnp.isfinite(result.x)), result.x, start)
-        converged = result.success
+        mode, converged = _bfgs(flat_potential, start, max_iterations)
     else:
         mode, converged = start, jnp.array(False)
     hessian = jax.hessian(flat_potential)(mode)

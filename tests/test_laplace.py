@@ -113,3 +113,21 @@ def test_mass_matrix_is_checked(exact):
         fit(mdp, demo, prior, method="mh", mass_matrix="laplace")
     with pytest.raises(ValueError, match="applies to nuts and mh"):
         fit(mdp, demo, prior, method="policywalk", mass_matrix="dense")
+
+
+def test_bfgs_on_a_kink_ends_no_higher_than_adam():
+    """A kinked potential (as the hard-max backup makes): BFGS may stop short of a
+    gradient tolerance, but its mode is never above the point Adam handed it."""
+    target = jnp.array([1.0, 0.8, -0.5])
+
+    def potential(z):
+        x = z["x"]
+        return 0.5 * jnp.sum((x - target) ** 2) + 0.7 * jnp.maximum(x[0], x[1])
+
+    start = {"x": jnp.zeros(3)}
+    adam_only = laplace_approximation(potential, start, max_iterations=0)
+    laplace = jax.jit(lambda z: laplace_approximation(potential, z))(start)
+    assert float(laplace.potential) <= float(adam_only.potential)
+    # the minimiser sits on the kink x0 = x1 = (1 + 0.8 - 0.7) / 2, x2 = -0.5
+    np.testing.assert_allclose(laplace.mode, [0.55, 0.55, -0.5], atol=1e-4)
+    assert np.all(np.isfinite(np.asarray(laplace.inverse_mass_matrix)))
