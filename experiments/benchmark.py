@@ -76,6 +76,7 @@ COLUMNS = [
     "kernel",
     "mass_matrix",
     "start",
+    "transitions",
     "warmup",
     "samples",
     "chains",
@@ -92,6 +93,7 @@ TABLE_COLUMNS = [
     "kernel",
     "mass_matrix",
     "start",
+    "transitions",
     "wall_s",
     "min_ess",
     "s_per_ess",
@@ -286,6 +288,24 @@ def planning_speed(mdp) -> dict:
     return row
 
 
+TRANSITIONS = ("successors", "dense-array", "dense")
+"""How a task's MDP is given to ``fit``: as successor lists (``MDP(successors=...)``), as
+the dense ``[A, S, S]`` array a user may have (``MDP(array)``, stored as the MDP's
+default ``storage="auto"`` chooses), or as that array kept dense (``storage="dense"``)."""
+
+
+def as_given(mdp, transitions: str):
+    """The task's MDP as ``transitions`` (:data:`TRANSITIONS`) says a user gives it."""
+    from models.mdp import MDP
+
+    if transitions == "successors":
+        return mdp
+    labels = {"state_labels": mdp.state_labels, "action_labels": mdp.action_labels}
+    storage = "dense" if transitions == "dense" else "auto"
+    array = np.asarray(mdp.dense_transitions())
+    return MDP(array, float(mdp.discount), storage=storage, **labels)
+
+
 def parse_kernel(spec: str) -> tuple[str, str | None]:
     """``"KERNEL[:METRIC]"`` as ``(kernel, metric or None)``, checked."""
     kernel, _, metric = spec.partition(":")
@@ -430,6 +450,7 @@ def _measure(task: str, size: int, spec: str, settings: dict, planning: dict | N
     use_cpu_cores(settings["chains"])
     kernel, metric = parse_kernel(spec)
     mdp, demo, task_options = TASKS[task](size, settings["seed"])
+    mdp = as_given(mdp, settings["transitions"])
     reward_model = task_options.get("reward_model")
     num_params = reward_model.param_shape[0] if reward_model else mdp.num_states
     mass_matrix = kernel_mass_matrix(kernel, metric or settings["mass_matrix"], num_params)
@@ -440,6 +461,7 @@ def _measure(task: str, size: int, spec: str, settings: dict, planning: dict | N
         "method": kernel.split("-")[0],
         "kernel": kernel,
         "start": start,
+        "transitions": settings["transitions"],
         "warmup": settings["warmup"],
         "samples": settings["samples"],
         "chains": settings["chains"],
@@ -482,6 +504,7 @@ def run(
     policywalk_step=None,
     max_slow_states=145,
     start="prior",
+    transitions="successors",
 ) -> list[dict]:
     """Run every (size, kernel), writing ``benchmark.csv`` after each and ``benchmark.md``.
 
@@ -490,6 +513,7 @@ def run(
     ``mass_matrix`` defaults to the task's (recorded per row); ``max_slow_states``
     skips :data:`SLOW_KERNELS` on larger MDPs; ``start="map"`` starts NUTS and MH
     chains (other than Laplace-metric ones) at the MAP (:func:`kernel_start`).
+    ``transitions`` says how the task's MDP reaches ``fit`` (:data:`TRANSITIONS`).
     """
     from experiments.io import atomic_write_text, markdown_table, write_csv
 
@@ -508,7 +532,10 @@ def run(
         "policywalk_step": policywalk_step or defaults["policywalk_step"],
         "max_slow_states": max_slow_states,
         "start": start,
+        "transitions": transitions,
     }
+    if transitions not in TRANSITIONS:
+        raise ValueError(f"transitions must be one of {TRANSITIONS}, got {transitions!r}")
     if start not in STARTS:
         raise ValueError(f"start must be one of {STARTS}, got {start!r}")
     if isinstance(settings["mass_matrix"], str) and settings["mass_matrix"] not in METRICS:
@@ -630,6 +657,13 @@ def main(argv=None):
     )
     parser.add_argument("--policywalk-step", type=float, default=None)
     parser.add_argument(
+        "--transitions",
+        choices=TRANSITIONS,
+        default="successors",
+        help="how the MDP is given to fit: successor lists, the dense [A, S, S] array "
+        "(stored as storage='auto' chooses), or that array kept dense",
+    )
+    parser.add_argument(
         "--max-slow-states",
         type=int,
         default=145,
@@ -663,6 +697,7 @@ def main(argv=None):
         policywalk_step=args.policywalk_step,
         max_slow_states=args.max_slow_states,
         start=args.start,
+        transitions=args.transitions,
     )
 
 
