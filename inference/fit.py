@@ -124,7 +124,10 @@ def _check_init_theta(problem: BIRLProblem, theta) -> jax.Array:
     inside = theta
     if box is not None:  # a MAP on a face of the box is allowed: it is moved inside
         low, high = (np.asarray(b, dtype=float) for b in box)
-        inside = np.clip(theta, low + 1e-6 * (high - low), high - 1e-6 * (high - low))
+        # only points on the closed box are moved; points outside it stay outside
+        closed = (theta >= low) & (theta <= high)
+        margin = 1e-6 * (high - low)
+        inside = np.where(closed, np.clip(theta, low + margin, high - margin), theta)
     if not np.all(np.asarray(problem.prior.support(jnp.asarray(inside)))):
         raise ValueError("init_theta is outside the prior's support")
     return jnp.asarray(theta, jnp.result_type(float))

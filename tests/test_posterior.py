@@ -200,9 +200,7 @@ def test_batched_map_gradients_stay_finite():
     demos = [Demonstration(mdp, np.arange(9), a) for a in actions]
     stacked = jax.tree.map(lambda *x: jnp.stack(x), *demos)
     batched = jax.jit(
-        jax.vmap(
-            lambda d: find_map(problem, d, jax.random.key(1), num_restarts=2, num_steps=20)
-        )
+        jax.vmap(lambda d: find_map(problem, d, jax.random.key(1), num_restarts=2, num_steps=20))
     )
     result = batched(stacked)
     assert result.log_joint.shape == (64,)

@@ -89,9 +89,7 @@ def test_reward_space_without_value_jacobian_matches_value_space():
     with pytest.raises(ValueError, match="'valuewalk' is not available with MAP"):
         fit(mdp, demo, prior, kernel=MAP(), parameterisation=Rewards(posterior="valuewalk"))
     with pytest.raises(ValueError, match="'valuewalk' is not available with PolicyWalk"):
-        fit(
-            mdp, demo, prior, kernel=PolicyWalk(), parameterisation=Rewards(posterior="valuewalk")
-        )
+        fit(mdp, demo, prior, kernel=PolicyWalk(), parameterisation=Rewards(posterior="valuewalk"))
 
 
 def assert_matches(post, exact_mean):
