@@ -1,6 +1,6 @@
 """Speed of posterior sampling and planning on N x N gridworlds (a benchmark, not a test).
 
-Two tasks on the gridworld of :mod:`models.gridworld` (five actions stay, down,
+Two tasks on the gridworld of :mod:`models.worlds.gridworld` (five actions stay, down,
 right, up, left; the intended cell with probability 0.9, and each of the five
 action targets another 0.02), stored as sparse successor lists, discount 0.9:
 
@@ -161,9 +161,9 @@ def goal_task(size: int, seed: int):
     """``(mdp, demonstration, fit options)`` of the goal gridworld of side ``size``."""
     import jax
 
-    from models.gridworld import goal_reward, gridworld, sample_demonstration
     from models.planning import value_iteration
     from models.priors import uniform_box
+    from models.worlds.gridworld import goal_reward, gridworld, sample_demonstration
 
     eta = 5.0
     mdp = gridworld(size, sparse=True, discount=0.9)
@@ -188,9 +188,9 @@ def valuewalk_task(size: int, seed: int):
     import jax
     import numpyro.distributions as dist
 
-    from models.gridworld import gridworld, sample_demonstration
     from models.planning import value_iteration
     from models.rewards import PartialStateReward
+    from models.worlds.gridworld import gridworld, sample_demonstration
 
     mdp = gridworld(size, sparse=True, discount=0.9, absorbing_goal=size - 1)
     absorbing = size * size

@@ -112,7 +112,8 @@ def build_data(
         num_learners: simulated learners per condition.
         reward_samples: precomputed ``{teacher: [D, S]}`` draws (skips the BIRL fits).
     """
-    from models import light_box, weights
+    from models import weights
+    from models.worlds import light_box
 
     head, trials = weights.check_counts(head, trials)
     if head.shape != (len(CONDITIONS),):

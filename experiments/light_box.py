@@ -203,9 +203,9 @@ def goal_posterior_idata(config: LightBoxConfig, seed: int) -> dict:
 @functools.lru_cache(maxsize=8)
 def _fit_goal_posteriors(config: LightBoxConfig, seed: int):
     from inference import fit
-    from models import light_box
     from models.priors import uniform_box
     from models.social import check_same_spaces
+    from models.worlds import light_box
 
     learner = light_box.learner_world(
         head_success=config.head_success,
@@ -241,7 +241,8 @@ def _fit_goal_posteriors(config: LightBoxConfig, seed: int):
 
 def learner_utilities(config: LightBoxConfig, reward_samples: np.ndarray):
     """The learner's normalised ``Q_A``, ``Q_E`` and ``Q_G`` (one table per draw)."""
-    from models import light_box, social
+    from models import social
+    from models.worlds import light_box
 
     learner = light_box.learner_world(
         head_success=config.head_success,
@@ -295,7 +296,8 @@ def run_experiment(
     Returns:
         rows (dicts with the keys of ``CSV_COLUMNS``), ordered by panel, lambda, teacher.
     """
-    from models import light_box, social
+    from models import social
+    from models.worlds import light_box
 
     config = config or LightBoxConfig()
     if isinstance(runs, bool) or not isinstance(runs, (int, np.integer)) or runs < 1:

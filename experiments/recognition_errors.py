@@ -6,7 +6,7 @@ Run as ``python -m experiments.recognition_errors --out DIR [--trials N] [--seed
 One trial at recognition error rate ``epsilon``:
 
 1. Three optimal demonstrations of the 15 non-terminal valid states of the
-   recycling game (:data:`models.recycling.TABLE_STATES`): 45 state-action pairs.
+   recycling game (:data:`models.worlds.recycling.TABLE_STATES`): 45 state-action pairs.
    Each demonstration shows in every state one optimal action of the task reward,
    drawn uniformly among the optimal ones (so the three may differ where two are
    optimal).
@@ -50,7 +50,7 @@ from experiments.recycling import ETA, birl_problem, learned_q_values
 from models.demonstration import Demonstration
 from models.mdp import MDP
 from models.planning import optimal_actions, value_iteration
-from models.recycling import TABLE_STATES, recycling_world, task_reward
+from models.worlds.recycling import TABLE_STATES, recycling_world, task_reward
 
 __all__ = [
     "ERROR_RATES",

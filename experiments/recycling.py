@@ -2,7 +2,7 @@
 
 Run as ``python -m experiments.recycling --out DIR [--seed S]``.
 
-The world is :func:`models.recycling.recycling_world` (its docstring derives the
+The world is :func:`models.worlds.recycling.recycling_world` (its docstring derives the
 transition model and the task reward). The learner knows that world model (the
 teacher's and its own are the same here) and infers the reward from a
 demonstration by Bayesian IRL:
@@ -50,7 +50,7 @@ from models.demonstration import Demonstration
 from models.mdp import MDP
 from models.planning import optimal_actions, value_iteration
 from models.priors import uniform_box
-from models.recycling import ACTIONS, TABLE_STATES, recycling_world
+from models.worlds.recycling import ACTIONS, TABLE_STATES, recycling_world
 
 __all__ = [
     "ETA",

@@ -36,9 +36,9 @@ import numpy as np
 
 from experiments import plots
 from inference import fit
-from models.gridworld import ACTIONS, gridworld, sample_demonstration
 from models.planning import value_iteration
 from models.priors import uniform_box
+from models.worlds.gridworld import ACTIONS, gridworld, sample_demonstration
 
 QUICK = os.environ.get("SOCIALLEARNING_QUICK") == "1"
 NUM_WARMUP, NUM_SAMPLES = (200, 300) if QUICK else (500, 1000)

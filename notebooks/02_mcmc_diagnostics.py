@@ -41,9 +41,9 @@ import pandas as pd
 
 from experiments import plots
 from inference import fit
-from models.gridworld import goal_reward, gridworld, sample_demonstration
 from models.planning import value_iteration
 from models.priors import uniform_box
+from models.worlds.gridworld import goal_reward, gridworld, sample_demonstration
 
 QUICK = os.environ.get("SOCIALLEARNING_QUICK") == "1"
 NUM_WARMUP, NUM_SAMPLES = (200, 500) if QUICK else (1000, 2000)

@@ -41,10 +41,10 @@ import pandas as pd
 
 from experiments import plots
 from inference import fit
-from models.gridworld import goal_reward, gridworld, sample_demonstration
 from models.likelihood import boltzmann_log_policy
 from models.planning import value_iteration
 from models.priors import goal_prior, laplace, uniform_box
+from models.worlds.gridworld import goal_reward, gridworld, sample_demonstration
 
 QUICK = os.environ.get("SOCIALLEARNING_QUICK") == "1"
 NUM_WARMUP, NUM_SAMPLES = (150, 250) if QUICK else (500, 1000)

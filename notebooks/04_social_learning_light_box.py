@@ -42,7 +42,8 @@ import pandas as pd
 
 from experiments import light_box as experiment
 from experiments import plots
-from models import light_box, social
+from models import social
+from models.worlds import light_box
 
 QUICK = os.environ.get("SOCIALLEARNING_QUICK") == "1"
 CONFIG = (

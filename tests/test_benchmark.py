@@ -138,7 +138,7 @@ def test_no_jacobian_kernel_on_rewards():
 def test_planning_row_counts_warm_start_sweeps():
     """From the values of a nearby reward value iteration needs fewer sweeps than
     from zero (the same count if ``values_init`` were ignored)."""
-    from models.gridworld import gridworld
+    from models.worlds.gridworld import gridworld
 
     row = planning_speed(gridworld(3, sparse=True, discount=0.9))
     assert set(PLANNING_COLUMNS) <= set(row)

@@ -4,7 +4,7 @@ import jax
 import numpy as np
 import pytest
 
-from models.gridworld import gridworld, rollout
+from models.worlds.gridworld import gridworld, rollout
 
 
 def test_gridworld_transitions_follow_the_specification():

@@ -8,8 +8,8 @@ from conftest import mean_and_mcse
 
 from inference import fit
 from models import Demonstration
-from models.gridworld import gridworld
 from models.planning import optimal_actions, value_iteration
+from models.worlds.gridworld import gridworld
 
 Z = 4.0
 

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from experiments import light_box as experiment
-from models import light_box as lb
 from models.social import check_same_spaces
+from models.worlds import light_box as lb
 
 # Small enough for the test budget, large enough for the qualitative result.
 SMALL = experiment.LightBoxConfig(num_warmup=300, num_samples=500, num_chains=2)

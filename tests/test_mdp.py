@@ -6,7 +6,7 @@ import pytest
 from conftest import random_mdp_arrays
 
 from models import MDP, BIRLProblem, Demonstration, uniform_box
-from models.gridworld import gridworld
+from models.worlds.gridworld import gridworld
 
 
 def test_dense_and_sparse_forms_agree(rng):

@@ -7,8 +7,8 @@ import pytest
 from conftest import random_mdp_arrays
 
 from models import MDP, policy_iteration, value_iteration
-from models.gridworld import gridworld
 from models.planning import optimal_actions, policy_evaluation
+from models.worlds.gridworld import gridworld
 
 
 def numpy_policy_iteration(probs, reward, discount):

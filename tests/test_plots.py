@@ -11,7 +11,7 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 from experiments import plots  # noqa: E402
-from models.gridworld import ACTIONS  # noqa: E402
+from models.worlds.gridworld import ACTIONS  # noqa: E402
 
 PNG = b"\x89PNG\r\n\x1a\n"
 

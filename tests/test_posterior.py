@@ -191,7 +191,7 @@ def test_idata_and_diagnostics(problem):
 def test_batched_map_gradients_stay_finite():
     """jit(vmap) over many demonstrations: no step may see a non-finite gradient."""
     from inference import find_map
-    from models.gridworld import gridworld
+    from models.worlds.gridworld import gridworld
 
     mdp = gridworld(3)
     demo = Demonstration(mdp, np.arange(9), np.zeros(9, int))

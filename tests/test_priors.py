@@ -52,7 +52,7 @@ def test_goal_prior_puts_the_mass_on_one_state():
 def test_goal_prior_runs_under_mcmc():
     from inference import fit
     from models import Demonstration
-    from models.gridworld import gridworld
+    from models.worlds.gridworld import gridworld
 
     mdp = gridworld(2)
     demo = Demonstration(mdp, [0, 1, 2, 3], [2, 1, 2, 0])  # heading for cell 3

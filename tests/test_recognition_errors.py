@@ -9,7 +9,7 @@ import pytest
 from scipy import stats
 
 from experiments import recognition_errors as fig5
-from models.recycling import TABLE_STATES, recycling_world
+from models.worlds.recycling import TABLE_STATES, recycling_world
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""The recycling world (models.recycling) and Table 1 (experiments.recycling)."""
+"""The recycling world (models.worlds.recycling) and Table 1 (experiments.recycling)."""
 
 import csv
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from experiments import recycling as table1
-from models.recycling import (
+from models.worlds.recycling import (
     ACTIONS,
     GOAL_STATE,
     INVALID_STATE,

@@ -181,7 +181,7 @@ def test_value_space_rejects_what_it_cannot_do():
 def test_partial_reward_with_absorbing_state_in_value_space():
     """Fixed absorbing reward: value-space and reward-space NUTS agree within MCSE."""
     from models import PartialStateReward
-    from models.gridworld import gridworld
+    from models.worlds.gridworld import gridworld
 
     mdp = gridworld(2, absorbing_goal=1, discount=0.9)  # 4 cells + absorbing state 4
     demo = Demonstration(mdp, [0, 0, 2, 3, 1], [2, 2, 3, 3, 0])
