@@ -29,7 +29,11 @@ A piece may need another experiment's piece: ``fit-weights`` uses the light box'
 BIRL posteriors, so ``python -m experiments fit-weights`` reuses
 ``light-box/posterior_*.nc`` when they are finished with the same seed and sizes,
 and computes them otherwise (without ``--resume`` only the named experiments'
-own pieces are recomputed).
+own pieces are recomputed). Either way the fit reads them from those files and gets
+them as an argument (:func:`experiments.fit_weights.run`); nothing is shared in memory.
+
+Each experiment module has ``run(config) -> result`` and ``write(result, out_dir)``;
+the pieces below call them with the sizes of :data:`SIZES`.
 
 Outputs (``DIR/<experiment>/``): figures as PNG, tables as CSV (and markdown),
 posteriors as netCDF (ArviZ ``DataTree``; read with ``arviz.from_netcdf``).
@@ -38,8 +42,6 @@ posteriors as netCDF (ArviZ ``DataTree``; read with ``arviz.from_netcdf``).
 from __future__ import annotations
 
 import argparse
-import contextlib
-import io
 import json
 import os
 import shutil
@@ -130,124 +132,80 @@ def _light_box_config(run: Run):
 
     s = run.sizes["light-box"]
     return LightBoxConfig(
-        num_warmup=s["num_warmup"], num_samples=s["num_samples"], num_chains=s["num_chains"]
+        num_warmup=s["num_warmup"],
+        num_samples=s["num_samples"],
+        num_chains=s["num_chains"],
+        runs=s["runs"],
+        seed=run.seed,
     )
-
-
-def _light_box_fit_seed(seed: int) -> int:
-    from experiments.light_box import TEACHERS, derive_seeds
-
-    # the seed run_experiment (and fit_weights.build_data) derive for the BIRL fits
-    return derive_seeds(seed, 1 + len(TEACHERS))[0]
 
 
 def _posterior_path(teacher: str) -> str:
     return f"light-box/posterior_{teacher}.nc"
 
 
-def load_light_box_draws(out: Path) -> dict:
-    """``{teacher: [draws, S]}`` reward draws from ``out/light-box/posterior_*.nc``."""
-    import arviz as az
-    import numpy as np
-
-    from experiments.light_box import TEACHERS
-
-    draws = {}
-    for teacher in TEACHERS:
-        tree = az.from_netcdf(out / _posterior_path(teacher))
-        reward = np.asarray(tree["posterior"]["reward"].values)  # [chains, draws, S]
-        draws[teacher] = reward.reshape((-1,) + reward.shape[2:])
-    return draws
-
-
 def _light_box_posteriors(run: Run) -> dict:
-    from experiments.io import atomic_write_netcdf, write_csv
-    from experiments.light_box import goal_posterior_idata
-    from inference import diagnose
+    from experiments import light_box
+    from experiments.files import read_csv
 
-    trees = goal_posterior_idata(_light_box_config(run), _light_box_fit_seed(run.seed))
-    rows = []
-    for teacher, tree in trees.items():
-        atomic_write_netcdf(run.out / _posterior_path(teacher), tree)
-        d = diagnose(tree, ["reward"], warn=False)
-        rows.append(
-            {
-                "teacher": teacher,
-                "chains": d.num_chains,
-                "draws": d.num_draws,
-                "max_rhat": round(d.max_rhat, 4),
-                "min_ess_bulk": round(d.min_ess_bulk, 1),
-                "min_ess_tail": round(d.min_ess_tail, 1),
-                "divergences": d.num_divergences,
-            }
-        )
-    write_csv(run.out / "light-box/posterior_diagnostics.csv", rows)
+    config = _light_box_config(run)
+    posteriors = light_box.fit_goal_posteriors(config, light_box.fit_seed(config.seed))
+    light_box.write_posteriors(posteriors, run.out / "light-box")
+    rows = read_csv(run.out / "light-box/posterior_diagnostics.csv")
     return {"max_rhat": max(r["max_rhat"] for r in rows)}
 
 
 def _light_box_figure(run: Run) -> dict:
     from experiments import light_box
 
-    rows = light_box.run_experiment(
-        run.sizes["light-box"]["runs"],
-        run.seed,
-        _light_box_config(run),
-        reward_samples=load_light_box_draws(run.out),
-    )
-    light_box.write_csv(run.out / "light-box/light_box.csv", rows)
-    light_box.plot_figure(run.out / "light-box/light_box.png", rows)
+    # the posteriors piece is finished (it comes first): its files are the input
+    draws = light_box.read_reward_samples(run.out / "light-box")
+    result = light_box.run(_light_box_config(run), reward_samples=draws)
+    light_box.write(result, run.out / "light-box")
     return {
-        f"switch_{panel}_{teacher}": light_box.switch_lambda(rows, panel, teacher)
+        f"switch_{panel}_{teacher}": light_box.switch_lambda(result.rows, panel, teacher)
         for panel in light_box.PANELS
         for teacher in light_box.TEACHERS
     }
 
 
 def _fit_weights(run: Run) -> dict:
-    from experiments import fit_weights
-    from experiments.io import atomic_write_bytes, atomic_write_netcdf
+    from experiments import fit_weights, light_box
 
     s = run.sizes["fit-weights"]
-    head = [fit_weights.GERGELY_2002[c][0] for c in fit_weights.CONDITIONS]
-    trials = [fit_weights.GERGELY_2002[c][1] for c in fit_weights.CONDITIONS]
-    data = fit_weights.build_data(
-        head,
-        trials,
-        config=_light_box_config(run),
-        seed=run.seed,
+    config = fit_weights.FitWeightsConfig(
+        num_warmup=s["num_warmup"],
+        num_samples=s["num_samples"],
         num_learners=s["num_learners"],
-        reward_samples=load_light_box_draws(run.out),
+        seed=run.seed,
+        learner=_light_box_config(run),
     )
-    result = fit_weights.run_fit(
-        data, seed=run.seed, num_warmup=s["num_warmup"], num_samples=s["num_samples"]
-    )
-    folder = run.out / "fit-weights"
-    atomic_write_bytes(folder / "fit_weights_summary.csv", fit_weights.summary_csv(result.summary))
-    fit_weights.write_csv(folder / "fit_weights.csv", result.rows, fit_weights.FIT_COLUMNS)
-    fit_weights.plot_fit(folder / "fit_weights.png", result)
-    atomic_write_netcdf(folder / "fit_weights_posterior.nc", result.idata)
+    # the light box's posteriors piece is finished (it comes first): its files are the input
+    draws = light_box.read_reward_samples(run.out / "light-box")
+    result = fit_weights.run(config, reward_samples=draws)
+    fit_weights.write(result, run.out / "fit-weights")
     return {"lambda_mean": [float(v) for v in result.samples["lambda"].mean(axis=0)]}
 
 
 def _table1(run: Run) -> dict:
     from experiments import recycling
-    from experiments.io import atomic_write_text, write_csv
 
-    rows = recycling.run_table1(run.seed)
-    write_csv(run.out / "table1/table1.csv", rows, list(recycling.CSV_COLUMNS))
-    atomic_write_text(run.out / "table1/table1.md", recycling.table_markdown(rows))
+    recycling.write(recycling.run(recycling.Table1Config(seed=run.seed)), run.out / "table1")
     return {}
 
 
 def _recognition_errors(run: Run) -> dict:
     from experiments import recognition_errors as fig5
-    from experiments.io import write_csv
 
-    trials = run.sizes["recognition-errors"]["trials"]
-    rows = fig5.run_experiment(fig5.ERROR_RATES, trials, run.seed)
-    write_csv(run.out / "recognition-errors/recognition_errors.csv", rows, list(fig5.CSV_COLUMNS))
-    fig5.plot_figure(run.out / "recognition-errors/recognition_errors.png", rows)
-    return {f"error_at_{r['error_rate']:g}": round(r["mean_policy_error"], 3) for r in rows}
+    config = fig5.RecognitionErrorsConfig(
+        trials=run.sizes["recognition-errors"]["trials"], seed=run.seed
+    )
+    result = fig5.run(config)
+    fig5.write(result, run.out / "recognition-errors")
+    return {
+        f"error_at_{r['error_rate_fraction']:g}": round(r["mean_policy_error_percent"], 3)
+        for r in result.rows
+    }
 
 
 def _benchmark_size(size: int) -> Callable[[Run], dict]:
@@ -258,15 +216,15 @@ def _benchmark_size(size: int) -> Callable[[Run], dict]:
         stage = run.out / "benchmark" / f".stage-{size}"
         shutil.rmtree(stage, ignore_errors=True)
         (run.out / "benchmark/sizes").mkdir(parents=True, exist_ok=True)
-        with contextlib.redirect_stdout(io.StringIO()):  # its own table and lines
-            rows = benchmark.run(
-                [size],
-                list(s["methods"]),
-                stage,
-                warmup=s["warmup"],
-                samples=s["samples"],
-                seed=run.seed,
-            )
+        rows = benchmark.run(
+            [size],
+            list(s["methods"]),
+            stage,
+            warmup=s["warmup"],
+            samples=s["samples"],
+            seed=run.seed,
+            quiet=True,  # its own table and lines; the command says when a piece is done
+        )
         # the staged CSV is complete now; one rename puts it in place
         os.replace(stage / "benchmark.csv", run.out / f"benchmark/sizes/{size}.csv")
         shutil.rmtree(stage, ignore_errors=True)
@@ -276,19 +234,12 @@ def _benchmark_size(size: int) -> Callable[[Run], dict]:
 
 
 def _benchmark_table(run: Run) -> dict:
-    import csv
-
     from experiments import benchmark, plots
-    from experiments.io import atomic_write_text, markdown_table, write_csv
+    from experiments.files import atomic_write_text, markdown_table, read_csv, write_csv
 
     rows = []
     for size in run.sizes["benchmark"]["sizes"]:
-        with open(run.out / f"benchmark/sizes/{size}.csv", newline="") as handle:
-            rows += list(csv.DictReader(handle))
-    for row in rows:  # back to numbers for the markdown table's formatting
-        for key, value in row.items():
-            with contextlib.suppress(ValueError):
-                row[key] = int(value) if value.isdigit() else float(value)
+        rows += read_csv(run.out / f"benchmark/sizes/{size}.csv")
     write_csv(run.out / "benchmark/benchmark.csv", rows, benchmark.COLUMNS)
     atomic_write_text(
         run.out / "benchmark/benchmark.md", markdown_table(rows, benchmark.TABLE_COLUMNS) + "\n"
@@ -403,7 +354,7 @@ def load_manifest(out: Path) -> dict:
 
 
 def _save_manifest(out: Path, manifest: dict) -> None:
-    from experiments.io import atomic_write_text
+    from experiments.files import atomic_write_text
 
     text = json.dumps({"version": 1, "pieces": manifest}, indent=2, sort_keys=True)
     atomic_write_text(out / MANIFEST, text + "\n")
@@ -480,8 +431,9 @@ def _check(args) -> list[str]:
             raise ValueError(
                 f"unknown experiment {name!r}; choose from {', '.join(EXPERIMENTS)} or all"
             )
-    if isinstance(args.seed, bool) or args.seed < 0:
-        raise ValueError(f"--seed must be a non-negative integer, got {args.seed}")
+    from models.checks import check_seed
+
+    check_seed(args.seed, "--seed")
     return list(dict.fromkeys(names))
 
 

@@ -14,7 +14,7 @@ action targets another 0.02), stored as sparse successor lists, discount 0.9:
     state entered from the top-right goal cell, whose reward is fixed at 0 (not
     inferred); true reward +10 at the goal, -30 on an obstacle in column N//2, rows
     0 .. N//2 - 1, and -1 elsewhere. 50 pairs from whole episodes from the top-left
-    cell under the Boltzmann policy with beta = 1, truncated at 50. Likelihood
+    cell under the Boltzmann policy with eta = 1, truncated at 50. Likelihood
     ``eta = 1``, prior ``N(0, 10^2)`` per cell reward. Default 100 warm-up and
     1000 draws per chain.
 
@@ -40,15 +40,18 @@ materialised before the clock stops). Chains run in parallel, one per CPU core;
 iteration and one gradient, and the bytes per second of one Bellman sweep next to
 a NumPy matrix-vector product over a matrix of the same number of rows.
 
-    python -m experiments.benchmark --sizes 3 6 12 32 --methods nuts mh policywalk --out DIR
-    python -m experiments.benchmark --task valuewalk --sizes 3 6 12 32 --out DIR
-    python -m experiments.benchmark --task valuewalk --sizes 100 \
-        --methods map nuts-values-nojac --warmup 50 --samples 50 --out DIR
+``python -m experiments benchmark`` runs the goal task (one piece per size; sizes
+and kernels in ``experiments.__main__.SIZES``). Every option is an argument of
+:func:`run`::
+
+    from experiments.benchmark import run
+    run([3, 6, 12, 32], ["nuts", "mh", "policywalk"], "DIR")
+    run([3, 6, 12, 32], out="DIR", task="valuewalk")
+    run([100], ["map", "nuts-values-nojac"], "DIR", task="valuewalk", warmup=50, samples=50)
 """
 
 from __future__ import annotations
 
-import argparse
 import multiprocessing
 import time
 import warnings
@@ -473,6 +476,7 @@ def run(
     policywalk_step=None,
     max_slow_states=145,
     start="prior",
+    quiet=False,
 ) -> list[dict]:
     """Run every (size, kernel), writing ``benchmark.csv`` after each and ``benchmark.md``.
 
@@ -480,9 +484,14 @@ def run(
     against a reference kernel sampling the same posterior (see :func:`agreement`).
     ``mass_matrix`` defaults to the task's (recorded per row); ``max_slow_states``
     skips :data:`SLOW_KERNELS` on larger MDPs; ``start="map"`` starts NUTS and MH
-    chains (other than Laplace-metric ones) at the MAP (:func:`kernel_start`).
+    chains (other than Laplace-metric ones) at the MAP (:func:`kernel_start`);
+    ``quiet`` prints nothing (by default a line per row and the tables).
     """
-    from experiments.io import atomic_write_text, markdown_table, write_csv
+    from experiments.files import atomic_write_text, markdown_table, write_csv
+    from models.checks import check_seed
+
+    say = (lambda text: None) if quiet else (lambda text: print(text, flush=True))
+    check_seed(seed)
 
     if task not in TASKS:
         raise ValueError(f"task must be one of {sorted(TASKS)}, got {task!r}")
@@ -516,16 +525,16 @@ def run(
             rows.append(row)
             # every finished row is on disk before the next one starts
             write_csv(out / "benchmark.csv", rows, COLUMNS)
-            print(f"done: {task} {row['states']} states, {kernel}: {row['wall_s']}", flush=True)
+            say(f"done: {task} {row['states']} states, {kernel}: {row['wall_s']}")
     table = markdown_table(rows, TABLE_COLUMNS)
     atomic_write_text(out / "benchmark.md", table + "\n")
-    print(table)
+    say(table)
     agreeing = agreement(rows)
     if agreeing:
         write_csv(out / "agreement.csv", agreeing, AGREEMENT_COLUMNS)
         agreement_table = markdown_table(agreeing, AGREEMENT_COLUMNS)
         atomic_write_text(out / "agreement.md", agreement_table + "\n")
-        print(agreement_table)
+        say(agreement_table)
     return rows
 
 
@@ -589,61 +598,3 @@ def agreement(rows: list[dict]) -> list[dict]:
                 }
             )
     return out
-
-
-def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--task", choices=sorted(TASKS), default="goal")
-    parser.add_argument("--sizes", type=int, nargs="+", default=[3, 6, 12])
-    parser.add_argument(
-        "--methods",
-        nargs="+",
-        default=None,
-        help=f"kernels to run, KERNEL or KERNEL:METRIC (default depends on the task); "
-        f"kernels: {', '.join(KERNELS)}; metrics: {', '.join(MASS_MATRICES)}",
-    )
-    parser.add_argument("--out", type=Path, default=Path("results/benchmark"))
-    parser.add_argument("--warmup", type=int, default=None)
-    parser.add_argument("--samples", type=int, default=None)
-    parser.add_argument("--chains", type=int, default=2)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument(
-        "--mass-matrix",
-        choices=MASS_MATRICES,
-        default=None,
-        help="NUTS metric (MH: proposal covariance; laplace falls back to diagonal); "
-        "default: the task's",
-    )
-    parser.add_argument("--policywalk-step", type=float, default=None)
-    parser.add_argument(
-        "--max-slow-states",
-        type=int,
-        default=145,
-        help=f"skip {', '.join(SLOW_KERNELS)} on MDPs with more states",
-    )
-    parser.add_argument(
-        "--start",
-        choices=STARTS,
-        default="prior",
-        help="where NUTS and MH chains start (the MAP search is timed with the row); "
-        "Laplace-metric chains start from the Laplace draws",
-    )
-    args = parser.parse_args(argv)
-    run(
-        args.sizes,
-        args.methods,
-        args.out,
-        task=args.task,
-        warmup=args.warmup,
-        samples=args.samples,
-        chains=args.chains,
-        seed=args.seed,
-        mass_matrix=args.mass_matrix,
-        policywalk_step=args.policywalk_step,
-        max_slow_states=args.max_slow_states,
-        start=args.start,
-    )
-
-
-if __name__ == "__main__":
-    main()

@@ -1,6 +1,7 @@
 """Fig. 2 of the paper: imitation (head) vs emulation (hand) in the light-box task.
 
-Run as ``python -m experiments.light_box --out DIR [--runs N] [--seed S]``.
+Run as ``python -m experiments light-box [--out DIR] [--seed S] [--quick]``; in Python,
+``write(run(LightBoxConfig(...), reward_samples), out_dir)``.
 
 Panels
 ------
@@ -38,50 +39,69 @@ small sample as each run of the paper's learner had its own finite MCMC estimate
 remaining run-to-run spread comes from which draws a run got. ``draws_per_run = 1``
 and large values are both available in :class:`LightBoxConfig`.
 
-Outputs, written atomically into ``--out``: ``light_box.csv`` (columns ``panel,
-lambda, teacher, runs, p_head, p_hand, ci_low, ci_high``; the interval is the 95%
-Wilson interval of ``p_head``) and ``light_box.png``.
+Outputs, written atomically by :func:`write` (``DIR/light-box/`` of the command):
+``light_box.csv`` (columns ``panel, lambda, teacher, runs, p_head_fraction,
+p_hand_fraction, ci_low_fraction, ci_high_fraction``: the fractions of runs using the
+head and the hand, and the 95% Wilson interval of the first) and ``light_box.png``;
+:func:`write_posteriors` writes the BIRL posteriors (``posterior_<teacher>.nc``) and
+their diagnostics (``posterior_diagnostics.csv``).
 """
 
 from __future__ import annotations
 
-import argparse
-import csv
-import functools
-import io
-import os
-import sys
-import time
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
-from experiments.io import atomic_write_bytes
+from experiments.files import atomic_write_netcdf, write_csv
+from experiments.intervals import wilson_interval
+from models.checks import check_count, check_seed
 
 __all__ = [
     "PANELS",
     "TEACHERS",
     "CSV_COLUMNS",
     "LightBoxConfig",
+    "LightBoxResult",
     "derive_seeds",
+    "fit_seed",
+    "choice_seeds",
     "panel_weights",
     "fit_goal_posteriors",
-    "goal_posterior_diagnostics",
-    "goal_posterior_idata",
+    "reward_samples_of",
+    "write_posteriors",
+    "read_reward_samples",
     "learner_utilities",
-    "run_experiment",
+    "run",
+    "write",
     "switch_lambda",
-    "wilson_interval",
-    "write_csv",
-    "plot_figure",
-    "main",
 ]
 
 PANELS = ("effect", "goal")
 TEACHERS = ("restricted", "unrestricted")
-CSV_COLUMNS = ("panel", "lambda", "teacher", "runs", "p_head", "p_hand", "ci_low", "ci_high")
-DEFAULT_RUNS = 2000
+CSV_COLUMNS = (
+    "panel",
+    "lambda",
+    "teacher",
+    "runs",
+    "p_head_fraction",
+    "p_hand_fraction",
+    "ci_low_fraction",
+    "ci_high_fraction",
+)
+DIAGNOSTICS_COLUMNS = (
+    "teacher",
+    "chains",
+    "draws",
+    "max_rhat",
+    "min_ess_bulk",
+    "min_ess_tail",
+    "divergences",
+)
+CSV_DIGITS = 6
+"""Significant digits of the floats in ``light_box.csv``."""
 
 
 @dataclass(frozen=True)
@@ -98,11 +118,15 @@ class LightBoxConfig:
             the restricted teacher's log density kinked where ``r(on_by_head) = r(off)``
             (head-then-stay vs. stay); 0.8 gives dozens of divergences there, 0.95 none.
         draws_per_run: posterior draws each run averages into its ``Q_G``.
-        rule, temperature: the learner's decision rule on ``Q*``.
+        rule, choice_temperature: the learner's decision rule on ``Q*`` (see
+            :func:`models.social.learner_policy`).
         discount: ``gamma`` of both world models.
         head_success, hand_success: the learner's reliability of each action.
         head_cost, hand_cost: the learner's energetic costs.
         normalisation: how the utilities are put on one scale.
+        runs: independent runs per (panel, ``lambda``, teacher).
+        seed: master seed; the fits (:func:`fit_seed`) and the choices
+            (:func:`choice_seeds`) derive their seeds from it.
     """
 
     num_lambdas: int = 11
@@ -116,21 +140,19 @@ class LightBoxConfig:
     target_accept_prob: float = 0.95
     draws_per_run: int = 3
     rule: str = "greedy"
-    temperature: float = 0.05
+    choice_temperature: float = 0.05
     discount: float = 0.9
     head_success: float = 0.5
     hand_success: float = 1.0
     head_cost: float = 2.0
     hand_cost: float = 1.0
     normalisation: str = "minmax"
+    runs: int = 2000
+    seed: int = 0
 
     def __post_init__(self):
-        if (
-            isinstance(self.num_lambdas, bool)
-            or not isinstance(self.num_lambdas, int)
-            or (self.num_lambdas < 2)
-        ):
-            raise ValueError(f"num_lambdas must be an integer >= 2, got {self.num_lambdas!r}")
+        check_count("num_lambdas", self.num_lambdas, minimum=2)
+        check_seed(self.seed)
         from models.social import NORMALISATIONS, RULES
 
         if self.rule not in RULES:
@@ -139,18 +161,39 @@ class LightBoxConfig:
             raise ValueError(
                 f"normalisation must be one of {NORMALISATIONS}, got {self.normalisation!r}"
             )
-        for name in ("draws_per_run", "repetitions", "num_samples", "num_chains"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+        for name in ("draws_per_run", "repetitions", "num_samples", "num_chains", "runs"):
+            check_count(name, getattr(self, name))
+
+
+class LightBoxResult(NamedTuple):
+    """What :func:`run` returns."""
+
+    rows: list[dict]
+    """One dict per (panel, ``lambda``, teacher), ordered so, with the keys of
+    ``CSV_COLUMNS``."""
 
 
 def derive_seeds(seed: int, count: int) -> list[int]:
-    """``count`` independent non-negative 31-bit seeds derived from ``seed``."""
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
-    state = np.random.SeedSequence(int(seed)).generate_state(count)
+    """``count`` independent non-negative 31-bit seeds derived from ``seed``.
+
+    The first seeds do not depend on ``count`` (a prefix of a longer list)."""
+    state = np.random.SeedSequence(check_seed(seed)).generate_state(count)
     return [int(s) & 0x7FFFFFFF for s in state]
+
+
+def fit_seed(seed: int) -> int:
+    """The seed of the BIRL fits, derived from the master ``seed``.
+
+    The light-box figure and the weight fit use the same posteriors, and both derive
+    the seed of those fits here."""
+    return derive_seeds(seed, 1)[0]
+
+
+def choice_seeds(seed: int, count: int) -> list[int]:
+    """``count`` seeds of simulated choices from the master ``seed``, independent of
+    :func:`fit_seed` (one per teacher for the figure, one per condition for the weight
+    fit)."""
+    return derive_seeds(seed, 1 + count)[1:]
 
 
 def panel_weights(panel: str, lambdas) -> np.ndarray:
@@ -172,36 +215,17 @@ def panel_weights(panel: str, lambdas) -> np.ndarray:
     raise ValueError(f"panel must be one of {PANELS}, got {panel!r}")
 
 
-def fit_goal_posteriors(config: LightBoxConfig, seed: int) -> dict[str, np.ndarray]:
+def fit_goal_posteriors(config: LightBoxConfig, seed: int) -> dict:
     """Fit the BIRL posterior once per teacher condition, in the teacher's world.
 
-    The fits are cached per ``(config, seed)`` within a process (they are
-    deterministic given both), so the figure and the weight fit can share them.
+    Args:
+        config: the settings (prior, ``eta``, NUTS sizes, world models).
+        seed: the seed of the fits (:func:`fit_seed` of the master seed).
 
     Returns:
-        ``{teacher: [num_chains * num_samples, S] reward draws}`` (fresh copies).
+        ``{teacher: inference.Posterior}`` (draws with ``reward_samples()``, the ArviZ
+        ``DataTree`` as ``idata``).
     """
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
-    draws, _, _ = _fit_goal_posteriors(config, int(seed))
-    return {teacher: d.copy() for teacher, d in zip(TEACHERS, draws)}
-
-
-def goal_posterior_diagnostics(config: LightBoxConfig, seed: int) -> dict[str, str]:
-    """``{teacher: one-line R-hat / ESS / divergence report}`` of the (cached) fits."""
-    _, diagnostics, _ = _fit_goal_posteriors(config, int(seed))
-    return dict(zip(TEACHERS, diagnostics))
-
-
-def goal_posterior_idata(config: LightBoxConfig, seed: int) -> dict:
-    """``{teacher: ArviZ DataTree}`` of the (cached) fits: posterior, log likelihood,
-    sample stats and observed data, as :func:`inference.fit` returns them."""
-    _, _, trees = _fit_goal_posteriors(config, int(seed))
-    return dict(zip(TEACHERS, trees))
-
-
-@functools.lru_cache(maxsize=8)
-def _fit_goal_posteriors(config: LightBoxConfig, seed: int):
     from inference import fit
     from models.priors import uniform_box
     from models.social import check_same_spaces
@@ -213,11 +237,11 @@ def _fit_goal_posteriors(config: LightBoxConfig, seed: int):
         discount=config.discount,
     )
     seeds = derive_seeds(seed, len(TEACHERS))
-    draws, diagnostics, trees = [], [], []
+    posteriors = {}
     for teacher, teacher_seed in zip(TEACHERS, seeds):
         mdp = light_box.teacher_world(teacher, discount=config.discount)
         check_same_spaces(mdp, learner)
-        posterior = fit(
+        posteriors[teacher] = fit(
             mdp,
             light_box.demonstration(mdp, config.repetitions),
             uniform_box(config.prior_low, config.prior_high),
@@ -229,14 +253,63 @@ def _fit_goal_posteriors(config: LightBoxConfig, seed: int):
             seed=teacher_seed,
             kernel_kwargs={"target_accept_prob": config.target_accept_prob},
         )
-        draws.append(np.asarray(posterior.reward_samples()))
-        trees.append(posterior.idata)
-        d = posterior.diagnostics(warn=False)
-        diagnostics.append(
-            f"max R-hat {d.max_rhat:.3f}, min bulk ESS {d.min_ess_bulk:.0f}, "
-            f"{d.num_divergences} divergences, {d.num_chains}x{d.num_draws} draws"
+    return posteriors
+
+
+def reward_samples_of(posteriors: dict) -> dict[str, np.ndarray]:
+    """``{teacher: [draws, S]}`` pooled reward draws of :func:`fit_goal_posteriors`."""
+    return {teacher: np.asarray(p.reward_samples()) for teacher, p in posteriors.items()}
+
+
+def _posterior_file(teacher: str) -> str:
+    return f"posterior_{teacher}.nc"
+
+
+def write_posteriors(posteriors: dict, out_dir) -> list[Path]:
+    """Write each teacher's ``DataTree`` as ``posterior_<teacher>.nc`` and one line of
+    diagnostics per teacher as ``posterior_diagnostics.csv``, atomically.
+
+    Args:
+        posteriors: ``{teacher: inference.Posterior}`` (or anything with ``idata``).
+        out_dir: the folder (created).
+
+    Returns:
+        the paths written.
+    """
+    from inference import diagnose
+
+    out_dir = Path(out_dir)
+    paths, rows = [], []
+    for teacher, posterior in posteriors.items():
+        tree = posterior.idata
+        paths.append(atomic_write_netcdf(out_dir / _posterior_file(teacher), tree))
+        d = diagnose(tree, ["reward"], warn=False)
+        rows.append(
+            {
+                "teacher": teacher,
+                "chains": d.num_chains,
+                "draws": d.num_draws,
+                "max_rhat": round(d.max_rhat, 4),
+                "min_ess_bulk": round(d.min_ess_bulk, 1),
+                "min_ess_tail": round(d.min_ess_tail, 1),
+                "divergences": d.num_divergences,
+            }
         )
-    return tuple(draws), tuple(diagnostics), tuple(trees)
+    paths.append(write_csv(out_dir / "posterior_diagnostics.csv", rows, DIAGNOSTICS_COLUMNS))
+    return paths
+
+
+def read_reward_samples(out_dir) -> dict[str, np.ndarray]:
+    """``{teacher: [draws, S]}`` reward draws from ``out_dir/posterior_<teacher>.nc``
+    (as :func:`write_posteriors` wrote them), chains pooled."""
+    import arviz as az
+
+    draws = {}
+    for teacher in TEACHERS:
+        tree = az.from_netcdf(Path(out_dir) / _posterior_file(teacher))
+        reward = np.asarray(tree["posterior"]["reward"].values)  # [chains, draws, S]
+        draws[teacher] = reward.reshape((-1,) + reward.shape[2:])
+    return draws
 
 
 def learner_utilities(config: LightBoxConfig, reward_samples: np.ndarray):
@@ -258,70 +331,42 @@ def learner_utilities(config: LightBoxConfig, reward_samples: np.ndarray):
     )
 
 
-def wilson_interval(successes, trials, z: float = 1.959963984540054):
-    """95% (by default) Wilson score interval of a binomial proportion.
-
-    Args:
-        successes, trials: arrays of counts (``0 <= successes <= trials``, ``trials >= 1``).
-
-    Returns:
-        ``(low, high)`` arrays.
-    """
-    successes = np.asarray(successes, dtype=float)
-    trials = np.asarray(trials, dtype=float)
-    if np.any(trials < 1) or np.any(successes < 0) or np.any(successes > trials):
-        raise ValueError("need 0 <= successes <= trials and trials >= 1")
-    p = successes / trials
-    denom = 1.0 + z**2 / trials
-    centre = (p + z**2 / (2 * trials)) / denom
-    half = z * np.sqrt(p * (1 - p) / trials + z**2 / (4 * trials**2)) / denom
-    # at p = 0 or 1 round-off can put a bound a hair on the wrong side of p
-    return np.clip(centre - half, 0.0, p), np.clip(centre + half, p, 1.0)
-
-
-def run_experiment(
-    runs: int = DEFAULT_RUNS,
-    seed: int = 0,
-    config: LightBoxConfig | None = None,
-    reward_samples: dict[str, np.ndarray] | None = None,
-) -> list[dict]:
+def run(config: LightBoxConfig, reward_samples: dict | None = None) -> LightBoxResult:
     """Simulate both panels for both teachers.
 
     Args:
-        runs: independent runs per (panel, lambda, teacher).
-        seed: master seed; fits and choices derive their seeds from it.
-        config: the settings (default: full size).
-        reward_samples: precomputed ``{teacher: [D, S]}`` posterior draws (skips the fits).
+        config: the settings (runs and master seed included).
+        reward_samples: the BIRL posterior draws ``{teacher: [D, S]}``, e.g. from
+            :func:`read_reward_samples`; by default fitted here
+            (:func:`fit_goal_posteriors` with :func:`fit_seed`).
 
     Returns:
-        rows (dicts with the keys of ``CSV_COLUMNS``), ordered by panel, lambda, teacher.
+        :class:`LightBoxResult`.
     """
     from models import social
     from models.worlds import light_box
 
-    config = config or LightBoxConfig()
-    if isinstance(runs, bool) or not isinstance(runs, (int, np.integer)) or runs < 1:
-        raise ValueError(f"runs must be an integer >= 1, got {runs!r}")
-    fit_seed, *choice_seeds = derive_seeds(seed, 1 + len(TEACHERS))
     if reward_samples is None:
-        reward_samples = fit_goal_posteriors(config, fit_seed)
+        posteriors = fit_goal_posteriors(config, fit_seed(config.seed))
+        reward_samples = reward_samples_of(posteriors)
+    runs = config.runs
     lambdas = np.linspace(0.0, 1.0, config.num_lambdas)
     weights = np.concatenate([panel_weights(panel, lambdas) for panel in PANELS])  # [2L, 3]
     start = light_box.STATE_LABELS.index(light_box.START_STATE)
     head = light_box.ACTION_LABELS.index("head")
     hand = light_box.ACTION_LABELS.index("hand")
     counts = {}
-    for teacher, choice_seed in zip(TEACHERS, choice_seeds):
+    for teacher, choice_seed in zip(TEACHERS, choice_seeds(config.seed, len(TEACHERS))):
         utilities = learner_utilities(config, reward_samples[teacher])
         choices = social.simulate_choices(
             choice_seed,
             weights,
             utilities,
             start,
-            num_runs=int(runs),
+            num_runs=runs,
             draws_per_run=config.draws_per_run,
             rule=config.rule,
-            temperature=config.temperature,
+            choice_temperature=config.choice_temperature,
         )  # [2L, runs]
         counts[teacher] = ((choices == head).sum(axis=1), (choices == hand).sum(axis=1))
     rows = []
@@ -336,27 +381,29 @@ def run_experiment(
                         "panel": panel,
                         "lambda": float(np.round(lam, 10)),
                         "teacher": teacher,
-                        "runs": int(runs),
-                        "p_head": num_head / runs,
-                        "p_hand": num_hand / runs,
-                        "ci_low": float(low),
-                        "ci_high": float(high),
+                        "runs": runs,
+                        "p_head_fraction": num_head / runs,
+                        "p_hand_fraction": num_hand / runs,
+                        "ci_low_fraction": float(low),
+                        "ci_high_fraction": float(high),
                     }
                 )
-    return rows
+    return LightBoxResult(rows)
 
 
 def switch_lambda(rows: list[dict], panel: str, teacher: str) -> float:
     """Where the learner's majority behaviour flips along a panel's ``lambda`` grid.
 
-    ``effect`` panel: the smallest ``lambda_E`` with ``p_head < 0.5`` (switch to
-    emulation). ``goal`` panel: the smallest ``lambda_G`` with ``p_head > 0.5``
+    ``effect`` panel: the smallest ``lambda_E`` with ``p_head_fraction < 0.5`` (switch
+    to emulation). ``goal`` panel: the smallest ``lambda_G`` with ``p_head_fraction > 0.5``
     (switch to imitation). ``inf`` if it never flips.
     """
     if panel not in PANELS:
         raise ValueError(f"panel must be one of {PANELS}, got {panel!r}")
     points = sorted(
-        (r["lambda"], r["p_head"]) for r in rows if r["panel"] == panel and r["teacher"] == teacher
+        (r["lambda"], r["p_head_fraction"])
+        for r in rows
+        if r["panel"] == panel and r["teacher"] == teacher
     )
     if not points:
         raise ValueError(f"no rows for panel {panel!r} and teacher {teacher!r}")
@@ -369,74 +416,15 @@ def switch_lambda(rows: list[dict], panel: str, teacher: str) -> float:
 # -- output ----------------------------------------------------------------------------------
 
 
-def write_csv(path: Path, rows: list[dict], columns=CSV_COLUMNS) -> None:
-    """Write ``rows`` as CSV (floats with 6 significant digits), atomically."""
-    buffer = io.StringIO()
-    writer = csv.DictWriter(buffer, fieldnames=list(columns), lineterminator="\n")
-    writer.writeheader()
-    for row in rows:
-        writer.writerow(
-            {k: (f"{row[k]:.6g}" if isinstance(row[k], float) else row[k]) for k in columns}
-        )
-    atomic_write_bytes(path, buffer.getvalue().encode())
-
-
-def plot_figure(path: Path, rows: list[dict]) -> Path:
-    """Two-panel bar chart like Fig. 2 (:func:`experiments.plots.light_box_figure`), as PNG."""
+def write(result: LightBoxResult, out_dir) -> list[Path]:
+    """Write ``light_box.csv`` (floats with 6 significant digits) and ``light_box.png``
+    (:func:`experiments.plots.light_box_figure`) into ``out_dir``, atomically."""
     from experiments import plots
 
-    return plots.save_figure(plots.light_box_figure(rows), path)
-
-
-def _parse(argv):
-    parser = argparse.ArgumentParser(
-        prog="python -m experiments.light_box", description=__doc__.split("\n")[0]
-    )
-    parser.add_argument("--out", type=Path, required=True, help="output folder (created)")
-    parser.add_argument(
-        "--runs",
-        type=int,
-        default=DEFAULT_RUNS,
-        help=f"independent runs per bar (default {DEFAULT_RUNS})",
-    )
-    parser.add_argument("--seed", type=int, default=0, help="master seed (default 0)")
-    args = parser.parse_args(argv)
-    if args.runs < 1:
-        parser.error("--runs must be >= 1")
-    if args.seed < 0:
-        parser.error("--seed must be >= 0")
-    return args
-
-
-def main(argv=None) -> list[dict]:
-    args = _parse(argv)
-    from inference import use_cpu_cores
-
-    use_cpu_cores(min(2, os.cpu_count() or 1))
-    start = time.perf_counter()
-    args.out.mkdir(parents=True, exist_ok=True)
-    config = LightBoxConfig()
-    rows = run_experiment(args.runs, args.seed, config)
-    fit_seed = derive_seeds(args.seed, 1 + len(TEACHERS))[0]
-    for teacher, line in goal_posterior_diagnostics(config, fit_seed).items():
-        print(f"BIRL posterior, {teacher:12s} teacher: {line}")
-    write_csv(args.out / "light_box.csv", rows)
-    plot_figure(args.out / "light_box.png", rows)
-    elapsed = time.perf_counter() - start
-    for panel in PANELS:
-        for teacher in TEACHERS:
-            what = "emulation (hand)" if panel == "effect" else "imitation (head)"
-            print(
-                f"{panel:6s} panel, {teacher:12s} teacher: majority switches to {what} at "
-                f"lambda = {switch_lambda(rows, panel, teacher)}"
-            )
-    print(f"config: {asdict(config)}")
-    print(f"wrote {args.out / 'light_box.csv'} and {args.out / 'light_box.png'} in {elapsed:.1f} s")
-    return rows
-
-
-if __name__ == "__main__":
-    import matplotlib
-
-    matplotlib.use("Agg")
-    main(sys.argv[1:])
+    out_dir = Path(out_dir)
+    return [
+        write_csv(
+            out_dir / "light_box.csv", result.rows, CSV_COLUMNS, significant_digits=CSV_DIGITS
+        ),
+        plots.save_figure(plots.light_box_figure(result.rows), out_dir / "light_box.png"),
+    ]

@@ -29,6 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
+from experiments.intervals import wilson_interval
+
 __all__ = [
     "GRID_MOVES",
     "TEACHER_COLOURS",
@@ -69,7 +71,7 @@ def save_figure(fig, path, dpi: int = 120) -> Path:
 
     ``bbox_inches="tight"`` keeps every label, title and legend inside the image.
     """
-    from experiments.io import atomic_write_bytes
+    from experiments.files import atomic_write_bytes
 
     buffer = io.BytesIO()
     fig.savefig(buffer, format="png", dpi=dpi, bbox_inches="tight")
@@ -477,8 +479,8 @@ def light_box_figure(rows: list[dict]):
     """Fig. 2: the fraction of runs using the head per ``lambda``, both panels and teachers.
 
     Args:
-        rows: the rows of :func:`experiments.light_box.run_experiment` (keys ``panel,
-            lambda, teacher, runs, p_head, ci_low, ci_high``).
+        rows: the rows of :func:`experiments.light_box.run` (keys ``panel, lambda,
+            teacher, runs, p_head_fraction, ci_low_fraction, ci_high_fraction``).
     """
     plt = _pyplot()
     titles = {
@@ -502,9 +504,9 @@ def light_box_figure(rows: list[dict]):
                 {
                     "label": TEACHER_NAMES[teacher],
                     "color": TEACHER_COLOURS[teacher],
-                    "value": [r["p_head"] for r in sel],
-                    "low": [r["ci_low"] for r in sel],
-                    "high": [r["ci_high"] for r in sel],
+                    "value": [r["p_head_fraction"] for r in sel],
+                    "low": [r["ci_low_fraction"] for r in sel],
+                    "high": [r["ci_high_fraction"] for r in sel],
                 }
             )
         lambda_sweep_bars(ax, lambdas, series, xlabel=xlabels[panel], title=titles[panel])
@@ -521,13 +523,15 @@ def recognition_errors_figure(rows: list[dict]):
     """Fig. 5: mean policy error and its 95% interval against the recognition error rate.
 
     Args:
-        rows: the rows of :func:`experiments.recognition_errors.run_experiment`.
+        rows: the rows of :func:`experiments.recognition_errors.run` (keys
+            ``error_rate_fraction, trials, mean_policy_error_percent, ci_low_percent,
+            ci_high_percent``).
     """
     plt = _pyplot()
-    rate = 100.0 * np.array([row["error_rate"] for row in rows])
-    mean = np.array([row["mean_policy_error"] for row in rows])
-    low = np.array([row["ci_low"] for row in rows])
-    high = np.array([row["ci_high"] for row in rows])
+    rate = 100.0 * np.array([row["error_rate_fraction"] for row in rows])
+    mean = np.array([row["mean_policy_error_percent"] for row in rows])
+    low = np.array([row["ci_low_percent"] for row in rows])
+    high = np.array([row["ci_high_percent"] for row in rows])
     fig, ax = plt.subplots(figsize=(6.0, 4.0), dpi=150)
     ax.axvspan(10, 15, color="0.93", zorder=0, label="robot's recogniser (10–15%)")
     interval_curve(
@@ -546,27 +550,26 @@ def recognition_errors_figure(rows: list[dict]):
 
 def fit_weights_figure(result):
     """Predictive vs observed head use, the ``lambda`` posterior on the simplex, and the
-    temperature posterior.
+    choice temperature's posterior.
 
     Args:
         result: a :class:`experiments.fit_weights.WeightFit`.
     """
-    from experiments.light_box import wilson_interval
-
     plt = _pyplot()
     rows = result.rows
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.6), gridspec_kw={"width_ratios": [1, 1.1, 1]})
 
     ax = axes[0]
     x = np.arange(len(rows))
-    pred = np.array([r["predicted_p_head"] for r in rows])
-    err = np.array([pred - [r["ci_low"] for r in rows], [r["ci_high"] for r in rows] - pred])
+    pred = np.array([r["predicted_p_head_fraction"] for r in rows])
+    low = [r["ci_low_fraction"] for r in rows]
+    err = np.array([pred - low, [r["ci_high_fraction"] for r in rows] - pred])
     ax.bar(x, pred, 0.5, color="#9ecae1", label="posterior predictive (95% interval)")
     ax.errorbar(x, pred, yerr=err, fmt="none", ecolor="#08519c", capsize=5)
     p_low = np.quantile(result.samples["p_head"], 0.025, axis=0)
     p_high = np.quantile(result.samples["p_head"], 0.975, axis=0)
     ax.vlines(x + 0.08, p_low, p_high, color="#6a51a3", lw=3, label=r"$p_{head}$ 95% interval")
-    obs = np.array([r["observed_p_head"] for r in rows])
+    obs = np.array([r["observed_p_head_fraction"] for r in rows])
     o_low, o_high = wilson_interval([r["head"] for r in rows], [r["trials"] for r in rows])
     ax.errorbar(
         x - 0.12,
@@ -589,17 +592,17 @@ def fit_weights_figure(result):
     axes[1].set_title(r"Posterior of $\lambda$ on the simplex")
 
     ax = axes[2]
-    if "temperature" in result.samples:
-        temperature = result.samples["temperature"]
+    if "choice_temperature" in result.samples:
+        temperature = result.samples["choice_temperature"]
         bins = np.geomspace(temperature.min(), temperature.max(), 40)
         ax.hist(temperature, bins=bins, color="#9ecae1", edgecolor="#08519c")
         ax.set_xscale("log")
-        ax.set_xlabel("temperature (units of the normalised utilities)")
+        ax.set_xlabel("choice temperature (units of the normalised utilities)")
         ax.set_ylabel("posterior draws")
         ax.set_title("Posterior of the choice temperature")
     else:
         ax.axis("off")
-        ax.set_title("temperature fixed")
+        ax.set_title("choice temperature fixed")
     fig.tight_layout()
     return fig
 

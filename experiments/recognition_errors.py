@@ -1,7 +1,9 @@
 """Fig. 5 of the paper: the learned policy under action-recognition errors.
 
-Run as ``python -m experiments.recognition_errors --out DIR [--trials N] [--seed S]``
-(``N`` defaults to 100; ``--error-rates 0,0.1`` runs a subset, for quick checks).
+Run as ``python -m experiments recognition-errors [--out DIR] [--seed S] [--quick]``
+(100 trials per rate, 10 with ``--quick``); in Python,
+``write(run(RecognitionErrorsConfig(error_rates=(0, 0.1), trials=N, seed=S)), out_dir)``
+runs a subset.
 
 One trial at recognition error rate ``epsilon``:
 
@@ -25,28 +27,30 @@ wrong actions at every error rate, so the wrong pairs at a lower rate are a
 subset of those at a higher one. All ``len(rates) x N`` fits run as one
 ``jit(vmap(...))`` batch.
 
-Outputs, written atomically into ``--out``: ``recognition_errors.csv`` with columns
-``error_rate`` (the probability ``epsilon``, 0 to 0.5), ``trials``,
-``mean_policy_error`` (percent of the 15 states, averaged over the trials) and
-``ci_low``, ``ci_high`` (a 95% Student-t interval for that mean:
+Outputs, written atomically by :func:`write` (``DIR/recognition-errors/`` of the
+command): ``recognition_errors.csv`` with columns ``error_rate_fraction`` (the
+probability ``epsilon``, 0 to 0.5), ``trials``, ``mean_policy_error_percent``
+(percent of the 15 states, averaged over the trials) and ``ci_low_percent``,
+``ci_high_percent`` (a 95% Student-t interval for that mean:
 ``mean +- t_{0.975, N-1} s / sqrt(N)`` with ``s`` the trials' sample standard
-deviation, clipped to ``[0, 100]``), and ``recognition_errors.png``.
+deviation, clipped to ``[0, 100]``: :func:`experiments.intervals.t_interval`), and
+``recognition_errors.png``.
 """
 
 from __future__ import annotations
 
-import argparse
-import sys
-import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.scipy.special import betainc
 
-from experiments.io import write_csv
+from experiments.files import write_csv
+from experiments.intervals import t_interval
 from experiments.recycling import ETA, birl_problem, learned_q_values
+from models.checks import check_count, check_seed
 from models.demonstration import Demonstration
 from models.mdp import MDP
 from models.planning import optimal_actions, value_iteration
@@ -57,23 +61,29 @@ __all__ = [
     "NUM_TRIALS",
     "NUM_DEMONSTRATIONS",
     "CSV_COLUMNS",
+    "RecognitionErrorsConfig",
+    "RecognitionErrorsResult",
     "task_optimal_actions",
     "demonstration_states",
     "sample_demonstrations",
     "misrecognise",
     "policy_errors",
-    "student_t_quantile",
     "summarise",
-    "run_experiment",
-    "plot_figure",
-    "main",
+    "run",
+    "write",
 ]
 
 ERROR_RATES = tuple(round(0.05 * i, 2) for i in range(11))
 """Recognition error rates 0, 0.05, ..., 0.5."""
 NUM_TRIALS = 100
 NUM_DEMONSTRATIONS = 3
-CSV_COLUMNS = ("error_rate", "trials", "mean_policy_error", "ci_low", "ci_high")
+CSV_COLUMNS = (
+    "error_rate_fraction",
+    "trials",
+    "mean_policy_error_percent",
+    "ci_low_percent",
+    "ci_high_percent",
+)
 
 
 def task_optimal_actions(mdp: MDP, reward=None) -> np.ndarray:
@@ -89,9 +99,8 @@ def task_optimal_actions(mdp: MDP, reward=None) -> np.ndarray:
 
 def demonstration_states(mdp: MDP, repeats: int = NUM_DEMONSTRATIONS) -> np.ndarray:
     """``[repeats * 15]`` state indices: the 15 table states, once per demonstration."""
-    if isinstance(repeats, bool) or not isinstance(repeats, (int, np.integer)) or repeats < 1:
-        raise ValueError(f"repeats must be an integer >= 1, got {repeats!r}")
-    return np.tile(np.array([mdp.state_index(s) for s in TABLE_STATES], np.int32), int(repeats))
+    repeats = check_count("repeats", repeats)
+    return np.tile(np.array([mdp.state_index(s) for s in TABLE_STATES], np.int32), repeats)
 
 
 def sample_demonstrations(key, optimal_mask, states):
@@ -157,12 +166,8 @@ def policy_errors(
     rates = np.asarray(error_rates, dtype=float)
     if rates.ndim != 1 or rates.size == 0 or not np.all((rates >= 0) & (rates <= 1)):
         raise ValueError(f"error_rates must be a non-empty 1-d array in [0, 1], got {rates}")
-    if isinstance(num_trials, bool) or not isinstance(num_trials, (int, np.integer)):
-        raise ValueError(f"num_trials must be an integer >= 1, got {num_trials!r}")
-    if num_trials < 1:
-        raise ValueError(f"num_trials must be an integer >= 1, got {num_trials}")
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    num_trials = check_count("num_trials", num_trials)
+    seed = check_seed(seed)
     mdp = recycling_world() if mdp is None else mdp
     optimal = task_optimal_actions(mdp)
     states = demonstration_states(mdp)
@@ -178,38 +183,13 @@ def policy_errors(
         learned = jnp.argmax(q_values[evaluated], axis=-1)
         return jnp.sum(~optimal_j[evaluated, learned])  # number of wrong states
 
-    trial_keys = jax.random.split(jax.random.key(int(seed)), int(num_trials))
+    trial_keys = jax.random.split(jax.random.key(seed), num_trials)
     num_rates = rates.size
     # [R * N]: trial t has the same key at every rate (common random numbers)
-    batch_keys = trial_keys[jnp.tile(jnp.arange(int(num_trials)), num_rates)]
-    batch_rates = jnp.repeat(jnp.asarray(rates, jnp.float32), int(num_trials))
+    batch_keys = trial_keys[jnp.tile(jnp.arange(num_trials), num_rates)]
+    batch_rates = jnp.repeat(jnp.asarray(rates, jnp.float32), num_trials)
     wrong = np.asarray(jax.jit(jax.vmap(one_trial))(batch_keys, batch_rates))
-    return 100.0 * wrong.reshape(num_rates, int(num_trials)) / evaluated.shape[0]
-
-
-def student_t_quantile(prob: float, df: float) -> float:
-    """``t`` with ``P[T <= t] = prob`` for Student's t with ``df`` degrees of freedom.
-
-    For ``prob >= 1/2``, ``P[T > t] = I_x(df/2, 1/2) / 2`` with ``x = df / (df + t^2)``
-    (``I`` the regularised incomplete beta function); ``x`` is found by bisection.
-    """
-    prob, df = float(prob), float(df)
-    if not 0.0 < prob < 1.0:
-        raise ValueError(f"prob must be in (0, 1), got {prob}")
-    if not df > 0 or not np.isfinite(df):
-        raise ValueError(f"df must be positive and finite, got {df}")
-    if prob < 0.5:
-        return -student_t_quantile(1.0 - prob, df)
-    target = 2.0 * (1.0 - prob)
-    low, high = 0.0, 1.0  # I_x is increasing in x; I_0 = 0 < target <= 1 = I_1
-    for _ in range(100):
-        mid = 0.5 * (low + high)
-        if float(betainc(0.5 * df, 0.5, mid)) < target:
-            low = mid
-        else:
-            high = mid
-    x = 0.5 * (low + high)
-    return float(np.sqrt(df * (1.0 - x) / x))
+    return 100.0 * wrong.reshape(num_rates, num_trials) / evaluated.shape[0]
 
 
 def summarise(errors, level: float = 0.95) -> dict[str, np.ndarray]:
@@ -228,93 +208,77 @@ def summarise(errors, level: float = 0.95) -> dict[str, np.ndarray]:
         raise ValueError(f"errors must be [R, N] with N >= 2 trials, got shape {errors.shape}")
     if not 0.0 < level < 1.0:
         raise ValueError(f"level must be in (0, 1), got {level}")
-    num_trials = errors.shape[1]
-    mean = errors.mean(axis=1)
-    half = (
-        student_t_quantile(0.5 * (1.0 + level), num_trials - 1)
-        * errors.std(axis=1, ddof=1)
-        / np.sqrt(num_trials)
-    )
+    mean, low, high = t_interval(errors, level, axis=1)
     return {
         "mean": mean,
-        "ci_low": np.clip(mean - half, 0.0, 100.0),
-        "ci_high": np.clip(mean + half, 0.0, 100.0),
+        "ci_low": np.clip(low, 0.0, 100.0),
+        "ci_high": np.clip(high, 0.0, 100.0),
     }
 
 
-def run_experiment(
-    error_rates=ERROR_RATES, num_trials: int = NUM_TRIALS, seed: int = 0, **options
-) -> list[dict]:
-    """Run the trials and summarise them into the CSV rows (see the module docstring)."""
-    if isinstance(num_trials, bool) or not isinstance(num_trials, (int, np.integer)):
-        raise ValueError(f"num_trials must be an integer >= 2, got {num_trials!r}")
-    if num_trials < 2:
-        raise ValueError(f"num_trials must be >= 2 for an interval, got {num_trials}")
-    errors = policy_errors(error_rates, num_trials, seed, **options)
+@dataclass(frozen=True)
+class RecognitionErrorsConfig:
+    """The settings of Fig. 5.
+
+    Attributes:
+        error_rates: recognition error rates in ``[0, 1]`` (default 0, 0.05, ..., 0.5).
+        trials: trials per rate (at least 2, for an interval).
+        seed: PRNG seed (demonstrations, misrecognitions and MAP restarts).
+    """
+
+    error_rates: tuple[float, ...] = ERROR_RATES
+    trials: int = NUM_TRIALS
+    seed: int = 0
+
+    def __post_init__(self):
+        check_count("trials", self.trials, minimum=2)
+        check_seed(self.seed)
+        rates = np.asarray(self.error_rates, dtype=float)
+        if rates.ndim != 1 or rates.size == 0 or not np.all((rates >= 0) & (rates <= 1)):
+            raise ValueError(f"error_rates must be a non-empty 1-d array in [0, 1], got {rates}")
+
+
+class RecognitionErrorsResult(NamedTuple):
+    """What :func:`run` returns."""
+
+    rows: list[dict]
+    """One dict per error rate with the keys of ``CSV_COLUMNS``."""
+    errors: np.ndarray
+    """``[R, N]`` policy error of every trial (percent of the 15 states)."""
+
+
+def run(config: RecognitionErrorsConfig, **map_options) -> RecognitionErrorsResult:
+    """Run the trials and summarise them into the CSV rows (see the module docstring).
+
+    Args:
+        config: the rates, trials and seed.
+        map_options: ``num_restarts``, ``num_steps``, ``learning_rate`` of the MAP search
+            (default: Table 1's).
+    """
+    errors = policy_errors(config.error_rates, config.trials, config.seed, **map_options)
     summary = summarise(errors)
-    return [
+    rows = [
         {
-            "error_rate": float(rate),
-            "trials": int(num_trials),
-            "mean_policy_error": float(summary["mean"][i]),
-            "ci_low": float(summary["ci_low"][i]),
-            "ci_high": float(summary["ci_high"][i]),
+            "error_rate_fraction": float(rate),
+            "trials": int(config.trials),
+            "mean_policy_error_percent": float(summary["mean"][i]),
+            "ci_low_percent": float(summary["ci_low"][i]),
+            "ci_high_percent": float(summary["ci_high"][i]),
         }
-        for i, rate in enumerate(np.asarray(error_rates, dtype=float))
+        for i, rate in enumerate(np.asarray(config.error_rates, dtype=float))
     ]
+    return RecognitionErrorsResult(rows, errors)
 
 
-def plot_figure(path, rows: list[dict]) -> Path:
-    """Mean policy error and its 95% interval against the recognition error rate (PNG;
-    :func:`experiments.plots.recognition_errors_figure`)."""
+def write(result: RecognitionErrorsResult, out_dir) -> list[Path]:
+    """Write ``recognition_errors.csv`` and ``recognition_errors.png`` (mean policy error
+    and its 95% interval against the recognition error rate:
+    :func:`experiments.plots.recognition_errors_figure`) into ``out_dir``, atomically."""
     from experiments import plots
 
-    return plots.save_figure(plots.recognition_errors_figure(rows), path, dpi=150)
-
-
-def _parse_rates(text: str) -> tuple[float, ...]:
-    try:
-        rates = tuple(float(part) for part in text.split(",") if part.strip())
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a comma-separated list of rates: {text!r}") from None
-    if not rates or not all(0.0 <= r <= 1.0 for r in rates):
-        raise argparse.ArgumentTypeError(f"rates must lie in [0, 1], got {text!r}")
-    return rates
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", required=True, type=Path, help="output directory")
-    parser.add_argument("--trials", type=int, default=NUM_TRIALS, help="trials per error rate")
-    parser.add_argument("--seed", type=int, default=0, help="PRNG seed (default 0)")
-    parser.add_argument(
-        "--error-rates",
-        type=_parse_rates,
-        default=ERROR_RATES,
-        help="comma-separated rates (default 0,0.05,...,0.5)",
-    )
-    args = parser.parse_args(argv)
-    if args.trials < 2:
-        parser.error(f"--trials must be >= 2, got {args.trials}")
-    if args.seed < 0:
-        parser.error(f"--seed must be non-negative, got {args.seed}")
-    start = time.perf_counter()
-    rows = run_experiment(args.error_rates, args.trials, args.seed)
-    args.out.mkdir(parents=True, exist_ok=True)
-    write_csv(args.out / "recognition_errors.csv", rows, list(CSV_COLUMNS))
-    plot_figure(args.out / "recognition_errors.png", rows)
-    for row in rows:
-        print(
-            f"error rate {100 * row['error_rate']:4.0f}%: policy error "
-            f"{row['mean_policy_error']:5.2f}% [{row['ci_low']:5.2f}, {row['ci_high']:5.2f}]"
-        )
-    elapsed = time.perf_counter() - start
-    print(f"wrote recognition_errors.csv and .png to {args.out} in {elapsed:.1f} s")
-    return 0
-
-
-if __name__ == "__main__":
-    import matplotlib
-
-    matplotlib.use("Agg")
-    sys.exit(main())
+    out_dir = Path(out_dir)
+    figure = plots.recognition_errors_figure(result.rows)
+    return [
+        write_csv(out_dir / "recognition_errors.csv", result.rows, CSV_COLUMNS),
+        plots.save_figure(figure, out_dir / "recognition_errors.png", dpi=150),
+    ]

@@ -1,6 +1,7 @@
 """Table 1 of the paper: imitation in the recycling game from two demonstrations.
 
-Run as ``python -m experiments.recycling --out DIR [--seed S]``.
+Run as ``python -m experiments table1 [--out DIR] [--seed S]``; in Python,
+``write(run(Table1Config(seed=S)), out_dir)``.
 
 The world is :func:`models.worlds.recycling.recycling_world` (its docstring derives the
 transition model and the task reward). The learner knows that world model (the
@@ -26,7 +27,8 @@ Demonstrations (:data:`DEMO1`, :data:`DEMO2`):
   ``(Ball, Ball)`` is shown with the wrong ``GrR``; in the states with two optimal
   actions one of them is shown, as in the paper's table: 14 pairs.
 
-Outputs, written atomically into ``--out``: ``table1.csv`` (columns ``state, demo1,
+Outputs, written atomically by :func:`write` (``DIR/table1/`` of the command):
+``table1.csv`` (columns ``state, demo1,
 learned1, demo2, learned2``; several actions are joined by ``|``, an empty cell is
 a state not demonstrated) and ``table1.md``, the same table in markdown. A learned
 cell lists every action whose ``Q`` is within :data:`TIE_TOLERANCE` (relative) of
@@ -35,17 +37,17 @@ the best, i.e. the ties of the learned greedy policy up to numerical precision.
 
 from __future__ import annotations
 
-import argparse
-import sys
-import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import jax
 import numpy as np
 
-from experiments.io import atomic_write_text, markdown_table, write_csv
+from experiments.files import atomic_write_text, markdown_table, write_csv
 from inference.map import find_map
 from models.birl import BIRLProblem
+from models.checks import check_seed
 from models.demonstration import Demonstration
 from models.mdp import MDP
 from models.planning import optimal_actions, value_iteration
@@ -64,13 +66,16 @@ __all__ = [
     "DEMO1",
     "DEMO2",
     "CSV_COLUMNS",
+    "Table1Config",
+    "Table1Result",
     "table_demonstration",
     "birl_problem",
     "learned_q_values",
     "learned_actions",
     "run_table1",
+    "run",
     "table_markdown",
-    "main",
+    "write",
 ]
 
 ETA = 2.0
@@ -221,11 +226,10 @@ def run_table1(seed: int = 0, *, mdp: MDP | None = None, eta: float = ETA) -> li
         15 rows ``{state, demo1, learned1, demo2, learned2}`` in the paper's order,
         actions joined by ``|``.
     """
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    seed = check_seed(seed)
     mdp = recycling_world() if mdp is None else mdp
     fit = jax.jit(lambda problem, key: learned_q_values(problem, key)[0], static_argnums=0)
-    keys = jax.random.split(jax.random.key(int(seed)), 2)
+    keys = jax.random.split(jax.random.key(seed), 2)
     learned = {}
     for column, table, key in (("learned1", DEMO1, keys[0]), ("learned2", DEMO2, keys[1])):
         problem = birl_problem(mdp, table_demonstration(mdp, table), eta)
@@ -250,22 +254,38 @@ def table_markdown(rows: list[dict]) -> str:
     return header + markdown_table(shown, list(CSV_COLUMNS)) + "\n"
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", required=True, type=Path, help="output directory")
-    parser.add_argument("--seed", type=int, default=0, help="PRNG seed (default 0)")
-    args = parser.parse_args(argv)
-    if args.seed < 0:
-        parser.error(f"--seed must be non-negative, got {args.seed}")
-    start = time.perf_counter()
-    rows = run_table1(args.seed)
-    args.out.mkdir(parents=True, exist_ok=True)
-    write_csv(args.out / "table1.csv", rows, list(CSV_COLUMNS))
-    atomic_write_text(args.out / "table1.md", table_markdown(rows))
-    print(table_markdown(rows))
-    print(f"wrote {args.out / 'table1.csv'} and table1.md in {time.perf_counter() - start:.1f} s")
-    return 0
+@dataclass(frozen=True)
+class Table1Config:
+    """The settings of Table 1.
+
+    Attributes:
+        seed: PRNG seed of the MAP restarts.
+        eta: likelihood confidence.
+    """
+
+    seed: int = 0
+    eta: float = ETA
+
+    def __post_init__(self):
+        check_seed(self.seed)
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+class Table1Result(NamedTuple):
+    """What :func:`run` returns."""
+
+    rows: list[dict]
+    """15 rows with the keys of ``CSV_COLUMNS`` (see :func:`run_table1`)."""
+
+
+def run(config: Table1Config) -> Table1Result:
+    """Table 1 for ``config`` (:func:`run_table1` on the recycling world)."""
+    return Table1Result(run_table1(config.seed, eta=config.eta))
+
+
+def write(result: Table1Result, out_dir) -> list[Path]:
+    """Write ``table1.csv`` and ``table1.md`` into ``out_dir``, atomically."""
+    out_dir = Path(out_dir)
+    return [
+        write_csv(out_dir / "table1.csv", result.rows, CSV_COLUMNS),
+        atomic_write_text(out_dir / "table1.md", table_markdown(result.rows)),
+    ]

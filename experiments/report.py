@@ -9,35 +9,13 @@ command that runs it.
 
 from __future__ import annotations
 
-import csv
 import math
 from datetime import datetime, timezone
 from pathlib import Path
 
-from experiments.io import atomic_write_text, markdown_table
+from experiments.files import atomic_write_text, markdown_table, read_csv
 
-__all__ = ["write_report", "render_report", "read_csv"]
-
-
-def read_csv(path: Path) -> list[dict]:
-    """The rows of a CSV file, numbers as ``int`` or ``float`` and the rest as text."""
-    with open(path, newline="") as handle:
-        rows = list(csv.DictReader(handle))
-    for row in rows:
-        for key, value in row.items():
-            row[key] = _number(value)
-    return rows
-
-
-def _number(text: str):
-    try:
-        return int(text)
-    except ValueError:
-        pass
-    try:
-        return float(text)
-    except ValueError:
-        return text
+__all__ = ["write_report", "render_report"]
 
 
 def _done(manifest: dict, out: Path, *names: str) -> bool:
@@ -135,7 +113,8 @@ def _fit_weights(out: Path, manifest: dict) -> list[str]:
     fits = read_csv(out / "fit-weights/fit_weights.csv")
     columns = ["parameter", "mean", "sd", "eti95_lb", "eti95_ub", "ess_bulk", "r_hat"]
     lines += [
-        "![lambda and temperature posteriors, predictive check](fit-weights/fit_weights.png)",
+        "![lambda and choice temperature posteriors, predictive check]"
+        "(fit-weights/fit_weights.png)",
         "",
         "**Shows:** the posterior of the weights (lambda_A, lambda_E, lambda_G) and of the "
         "learner's choice temperature given the head-use counts of the two conditions, and "
@@ -194,7 +173,7 @@ def _recognition_errors(out: Path, manifest: dict) -> list[str]:
     if not _done(manifest, out, "recognition-errors/figure"):
         return lines + [_not_run("recognition-errors"), ""]
     rows = {
-        round(r["error_rate"], 4): r
+        round(r["error_rate_fraction"], 4): r
         for r in read_csv(out / "recognition-errors/recognition_errors.csv")
     }
 
@@ -202,7 +181,10 @@ def _recognition_errors(out: Path, manifest: dict) -> list[str]:
         r = rows.get(rate)
         if r is None:
             return "n/a"
-        return f"{r['mean_policy_error']:.1f}% [{r['ci_low']:.1f}, {r['ci_high']:.1f}]"
+        mean, low, high = (
+            r[c] for c in ("mean_policy_error_percent", "ci_low_percent", "ci_high_percent")
+        )
+        return f"{mean:.1f}% [{low:.1f}, {high:.1f}]"
 
     trials = next(iter(rows.values()))["trials"]
     lines += [

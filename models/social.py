@@ -38,7 +38,7 @@ arbitrary scale); a run that uses several draws averages their normalised tables
 i.e. it estimates the posterior expected normalised goal utility.
 
 The learner then acts on ``Q*`` greedily (uniform among tied best actions) or
-Boltzmann-rationally, ``pi(a | x) ~ exp(Q*(x, a) / temperature)``
+Boltzmann-rationally, ``pi(a | x) ~ exp(Q*(x, a) / choice_temperature)``
 (:func:`learner_policy`).
 """
 
@@ -52,6 +52,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from models.checks import check_count, check_seed
 from models.mdp import MDP
 from models.planning import value_iteration
 
@@ -344,41 +345,46 @@ def q_star(weights, utilities: Utilities, draw: int | None = None) -> jax.Array:
     return mix(jnp.asarray(weights), utilities.q_action, utilities.q_effect, q_goal)
 
 
-def _check_rule(rule: str, temperature) -> float:
+def _check_rule(rule: str, choice_temperature) -> float:
     if rule not in RULES:
         raise ValueError(f"rule must be one of {RULES}, got {rule!r}")
-    temperature = float(temperature)
-    if rule == "boltzmann" and not (np.isfinite(temperature) and temperature > 0):
-        raise ValueError(f"the Boltzmann temperature must be positive, got {temperature}")
-    return temperature
+    choice_temperature = float(choice_temperature)
+    if rule == "boltzmann" and not (np.isfinite(choice_temperature) and choice_temperature > 0):
+        raise ValueError(
+            f"the Boltzmann choice temperature must be positive, got {choice_temperature}"
+        )
+    return choice_temperature
 
 
-def _policy(q_values, rule: str, temperature: float):
+def _policy(q_values, rule: str, choice_temperature: float):
     if rule == "boltzmann":
-        return jax.nn.softmax(q_values / temperature, axis=-1)
+        return jax.nn.softmax(q_values / choice_temperature, axis=-1)
     best = jnp.max(q_values, axis=-1, keepdims=True)
     scale = jnp.maximum(1.0, jnp.abs(best))
     is_best = q_values >= best - GREEDY_TIE_TOLERANCE * scale
     return is_best / jnp.sum(is_best, axis=-1, keepdims=True)
 
 
-def learner_policy(q_values, *, rule: str = "greedy", temperature: float = 1.0) -> jax.Array:
+def learner_policy(
+    q_values, *, rule: str = "greedy", choice_temperature: float = 1.0
+) -> jax.Array:
     """The learner's action probabilities on ``Q*``.
 
     Args:
         q_values: ``[..., S, A]`` combined utility ``Q*``.
         rule: ``"greedy"`` (uniform over the best actions, ties within 1e-9) or
-            ``"boltzmann"`` (``softmax(Q* / temperature)``).
-        temperature: Boltzmann temperature, in the units of the normalised utilities.
+            ``"boltzmann"`` (``softmax(Q* / choice_temperature)``).
+        choice_temperature: the learner's Boltzmann temperature over actions, in the
+            units of the normalised utilities (not the soft Bellman backup's).
 
     Returns:
         ``[..., S, A]`` probabilities.
     """
-    temperature = _check_rule(rule, temperature)
+    choice_temperature = _check_rule(rule, choice_temperature)
     q_values = jnp.asarray(q_values)
     if q_values.ndim < 2:
         raise ValueError(f"q_values must be [..., S, A], got shape {q_values.shape}")
-    return _policy(q_values, rule, temperature)
+    return _policy(q_values, rule, choice_temperature)
 
 
 # -- one learner, one demonstration ----------------------------------------------------------
@@ -429,12 +435,6 @@ def social_utilities(
     )
 
 
-def _check_count(name: str, value) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-        raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
-    return int(value)
-
-
 def simulate_choices(
     seed: int,
     weights,
@@ -444,7 +444,7 @@ def simulate_choices(
     num_runs: int,
     draws_per_run: int = 1,
     rule: str = "greedy",
-    temperature: float = 1.0,
+    choice_temperature: float = 1.0,
 ) -> np.ndarray:
     """Independent runs of the learner's first choice in ``state``, for many ``lambda``.
 
@@ -463,7 +463,7 @@ def simulate_choices(
         state: index of the state in which the learner chooses.
         num_runs: runs per weight triple.
         draws_per_run: posterior draws each run averages.
-        rule, temperature: the learner's decision rule (see :func:`learner_policy`).
+        rule, choice_temperature: the learner's decision rule (see :func:`learner_policy`).
 
     Returns:
         ``[L, num_runs]`` (or ``[num_runs]``) int array of chosen actions.
@@ -473,11 +473,10 @@ def simulate_choices(
     weights = np.atleast_2d(weights)
     if weights.ndim != 2:
         raise ValueError(f"weights must be [3] or [L, 3], got shape {weights.shape}")
-    num_runs = _check_count("num_runs", num_runs)
-    draws_per_run = _check_count("draws_per_run", draws_per_run)
-    temperature = _check_rule(rule, temperature)
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    num_runs = check_count("num_runs", num_runs)
+    draws_per_run = check_count("draws_per_run", draws_per_run)
+    choice_temperature = _check_rule(rule, choice_temperature)
+    seed = check_seed(seed)
     q_goal = jnp.asarray(utilities.q_goal)
     if q_goal.ndim != 3:
         raise ValueError(f"utilities.q_goal must be [D, S, A], got shape {q_goal.shape}")
@@ -497,7 +496,7 @@ def simulate_choices(
         num_runs,
         draws_per_run,
         rule,
-        temperature,
+        choice_temperature,
     )
     choices = np.asarray(choices)
     return choices[0] if single else choices

@@ -1,24 +1,29 @@
-"""Inferring the social-learning weights ``lambda`` and the choice temperature from behaviour.
+"""The social-learning weights ``lambda`` and the choice temperature, inferred from behaviour.
 
 Beyond the paper. Observed: in each condition ``c`` (e.g. hands free / hands occupied)
 ``k_c`` of ``n_c`` learners used the head. Generative model::
 
-    lambda      ~ Dirichlet(concentration * (1, 1, 1))        # (lambda_A, lambda_E, lambda_G)
-    temperature ~ LogNormal(log(temperature_median), temperature_log_sd)
-    p_c         = mean_m softmax_a( Q*_{c,m}(x0, a) / temperature )[head]
-    k_c         ~ Binomial(n_c, p_c)
+    lambda             ~ Dirichlet(concentration * (1, 1, 1))  # (lambda_A, lambda_E, lambda_G)
+    choice_temperature ~ LogNormal(log(choice_temperature_median), choice_temperature_log_sd)
+    p_c                = mean_m softmax_a( Q*_{c,m}(x0, a) / choice_temperature )[head]
+    k_c                ~ Binomial(n_c, p_c)
 
 with ``Q*_{c,m} = lambda_A Q_A + lambda_E Q_E + lambda_G Q_G^{(c,m)}`` (Eq. 1) at the
 choice state ``x0``. ``m`` indexes ``M`` simulated learners ("runs") per condition,
 fixed beforehand: each has its own normalised goal utility (the average of a few
 BIRL posterior draws, as in :func:`models.social.simulate_choices`), so ``p_c`` is the
 population's probability of using the head and a smooth (differentiable) function of
-``lambda`` and the temperature, which is what NUTS needs.
+``lambda`` and the choice temperature, which is what NUTS needs.
+
+``choice_temperature`` is the learner's Boltzmann temperature over its actions
+(``choice_temperature`` of :func:`models.social.learner_policy`), fitted to the
+counts; it has nothing to do with the soft Bellman backup of the planner.
 
 Only two proportions are observed in the light-box data, and ``lambda`` (two free
-coordinates) and the temperature are three unknowns, so the posterior is a ridge
-rather than a point: the summary and the predictive check are the honest outputs.
-Fixing the temperature (``temperature=...``) removes one degree of freedom.
+coordinates) and the choice temperature are three unknowns, so the posterior is a
+ridge rather than a point: the summary and the predictive check are the honest
+outputs. Fixing it (``choice_temperature=...``) removes one degree of freedom.
+:func:`inference.weights.fit_weight_model` samples this model by NUTS.
 """
 
 from __future__ import annotations
@@ -31,6 +36,7 @@ import numpy as np
 import numpyro
 import numpyro.distributions as dist
 
+from models.checks import check_count, check_seed
 from models.social import Utilities, mix
 
 __all__ = [
@@ -39,6 +45,7 @@ __all__ = [
     "predicted_p_head",
     "weights_model",
     "check_counts",
+    "check_weight_data",
 ]
 
 SOURCES = ("action", "effect", "goal")
@@ -101,11 +108,9 @@ def choice_utilities(
         draws_per_run: draws per learner.
         seed: PRNG seed of the draw indices.
     """
-    for name, value in (("num_learners", num_learners), ("draws_per_run", draws_per_run)):
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-            raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    num_learners = check_count("num_learners", num_learners)
+    check_count("draws_per_run", draws_per_run)
+    seed = check_seed(seed)
     q_goal = np.asarray(utilities.q_goal)
     if q_goal.ndim != 3 or not 0 <= state < q_goal.shape[1]:
         raise ValueError(
@@ -113,7 +118,7 @@ def choice_utilities(
         )
     draws = np.asarray(
         jax.random.randint(
-            jax.random.key(int(seed)), (num_learners, draws_per_run), 0, q_goal.shape[0]
+            jax.random.key(seed), (num_learners, draws_per_run), 0, q_goal.shape[0]
         )
     )
     goal = q_goal[draws, state].mean(axis=1)  # [M, A]
@@ -122,24 +127,25 @@ def choice_utilities(
     return np.stack([action, effect, goal], axis=1)
 
 
-def predicted_p_head(weights, temperature, utilities, action: int = 0):
+def predicted_p_head(weights, choice_temperature, utilities, action: int = 0):
     """``[C]`` probability of ``action`` per condition (differentiable).
 
     Args:
         weights: ``[3]`` ``(lambda_A, lambda_E, lambda_G)`` on the simplex (not checked:
             may be traced).
-        temperature: positive Boltzmann temperature.
+        choice_temperature: the learner's positive Boltzmann temperature over actions.
         utilities: ``[C, M, 3, A]`` (see :class:`WeightData`).
         action: index of the action whose probability is returned.
 
     Returns:
-        ``[C]`` the mean over the ``M`` learners of ``softmax(Q* / temperature)[action]``.
+        ``[C]`` the mean over the ``M`` learners of
+        ``softmax(Q* / choice_temperature)[action]``.
     """
     utilities = jnp.asarray(utilities)
     combined = mix(
         weights, utilities[..., 0, None, :], utilities[..., 1, None, :], utilities[..., 2, None, :]
     )[..., 0, :]  # [C, M, A]
-    probs = jax.nn.softmax(combined / temperature, axis=-1)[..., action]
+    probs = jax.nn.softmax(combined / choice_temperature, axis=-1)[..., action]
     return jnp.mean(probs, axis=-1)
 
 
@@ -150,15 +156,15 @@ def weights_model(
     *,
     action: int = 0,
     concentration: float = 1.0,
-    temperature: float | None = None,
-    temperature_median: float = 0.1,
-    temperature_log_sd: float = 1.0,
+    choice_temperature: float | None = None,
+    choice_temperature_median: float = 0.1,
+    choice_temperature_log_sd: float = 1.0,
 ):
-    """NumPyro model of the weights and the temperature given head counts.
+    """NumPyro model of the weights and the choice temperature given head counts.
 
-    Sites: ``lambda`` ``[3]`` (Dirichlet), ``temperature`` (LogNormal, or fixed when
-    ``temperature`` is given), deterministic ``p_head`` ``[C]``, and the observed
-    ``head`` ``[C]`` (Binomial) in the plate ``condition``.
+    Sites: ``lambda`` ``[3]`` (Dirichlet), ``choice_temperature`` (LogNormal, or fixed
+    when ``choice_temperature`` is given), deterministic ``p_head`` ``[C]``, and the
+    observed ``head`` ``[C]`` (Binomial) in the plate ``condition``.
 
     Args:
         utilities: ``[C, M, 3, A]`` learner utilities per condition.
@@ -166,46 +172,24 @@ def weights_model(
         head: ``[C]`` observed head counts (``None`` to sample from the prior predictive).
         action: index of the head action.
         concentration: Dirichlet concentration of the prior on ``lambda``.
-        temperature: fix the temperature instead of inferring it.
-        temperature_median, temperature_log_sd: LogNormal prior of the temperature.
+        choice_temperature: fix the choice temperature instead of inferring it.
+        choice_temperature_median, choice_temperature_log_sd: its LogNormal prior.
     """
     lam = numpyro.sample("lambda", dist.Dirichlet(jnp.full(3, concentration)))
-    if temperature is None:
-        temperature = numpyro.sample(
-            "temperature", dist.LogNormal(jnp.log(temperature_median), temperature_log_sd)
+    if choice_temperature is None:
+        choice_temperature = numpyro.sample(
+            "choice_temperature",
+            dist.LogNormal(jnp.log(choice_temperature_median), choice_temperature_log_sd),
         )
-    p_head = predicted_p_head(lam, temperature, utilities, action)
+    p_head = predicted_p_head(lam, choice_temperature, utilities, action)
     p_head = numpyro.deterministic("p_head", jnp.clip(p_head, 1e-9, 1.0 - 1e-9))
     trials = jnp.asarray(trials)
     with numpyro.plate("condition", trials.shape[0]):
         numpyro.sample("head", dist.Binomial(total_count=trials, probs=p_head), obs=head)
 
 
-def fit_weight_model(
-    data: WeightData,
-    *,
-    seed: int = 0,
-    num_warmup: int = 1000,
-    num_samples: int = 1000,
-    num_chains: int = 2,
-    target_accept_prob: float = 0.95,
-    **model_kwargs,
-):
-    """Run NUTS on :func:`weights_model` for ``data``.
-
-    Args:
-        data: the counts and the learners' utilities.
-        seed: PRNG seed.
-        num_warmup, num_samples, num_chains: MCMC sizes (per chain).
-        target_accept_prob: NUTS step-size adaptation target (high: the posterior is a
-            curved ridge).
-        model_kwargs: further options of :func:`weights_model` (prior, fixed temperature).
-
-    Returns:
-        the run ``numpyro.infer.MCMC`` object.
-    """
-    from numpyro.infer import MCMC, NUTS
-
+def check_weight_data(data: WeightData) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(utilities [C, M, 3, A], head [C], trials [C])`` of ``data``, checked."""
     head, trials = check_counts(data.head, data.trials)
     utilities = np.asarray(data.utilities, dtype=float)
     if utilities.ndim != 4 or utilities.shape[0] != head.shape[0] or utilities.shape[2] != 3:
@@ -213,29 +197,4 @@ def fit_weight_model(
             f"utilities must be [C, M, 3, A] with C={head.shape[0]} conditions, got "
             f"{utilities.shape}"
         )
-    for name, value in (("num_samples", num_samples), ("num_chains", num_chains)):
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-            raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
-    fixed = model_kwargs.get("temperature")
-    if fixed is not None and not (np.isfinite(fixed) and fixed > 0):
-        raise ValueError(f"a fixed temperature must be positive, got {fixed}")
-    chain_method = "parallel" if jax.local_device_count() >= num_chains else "sequential"
-    mcmc = MCMC(
-        NUTS(weights_model, target_accept_prob=target_accept_prob),
-        num_warmup=num_warmup,
-        num_samples=num_samples,
-        num_chains=num_chains,
-        chain_method=chain_method,
-        progress_bar=False,
-    )
-    mcmc.run(
-        jax.random.key(int(seed)),
-        jnp.asarray(utilities),
-        jnp.asarray(trials),
-        jnp.asarray(head),
-        action=data.action,
-        **model_kwargs,
-    )
-    return mcmc
+    return utilities, head, trials

@@ -42,17 +42,18 @@ import pandas as pd
 
 from experiments import light_box as experiment
 from experiments import plots
+from experiments.intervals import wilson_interval
 from models import social
 from models.worlds import light_box
 
 QUICK = os.environ.get("SOCIALLEARNING_QUICK") == "1"
 CONFIG = (
-    experiment.LightBoxConfig(num_warmup=200, num_samples=300)
+    experiment.LightBoxConfig(num_warmup=200, num_samples=300, runs=200)
     if QUICK
     else experiment.LightBoxConfig()
 )
-RUNS = 200 if QUICK else 2000
-SEED = 0
+RUNS = CONFIG.runs
+SEED = CONFIG.seed
 
 # %% [markdown]
 # ## What the demonstration says about the goal
@@ -62,11 +63,17 @@ SEED = 0
 # per state, η = 5, NUTS) infers the teacher's reward once per condition.
 
 # %%
-rewards = experiment.fit_goal_posteriors(CONFIG, SEED)  # {teacher: [draws, 3]}
+# the seed of the fits derives from the master seed, as in `python -m experiments`
+posteriors = experiment.fit_goal_posteriors(CONFIG, experiment.fit_seed(SEED))
+rewards = experiment.reward_samples_of(posteriors)  # {teacher: [draws, 3]}
 head_state = light_box.STATE_LABELS.index("on_by_head")
 hand_state = light_box.STATE_LABELS.index("on_by_hand")
-for teacher, line in experiment.goal_posterior_diagnostics(CONFIG, SEED).items():
-    print(f"{teacher:12s}: {line}")
+for teacher, posterior in posteriors.items():
+    d = posterior.diagnostics(warn=False)
+    print(
+        f"{teacher:12s}: max R-hat {d.max_rhat:.3f}, min bulk ESS {d.min_ess_bulk:.0f}, "
+        f"{d.num_divergences} divergences, {d.num_chains}x{d.num_draws} draws"
+    )
 
 fig, ax = plt.subplots(figsize=(6.5, 3.6))
 bins = np.linspace(-2, 2, 41)
@@ -127,7 +134,7 @@ pd.DataFrame(
 # greedily on `Q*`.
 
 # %%
-rows = experiment.run_experiment(RUNS, seed=SEED, config=CONFIG, reward_samples=rewards)
+rows = experiment.run(CONFIG, reward_samples=rewards).rows
 fig = plots.light_box_figure(rows)
 for panel in experiment.PANELS:
     switches = {t: experiment.switch_lambda(rows, panel, t) for t in experiment.TEACHERS}
@@ -194,7 +201,7 @@ for draws, colour in zip((1, 3, 30), ("tab:green", "tab:red", "tab:purple")):
         draws_per_run=draws,
     )
     heads = (choices == head).sum(axis=1)
-    low, high = experiment.wilson_interval(heads, RUNS)
+    low, high = wilson_interval(heads, RUNS)
     plots.interval_curve(
         ax,
         lambdas,

@@ -11,7 +11,7 @@ import pytest
 
 import experiments.__main__ as cli
 from experiments import recognition_errors
-from experiments.io import atomic_write_netcdf
+from experiments.files import atomic_write_netcdf
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -102,12 +102,12 @@ def test_readme_first_command_is_the_quick_experiments_and_ci_runs_both():
 
 def test_interrupted_run_keeps_finished_pieces_and_resume_finishes(tmp_path, tiny, monkeypatch):
     out = tmp_path / "results"
-    real = recognition_errors.run_experiment
+    real = recognition_errors.run
 
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt  # Ctrl-C in the middle of the second piece
 
-    monkeypatch.setattr(recognition_errors, "run_experiment", interrupted)
+    monkeypatch.setattr(recognition_errors, "run", interrupted)
     (out / "table1").mkdir(parents=True)
     (out / "table1" / ".table1.csv.abc123.tmp").write_text("half a file from a killed run")
     with pytest.raises(KeyboardInterrupt):
@@ -123,7 +123,7 @@ def test_interrupted_run_keeps_finished_pieces_and_resume_finishes(tmp_path, tin
     assert "| (∅, Ball) | TcR | TcR | — | TcR |" in report
     assert "Not run yet: `python -m experiments recognition-errors" in report
 
-    monkeypatch.setattr(recognition_errors, "run_experiment", real)
+    monkeypatch.setattr(recognition_errors, "run", real)
     before = _mtimes(out, manifest["table1/table"]["outputs"])
     manifest = _run(out, "table1", "recognition-errors", "--resume")
     assert _mtimes(out, manifest["table1/table"]["outputs"]) == before  # not recomputed

@@ -9,21 +9,21 @@ import pytest
 
 from experiments import fit_weights as experiment
 from experiments import light_box
+from inference.weights import fit_weight_model
 from models import weights as w
 
-# The same small light-box learner as tests/test_light_box.py: the BIRL fits are cached
-# per (config, seed), so both files share them within one pytest process.
+# The same small light-box learner as tests/test_light_box.py
 SMALL = light_box.LightBoxConfig(num_warmup=300, num_samples=500, num_chains=2)
 FIT_SEED = 11
 
 TRUE_LAMBDA = np.array([0.15, 0.25, 0.6])
-TRUE_TEMPERATURE = 0.1
+TRUE_CHOICE_TEMPERATURE = 0.1
 TRIALS = np.array([400, 400])
 
 
 @pytest.fixture(scope="module")
 def reward_samples():
-    return light_box.fit_goal_posteriors(SMALL, FIT_SEED)
+    return light_box.reward_samples_of(light_box.fit_goal_posteriors(SMALL, FIT_SEED))
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +42,7 @@ def test_counts_are_validated(head, trials):
         w.check_counts(head, trials)
 
 
-def test_p_head_is_a_smooth_function_of_lambda_and_temperature(data_template):
+def test_p_head_is_a_smooth_function_of_lambda_and_choice_temperature(data_template):
     utilities = jnp.asarray(data_template.utilities)
     assert utilities.shape == (2, 400, 3, 2)
 
@@ -52,7 +52,7 @@ def test_p_head_is_a_smooth_function_of_lambda_and_temperature(data_template):
 
     grad = jax.grad(total)(jnp.array([0.1, -0.3, 0.4, np.log(0.1)]))
     assert np.all(np.isfinite(grad)) and np.any(np.abs(grad) > 1e-3)
-    p = np.asarray(w.predicted_p_head(jnp.asarray(TRUE_LAMBDA), TRUE_TEMPERATURE, utilities))
+    p = np.asarray(w.predicted_p_head(jnp.asarray(TRUE_LAMBDA), TRUE_CHOICE_TEMPERATURE, utilities))
     assert np.all((0 < p) & (p < 1))
     # the model itself reproduces the paper: more imitation after a hands-free teacher
     assert p[0] > p[1] + 0.2
@@ -64,7 +64,7 @@ def test_p_head_is_a_smooth_function_of_lambda_and_temperature(data_template):
 def test_fit_recovers_data_simulated_from_a_known_lambda(data_template):
     true_p = np.asarray(
         w.predicted_p_head(
-            jnp.asarray(TRUE_LAMBDA), TRUE_TEMPERATURE, jnp.asarray(data_template.utilities)
+            jnp.asarray(TRUE_LAMBDA), TRUE_CHOICE_TEMPERATURE, jnp.asarray(data_template.utilities)
         )
     )
     head = np.random.default_rng(5).binomial(TRIALS, true_p)
@@ -72,16 +72,18 @@ def test_fit_recovers_data_simulated_from_a_known_lambda(data_template):
     result = experiment.run_fit(data, seed=2, num_warmup=300, num_samples=300, num_chains=2)
     # the posterior predictive reproduces the simulated proportions ...
     for row, p in zip(result.rows, true_p):
-        assert abs(row["predicted_p_head"] - row["observed_p_head"]) < 0.03
-        assert row["ci_low"] <= row["observed_p_head"] <= row["ci_high"]
-        assert row["ci_low"] <= p <= row["ci_high"]
-    # ... and the known weights and temperature lie inside the 95% intervals
+        observed = row["observed_p_head_fraction"]
+        low, high = row["ci_low_fraction"], row["ci_high_fraction"]
+        assert abs(row["predicted_p_head_fraction"] - observed) < 0.03
+        assert low <= observed <= high
+        assert low <= p <= high
+    # ... and the known weights and choice temperature lie inside the 95% intervals
     summary = result.summary
     for name, value in zip(("action", "effect", "goal"), TRUE_LAMBDA):
         low, high = summary.loc[f"lambda[{name}]", ["eti95_lb", "eti95_ub"]]
         assert low <= value <= high, (name, low, value, high)
-    low, high = summary.loc["temperature", ["eti95_lb", "eti95_ub"]]
-    assert low <= TRUE_TEMPERATURE <= high
+    low, high = summary.loc["choice_temperature", ["eti95_lb", "eti95_ub"]]
+    assert low <= TRUE_CHOICE_TEMPERATURE <= high
     assert summary["r_hat"].max() < 1.1
     draws = result.samples["lambda"]
     np.testing.assert_allclose(draws.sum(axis=1), 1.0, rtol=1e-5)
@@ -89,54 +91,69 @@ def test_fit_recovers_data_simulated_from_a_known_lambda(data_template):
 
 def test_weights_model_rejects_bad_inputs(data_template):
     with pytest.raises(ValueError):
-        w.fit_weight_model(
+        fit_weight_model(
             w.WeightData(data_template.conditions, data_template.utilities[:1], [1, 1], [2, 2])
         )
     with pytest.raises(ValueError):
-        w.fit_weight_model(data_template, temperature=-1.0)
+        fit_weight_model(data_template, choice_temperature=-1.0)
+    with pytest.raises(ValueError, match="seed"):
+        fit_weight_model(data_template, seed=-1)
     with pytest.raises(ValueError):
         experiment.build_data([1, 2, 3], [4, 4, 4], reward_samples={})
 
 
-def test_command_line_writes_the_three_outputs(tmp_path, reward_samples, monkeypatch):
-    monkeypatch.setattr(experiment, "fit_goal_posteriors", lambda config, seed: reward_samples)
-    out = tmp_path / "fit"
-    experiment.main(
-        [
-            "--out",
-            str(out),
-            "--num-warmup",
-            "150",
-            "--num-samples",
-            "150",
-            "--num-chains",
-            "1",
-            "--learners",
-            "200",
-            "--head-free",
-            "10",
-            "--trials-free",
-            "14",
-        ]
+def test_run_and_write_give_the_four_outputs(tmp_path, reward_samples):
+    config = experiment.FitWeightsConfig(
+        head=(10, 3),
+        trials=(14, 14),
+        num_warmup=150,
+        num_samples=150,
+        num_chains=1,
+        num_learners=200,
+        learner=SMALL,
     )
+    out = tmp_path / "fit"
+    paths = experiment.write(experiment.run(config, reward_samples), out)
+    assert [p.name for p in paths] == [
+        "fit_weights_summary.csv",
+        "fit_weights.csv",
+        "fit_weights.png",
+        "fit_weights_posterior.nc",
+    ]
     with open(out / "fit_weights.csv", newline="") as handle:
         table = list(csv.DictReader(handle))
     assert [r["condition"] for r in table] == list(experiment.CONDITIONS)
     assert tuple(table[0])[:5] == (
         "condition",
-        "observed_p_head",
-        "predicted_p_head",
-        "ci_low",
-        "ci_high",
+        "observed_p_head_fraction",
+        "predicted_p_head_fraction",
+        "ci_low_fraction",
+        "ci_high_fraction",
     )
-    assert float(table[0]["observed_p_head"]) == pytest.approx(10 / 14, abs=1e-5)
-    assert float(table[1]["observed_p_head"]) == pytest.approx(3 / 14, abs=1e-5)
+    assert float(table[0]["observed_p_head_fraction"]) == pytest.approx(10 / 14, abs=1e-5)
+    assert float(table[1]["observed_p_head_fraction"]) == pytest.approx(3 / 14, abs=1e-5)
     with open(out / "fit_weights_summary.csv", newline="") as handle:
         summary = {r["parameter"]: r for r in csv.DictReader(handle)}
-    assert set(summary) == {"lambda[action]", "lambda[effect]", "lambda[goal]", "temperature"}
+    assert set(summary) == {
+        "lambda[action]",
+        "lambda[effect]",
+        "lambda[goal]",
+        "choice_temperature",
+    }
     assert (out / "fit_weights.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-def test_command_line_rejects_impossible_counts(tmp_path):
-    with pytest.raises(SystemExit):
-        experiment.main(["--out", str(tmp_path), "--head-free", "20", "--trials-free", "13"])
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"head": (20, 3), "trials": (13, 14)},
+        {"head": (1, 2, 3), "trials": (4, 4, 4)},
+        {"num_learners": 0},
+        {"num_warmup": -1},
+        {"seed": -1},
+        {"choice_temperature": 0.0},
+    ],
+)
+def test_config_rejects_impossible_settings(kwargs):
+    with pytest.raises(ValueError):
+        experiment.FitWeightsConfig(**kwargs)

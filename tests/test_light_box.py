@@ -1,6 +1,7 @@
 """The light-box world, its BIRL posteriors and the paper's Fig. 2 result (small runs)."""
 
 import csv
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -16,13 +17,18 @@ RUNS = 500
 
 
 @pytest.fixture(scope="module")
-def reward_samples():
+def posteriors():
     return experiment.fit_goal_posteriors(SMALL, FIT_SEED)
 
 
 @pytest.fixture(scope="module")
+def reward_samples(posteriors):
+    return experiment.reward_samples_of(posteriors)
+
+
+@pytest.fixture(scope="module")
 def rows(reward_samples):
-    return experiment.run_experiment(RUNS, seed=3, config=SMALL, reward_samples=reward_samples)
+    return experiment.run(replace(SMALL, runs=RUNS, seed=3), reward_samples).rows
 
 
 # -- world models ------------------------------------------------------------------------------
@@ -93,7 +99,7 @@ def _p_head(rows, panel, teacher, lam):
         for r in rows
         if r["panel"] == panel and r["teacher"] == teacher and np.isclose(r["lambda"], lam)
     ]
-    return row["p_head"]
+    return row["p_head_fraction"]
 
 
 def test_restricted_teacher_makes_the_learner_emulate_at_a_smaller_lambda_effect(rows):
@@ -137,24 +143,29 @@ def test_rows_are_complete_and_consistent(rows):
     for row in rows:
         assert set(row) == set(experiment.CSV_COLUMNS)
         assert row["runs"] == RUNS
-        assert row["p_head"] + row["p_hand"] == pytest.approx(1.0)
-        assert row["ci_low"] <= row["p_head"] <= row["ci_high"]
+        assert row["p_head_fraction"] + row["p_hand_fraction"] == pytest.approx(1.0)
+        assert row["ci_low_fraction"] <= row["p_head_fraction"] <= row["ci_high_fraction"]
 
 
 def test_runs_are_reproducible_from_the_seed(reward_samples, rows):
-    again = experiment.run_experiment(RUNS, seed=3, config=SMALL, reward_samples=reward_samples)
+    again = experiment.run(replace(SMALL, runs=RUNS, seed=3), reward_samples).rows
     assert again == rows
-    other = experiment.run_experiment(RUNS, seed=4, config=SMALL, reward_samples=reward_samples)
+    other = experiment.run(replace(SMALL, runs=RUNS, seed=4), reward_samples).rows
     assert other != rows
 
 
-def test_wilson_interval_matches_scipy():
-    stats = pytest.importorskip("scipy.stats")
-    for k, n in ((0, 20), (7, 20), (20, 20), (1234, 2000)):
-        low, high = experiment.wilson_interval(k, n)
-        ci = stats.binomtest(k, n).proportion_ci(0.95, method="wilson")
-        assert low == pytest.approx(ci.low, abs=1e-9)
-        assert high == pytest.approx(ci.high, abs=1e-9)
+def test_seeds_of_the_fits_and_the_choices_are_one_rule():
+    # the fit seed is the first of the derived seeds, whatever follows it
+    for seed in (0, 7):
+        first, *rest = experiment.derive_seeds(seed, 3)
+        assert experiment.fit_seed(seed) == first
+        assert experiment.choice_seeds(seed, 2) == rest
+    with pytest.raises(ValueError, match="seed must be a non-negative integer"):
+        experiment.fit_seed(-1)
+    with pytest.raises(ValueError, match="runs"):
+        experiment.LightBoxConfig(runs=0)
+    with pytest.raises(ValueError, match="seed"):
+        experiment.LightBoxConfig(seed=-2)
 
 
 def test_panel_weights_are_the_papers_sweeps():
@@ -167,12 +178,27 @@ def test_panel_weights_are_the_papers_sweeps():
         experiment.panel_weights("actions", lam)
 
 
-def test_command_line_writes_csv_and_png(tmp_path, reward_samples, monkeypatch):
-    # reuse the module's posterior draws: the CLI's own fits are the cached full-size ones
-    monkeypatch.setattr(experiment, "fit_goal_posteriors", lambda config, seed: reward_samples)
-    monkeypatch.setattr(experiment, "goal_posterior_diagnostics", lambda config, seed: {})
+def test_posteriors_are_written_and_read_back(tmp_path, posteriors, reward_samples):
+    paths = experiment.write_posteriors(posteriors, tmp_path)
+    assert sorted(p.name for p in paths) == [
+        "posterior_diagnostics.csv",
+        "posterior_restricted.nc",
+        "posterior_unrestricted.nc",
+    ]
+    back = experiment.read_reward_samples(tmp_path)
+    for teacher in experiment.TEACHERS:
+        np.testing.assert_array_equal(back[teacher], reward_samples[teacher])
+    with open(tmp_path / "posterior_diagnostics.csv", newline="") as handle:
+        table = list(csv.DictReader(handle))
+    assert [r["teacher"] for r in table] == list(experiment.TEACHERS)
+    assert tuple(table[0]) == experiment.DIAGNOSTICS_COLUMNS
+
+
+def test_write_writes_csv_and_png(tmp_path, reward_samples):
     out = tmp_path / "new" / "dir"
-    experiment.main(["--out", str(out), "--runs", "50", "--seed", "1"])
+    result = experiment.run(replace(SMALL, runs=50, seed=1), reward_samples)
+    paths = experiment.write(result, out)
+    assert [p.name for p in paths] == ["light_box.csv", "light_box.png"]
     with open(out / "light_box.csv", newline="") as handle:
         table = list(csv.DictReader(handle))
     assert tuple(table[0]) == experiment.CSV_COLUMNS

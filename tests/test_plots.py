@@ -105,10 +105,10 @@ def _light_box_rows():
                         "lambda": float(lam),
                         "teacher": teacher,
                         "runs": 100,
-                        "p_head": p,
-                        "p_hand": 1 - p,
-                        "ci_low": max(0.0, p - 0.05),
-                        "ci_high": min(1.0, p + 0.05),
+                        "p_head_fraction": p,
+                        "p_hand_fraction": 1 - p,
+                        "ci_low_fraction": max(0.0, p - 0.05),
+                        "ci_high_fraction": min(1.0, p + 0.05),
                     }
                 )
     return rows
@@ -126,7 +126,13 @@ def test_light_box_figure_has_both_panels_with_eleven_lambdas_per_teacher():
 
 def test_experiment_figures_render(tmp_path):
     recognition = [
-        {"error_rate": r, "trials": 5, "mean_policy_error": 10 * r, "ci_low": 0, "ci_high": 20 * r}
+        {
+            "error_rate_fraction": r,
+            "trials": 5,
+            "mean_policy_error_percent": 10 * r,
+            "ci_low_percent": 0,
+            "ci_high_percent": 20 * r,
+        }
         for r in (0.0, 0.25, 0.5)
     ]
     fig = plots.recognition_errors_figure(recognition)
@@ -151,10 +157,10 @@ def test_experiment_figures_render(tmp_path):
         rows=[
             {
                 "condition": c,
-                "observed_p_head": k / n,
-                "predicted_p_head": 0.5,
-                "ci_low": 0.2,
-                "ci_high": 0.8,
+                "observed_p_head_fraction": k / n,
+                "predicted_p_head_fraction": 0.5,
+                "ci_low_fraction": 0.2,
+                "ci_high_fraction": 0.8,
                 "head": k,
                 "trials": n,
             }
@@ -163,7 +169,7 @@ def test_experiment_figures_render(tmp_path):
         samples={
             "p_head": rng.uniform(0.2, 0.8, (50, 2)),
             "lambda": rng.dirichlet(np.ones(3), 50),
-            "temperature": rng.lognormal(-2, 1, 50),
+            "choice_temperature": rng.lognormal(-2, 1, 50),
         },
     )
     fig = plots.fit_weights_figure(fit)

@@ -59,17 +59,6 @@ def test_misrecognise_rates_uniform_wrong_actions_and_nesting():
     assert np.all(np.abs(counts[1:] - expected) < 5 * np.sqrt(expected))
 
 
-def test_student_t_quantile_matches_scipy():
-    for df in (1, 2, 4, 99):
-        for prob in (0.6, 0.975, 0.025):
-            assert fig5.student_t_quantile(prob, df) == pytest.approx(
-                stats.t.ppf(prob, df), rel=1e-4
-            )
-    for prob, df in ((0.0, 3), (1.0, 3), (0.9, 0)):
-        with pytest.raises(ValueError):
-            fig5.student_t_quantile(prob, df)
-
-
 def test_summarise():
     errors = np.array([[0.0, 0.0, 0.0, 0.0], [0.0, 20.0, 0.0, 20.0], [100.0, 100.0, 90.0, 100.0]])
     s = fig5.summarise(errors)
@@ -80,6 +69,8 @@ def test_summarise():
     assert s["ci_high"][2] == 100.0  # clipped
     with pytest.raises(ValueError):
         fig5.summarise(np.zeros((3, 1)))
+    with pytest.raises(ValueError):
+        fig5.summarise(errors, level=1.0)
 
 
 @pytest.mark.parametrize(
@@ -97,11 +88,22 @@ def test_policy_errors_validates(kwargs):
         fig5.policy_errors(**kwargs)
 
 
+@pytest.mark.parametrize(
+    "kwargs",
+    [{"error_rates": ()}, {"error_rates": (0.1, 1.5)}, {"trials": 1}, {"seed": -1}],
+)
+def test_config_validates(kwargs):
+    with pytest.raises(ValueError):
+        fig5.RecognitionErrorsConfig(**kwargs)
+
+
 @pytest.fixture(scope="module")
 def small_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("fig5") / "nested"
-    argv = ["--out", str(out), "--trials", "4", "--seed", "1", "--error-rates", "0,0.15,0.5"]
-    assert fig5.main(argv) == 0
+    config = fig5.RecognitionErrorsConfig(error_rates=(0.0, 0.15, 0.5), trials=4, seed=1)
+    result = fig5.run(config)
+    assert result.errors.shape == (3, 4)
+    fig5.write(result, out)
     return out
 
 
@@ -115,10 +117,13 @@ def test_outputs(small_run):
     with open(small_run / "recognition_errors.csv", newline="") as handle:
         rows = list(csv.DictReader(handle))
     assert tuple(rows[0]) == fig5.CSV_COLUMNS
-    assert [float(r["error_rate"]) for r in rows] == [0.0, 0.15, 0.5]
+    assert [float(r["error_rate_fraction"]) for r in rows] == [0.0, 0.15, 0.5]
     assert all(int(r["trials"]) == 4 for r in rows)
     for r in rows:
-        low, mean, high = (float(r[c]) for c in ("ci_low", "mean_policy_error", "ci_high"))
+        low, mean, high = (
+            float(r[c])
+            for c in ("ci_low_percent", "mean_policy_error_percent", "ci_high_percent")
+        )
         assert 0.0 <= low <= mean <= high <= 100.0
         # each trial's error is a multiple of 1/15 of the states
         assert 4 * 15 * mean / 100 == pytest.approx(round(4 * 15 * mean / 100), abs=1e-9)
@@ -127,8 +132,8 @@ def test_outputs(small_run):
 def test_error_free_demonstrations_give_the_optimal_policy(small_run):
     with open(small_run / "recognition_errors.csv", newline="") as handle:
         rows = list(csv.DictReader(handle))
-    assert float(rows[0]["mean_policy_error"]) == 0.0
-    assert float(rows[0]["ci_high"]) == 0.0
+    assert float(rows[0]["mean_policy_error_percent"]) == 0.0
+    assert float(rows[0]["ci_high_percent"]) == 0.0
     # loose checks of the paper's shape: few errors at 15%, most states right at 50%
-    assert float(rows[1]["mean_policy_error"]) <= 10.0
-    assert float(rows[2]["mean_policy_error"]) < 50.0
+    assert float(rows[1]["mean_policy_error_percent"]) <= 10.0
+    assert float(rows[2]["mean_policy_error_percent"]) < 50.0

@@ -131,6 +131,7 @@ def test_demo2_is_incomplete_and_inaccurate(world, true_optimal):
         lambda: table1.table_demonstration(recycling_world(), {"(∅, Box)": "GrR"}),
         lambda: table1.table_demonstration(recycling_world(), {"(∅, Box)": ("Jump",)}),
         lambda: table1.run_table1(seed=-1),
+        lambda: table1.Table1Config(seed=-1),
     ],
 )
 def test_invalid_inputs_raise(call):
@@ -141,7 +142,8 @@ def test_invalid_inputs_raise(call):
 @pytest.fixture(scope="module")
 def table1_outputs(tmp_path_factory):
     out = tmp_path_factory.mktemp("table1") / "nested"
-    assert table1.main(["--out", str(out), "--seed", "0"]) == 0
+    paths = table1.write(table1.run(table1.Table1Config(seed=0)), out)
+    assert [p.name for p in paths] == ["table1.csv", "table1.md"]
     return out
 
 

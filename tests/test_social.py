@@ -189,10 +189,10 @@ def test_greedy_policy_splits_ties_evenly():
 
 def test_boltzmann_policy(rng):
     q_values = rng.normal(size=(3, 2))
-    policy = s.learner_policy(q_values, rule="boltzmann", temperature=0.5)
+    policy = s.learner_policy(q_values, rule="boltzmann", choice_temperature=0.5)
     np.testing.assert_allclose(policy, jax.nn.softmax(q_values / 0.5, axis=-1))
     with pytest.raises(ValueError):
-        s.learner_policy(q_values, rule="boltzmann", temperature=0.0)
+        s.learner_policy(q_values, rule="boltzmann", choice_temperature=0.0)
     with pytest.raises(ValueError):
         s.learner_policy(q_values, rule="epsilon")
 
@@ -200,7 +200,7 @@ def test_boltzmann_policy(rng):
 def test_simulated_choices_follow_the_policy(utilities):
     weights = np.array([[0.0, 0.0, 1.0], [0.3, 0.3, 0.4], [1.0, 0.0, 0.0]])
     choices = s.simulate_choices(
-        0, weights, utilities, 0, num_runs=4000, rule="boltzmann", temperature=0.2
+        0, weights, utilities, 0, num_runs=4000, rule="boltzmann", choice_temperature=0.2
     )
     assert choices.shape == (3, 4000)
     # one draw per run: p(action) = mean over the draws of the per-draw policy
@@ -231,7 +231,7 @@ def test_simulated_choices_are_reproducible(utilities):
         {"num_runs": 0},
         {"draws_per_run": 0},
         {"seed": -1},
-        {"rule": "boltzmann", "temperature": -1.0},
+        {"rule": "boltzmann", "choice_temperature": -1.0},
     ],
 )
 def test_simulate_choices_validates_before_running(utilities, kwargs):

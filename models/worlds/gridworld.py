@@ -98,21 +98,21 @@ def goal_reward(num_states: int, goal: int, value: float = 1.0) -> np.ndarray:
     return reward
 
 
-def rollout(key, mdp: MDP, q_values, beta: float, start: int, num_steps: int):
-    """Simulate a Boltzmann-rational agent ``a ~ softmax(beta Q(x, .))``.
+def rollout(key, mdp: MDP, q_values, eta: float, start: int, num_steps: int):
+    """Simulate a Boltzmann-rational agent ``a ~ softmax(eta Q(x, .))``.
 
     Args:
         key: PRNG key.
         mdp: the world the agent acts in.
         q_values: ``[S, A]``.
-        beta: the agent's rationality.
+        eta: the agent's rationality (the confidence ``eta`` of the BIRL likelihood).
         start: first state.
         num_steps: number of state-action pairs.
 
     Returns:
         ``(states [num_steps], actions [num_steps])`` int32 arrays.
     """
-    log_policy = boltzmann_log_policy(jnp.asarray(q_values), beta)
+    log_policy = boltzmann_log_policy(jnp.asarray(q_values), eta)
 
     def successor(key, action, state):
         # sample among the stored successors: never builds the dense [A, S, S] tensor
@@ -134,25 +134,25 @@ def sample_demonstration(
     key,
     mdp: MDP,
     q_values,
-    beta: float,
+    eta: float,
     start: int,
     num_pairs: int,
     episode_length: int | None = None,
     terminal: int | None = None,
 ) -> Demonstration:
-    """Episodes from ``start`` under the Boltzmann policy, concatenated to ``num_pairs``.
+    """Episodes from ``start`` under ``softmax(eta Q(x, .))``, concatenated to ``num_pairs``.
 
     An episode ends after ``episode_length`` pairs or on reaching ``terminal``
     (which is not recorded); the next episode starts again at ``start``.
     """
     if episode_length is None and terminal is None:
-        states, actions = rollout(key, mdp, q_values, beta, start, num_pairs)
+        states, actions = rollout(key, mdp, q_values, eta, start, num_pairs)
         return Demonstration(mdp, np.asarray(states), np.asarray(actions))
     length = episode_length or num_pairs
     out_s, out_a = [], []
     while len(out_s) < num_pairs:
         key, sub = jax.random.split(key)
-        states, actions = (np.asarray(v) for v in rollout(sub, mdp, q_values, beta, start, length))
+        states, actions = (np.asarray(v) for v in rollout(sub, mdp, q_values, eta, start, length))
         if terminal is not None and np.any(states == terminal):
             cut = int(np.argmax(states == terminal))
             states, actions = states[:cut], actions[:cut]

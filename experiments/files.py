@@ -14,6 +14,7 @@ __all__ = [
     "atomic_write_text",
     "atomic_write_netcdf",
     "write_csv",
+    "read_csv",
     "markdown_table",
 ]
 
@@ -50,6 +51,7 @@ def atomic_write_bytes(path, data: bytes) -> Path:
 
 
 def atomic_write_text(path, text: str) -> Path:
+    """Write ``text`` (UTF-8) atomically, as :func:`atomic_write_bytes`."""
     return atomic_write_bytes(path, text.encode())
 
 
@@ -63,14 +65,51 @@ def atomic_write_netcdf(path, tree) -> Path:
     return Path(path)
 
 
-def write_csv(path, rows: list[dict], columns: list[str] | None = None) -> Path:
-    """Write ``rows`` (dicts) as CSV, atomically; columns default to the first row's keys."""
-    columns = columns or list(rows[0]) if rows else (columns or [])
+def write_csv(
+    path, rows: list[dict], columns=None, *, significant_digits: int | None = None
+) -> Path:
+    """Write ``rows`` (dicts) as CSV, atomically.
+
+    Args:
+        path: the file.
+        rows: one dict per line; keys not in ``columns`` are left out.
+        columns: the header, in order (default: the first row's keys).
+        significant_digits: write floats with that many significant digits
+            (default: Python's shortest round-tripping form, every digit kept).
+    """
+    columns = list(columns) if columns else (list(rows[0]) if rows else [])
     buffer = io.StringIO()
-    writer = csv.DictWriter(buffer, fieldnames=columns, extrasaction="ignore")
+    writer = csv.DictWriter(buffer, fieldnames=columns, extrasaction="ignore", lineterminator="\n")
     writer.writeheader()
-    writer.writerows(rows)
+    for row in rows:
+        if significant_digits is not None:
+            row = {
+                k: (f"{v:.{significant_digits}g}" if isinstance(v, float) else v)
+                for k, v in row.items()
+            }
+        writer.writerow(row)
     return atomic_write_text(path, buffer.getvalue())
+
+
+def read_csv(path) -> list[dict]:
+    """The rows of a CSV file, numbers as ``int`` or ``float`` and the rest as text."""
+    with open(path, newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    for row in rows:
+        for key, value in row.items():
+            row[key] = _number(value)
+    return rows
+
+
+def _number(text: str):
+    try:
+        return int(text)
+    except ValueError:
+        pass
+    try:
+        return float(text)
+    except ValueError:
+        return text
 
 
 def _cell(value) -> str:
