@@ -6,9 +6,9 @@ import pytest
 from conftest import random_mdp_arrays
 
 from models import MDP, BIRLProblem, Demonstration, uniform_box
-from models.gridworld import gridworld
 from models.mdp import MIN_SPARSE_STATES, prefers_sparse
 from models.planning import value_iteration
+from models.worlds.gridworld import gridworld
 
 
 def test_dense_and_sparse_forms_agree(rng):

@@ -192,7 +192,7 @@ def test_idata_and_diagnostics(problem, demo):
 def test_batched_map_gradients_stay_finite():
     """jit(vmap) over many demonstrations: no step may see a non-finite gradient."""
     from inference import find_map
-    from models.gridworld import gridworld
+    from models.worlds.gridworld import gridworld
 
     mdp = gridworld(3)
     problem = BIRLProblem(mdp, dist.Uniform(-1.0, 1.0), eta=2.0)
