@@ -212,18 +212,18 @@ def _benchmark_size(size: int) -> Callable[[Run], dict]:
     def compute(run: Run) -> dict:
         from experiments import benchmark
 
-        s = run.sizes["benchmark"]
+        options = {k: v for k, v in run.sizes["benchmark"].items() if k not in ("sizes", "fits")}
+        methods = options.pop("methods", None)
         stage = run.out / "benchmark" / f".stage-{size}"
         shutil.rmtree(stage, ignore_errors=True)
         (run.out / "benchmark/sizes").mkdir(parents=True, exist_ok=True)
         rows = benchmark.run(
             [size],
-            list(s["methods"]),
+            None if methods is None else list(methods),
             stage,
-            warmup=s["warmup"],
-            samples=s["samples"],
             seed=run.seed,
             quiet=True,  # its own table and lines; the command says when a piece is done
+            **options,
         )
         # the staged CSV is complete now; one rename puts it in place
         os.replace(stage / "benchmark.csv", run.out / f"benchmark/sizes/{size}.csv")
@@ -246,6 +246,30 @@ def _benchmark_table(run: Run) -> dict:
     )
     plots.save_figure(plots.benchmark_figure(rows), run.out / "benchmark/benchmark.png")
     return {"rows": len(rows)}
+
+
+def _fit_loop(run: Run) -> dict:
+    from experiments import fit_loop
+
+    fits = run.sizes["benchmark"].get("fits", 1000)
+    rows = fit_loop.run(fit_loop.FitLoopConfig(num_fits=fits, seed=run.seed))
+    fit_loop.write(rows, run.out / "benchmark")
+    return {row["kernel"]: row["later_fit_median_s"] for row in rows}
+
+
+def benchmark_settings(defaults: dict, args) -> dict:
+    """The benchmark's settings: :data:`SIZES`' with the command's benchmark options.
+
+    A task other than the default ``goal`` keeps only the sizes of :data:`SIZES`; its
+    kernels and run lengths are the task's (``experiments.benchmark.TASK_DEFAULTS``).
+    """
+    from experiments.benchmark import OPTIONS
+
+    given = {key: getattr(args, name) for name, key in OPTIONS.items()}
+    given = {key: value for key, value in given.items() if value is not None}
+    if given.get("task", "goal") != "goal":
+        defaults = {"sizes": defaults["sizes"]}
+    return {**defaults, **given}
 
 
 def pieces(sizes: dict) -> list[Piece]:
@@ -294,7 +318,11 @@ def pieces(sizes: dict) -> list[Piece]:
         ),
     ]
     bm = sizes["benchmark"]
-    bm_run = {k: bm[k] for k in ("methods", "warmup", "samples")}
+    if bm.get("task") == "fit-loop":
+        settings = {"fits": bm.get("fits", 1000)}
+        outputs = ("benchmark/fit_loop.csv", "benchmark/fit_loop.md")
+        return out + [Piece("benchmark/fit-loop", outputs, _fit_loop, settings)]
+    bm_run = {k: v for k, v in bm.items() if k not in ("sizes", "fits")}
     size_names = []
     for size in bm["sizes"]:
         size_names.append(f"benchmark/size-{size}")
@@ -417,6 +445,9 @@ def _parse(argv) -> argparse.Namespace:
         help="skip the pieces already finished with the same seed and sizes (DIR/.done.json)",
     )
     parser.add_argument("--quiet", action="store_true", help="no progress bar or messages")
+    from experiments.benchmark import add_arguments
+
+    add_arguments(parser.add_argument_group("benchmark options (with NAME benchmark only)"))
     return parser.parse_args(argv)
 
 
@@ -434,6 +465,14 @@ def _check(args) -> list[str]:
     from models.checks import check_seed
 
     check_seed(args.seed, "--seed")
+    from experiments.benchmark import OPTIONS
+
+    given = [name for name in OPTIONS if getattr(args, name) is not None]
+    if given and "benchmark" not in names:
+        flags = ", ".join("--" + name.replace("_", "-") for name in given)
+        raise ValueError(f"{flags} applies to the benchmark only; name it: benchmark")
+    if getattr(args, "fits") is not None and args.task != "fit-loop":
+        raise ValueError("--fits applies to --task fit-loop only")
     return list(dict.fromkeys(names))
 
 
@@ -463,7 +502,8 @@ def main(argv=None) -> dict:
 
     from experiments.report import write_report
 
-    sizes = SIZES["quick" if args.quick else "full"]
+    sizes = dict(SIZES["quick" if args.quick else "full"])
+    sizes["benchmark"] = benchmark_settings(sizes["benchmark"], args)
     run = Run(args.out, args.seed, sizes, args.quiet)
     args.out.mkdir(parents=True, exist_ok=True)
     _remove_stale_temporaries(args.out)

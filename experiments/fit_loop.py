@@ -1,4 +1,4 @@
-"""Fits in a loop: the compile-once benchmark (``python -m experiments.benchmark --task fit-loop``).
+"""Fits in a loop: the compile-once benchmark (``python -m experiments benchmark --task fit-loop``).
 
 The loop a user writes over participants, priors or seeds: the same 3-state MDP,
 a new 6-pair demonstration each time (actions drawn from the Boltzmann policy of a
@@ -11,7 +11,6 @@ traced, and the resident memory and memory-map count of the process after 1, 10,
 
 from __future__ import annotations
 
-import csv
 import os
 import time
 from dataclasses import dataclass
@@ -21,8 +20,9 @@ import numpy as np
 
 __all__ = ["FitLoopConfig", "KERNELS", "run", "write", "resident_mb", "memory_maps"]
 
-#: name -> keyword arguments of ``fit`` (objects built in :func:`_kernels`)
-KERNELS = ("nuts", "mh", "policywalk", "map", "nuts-values")
+#: the kernels looped over (their ``fit`` options in :func:`_kernels`); ``nuts-values``
+#: samples the stated posterior in value space, ``nuts-values-valuewalk`` ValueWalk's
+KERNELS = ("nuts", "mh", "policywalk", "map", "nuts-values", "nuts-values-valuewalk")
 CHECKPOINTS = (1, 10, 100, 1000)
 
 
@@ -75,6 +75,11 @@ def _kernels(name: str, prior) -> dict:
         "policywalk": {"kernel": PolicyWalk(), "prior": uniform_box()},
         "map": {"kernel": MAP(), "prior": prior},
         "nuts-values": {"kernel": NUTS(), "prior": prior, "parameterisation": Values()},
+        "nuts-values-valuewalk": {
+            "kernel": NUTS(),
+            "prior": prior,
+            "parameterisation": Values(posterior="valuewalk"),
+        },
     }[name]
 
 
@@ -120,17 +125,14 @@ def run(config: FitLoopConfig) -> list[dict]:
     return rows
 
 
-def write(rows: list[dict], out: Path) -> str:
-    """``fit_loop.csv`` in ``out``; returns the rows as a markdown table."""
+def write(rows: list[dict], out: Path) -> list[Path]:
+    """``fit_loop.csv`` and ``fit_loop.md`` in ``out`` (atomically); returns their paths."""
+    from experiments.files import atomic_write_text, markdown_table, write_csv
+
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     columns = list(dict.fromkeys(key for row in rows for key in row))
-    with open(out / "fit_loop.csv", "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=columns)
-        writer.writeheader()
-        writer.writerows(rows)
-    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
-    lines += ["| " + " | ".join(str(row.get(c, "")) for c in columns) + " |" for row in rows]
-    table = "\n".join(lines)
-    (out / "fit_loop.md").write_text(table + "\n")
-    return table
+    return [
+        write_csv(out / "fit_loop.csv", rows, columns),
+        atomic_write_text(out / "fit_loop.md", markdown_table(rows, columns) + "\n"),
+    ]

@@ -226,7 +226,7 @@ def fit_goal_posteriors(config: LightBoxConfig, seed: int) -> dict:
         ``{teacher: inference.Posterior}`` (draws with ``reward_samples()``, the ArviZ
         ``DataTree`` as ``idata``).
     """
-    from inference import fit
+    from inference import NUTS, fit
     from models.priors import uniform_box
     from models.social import check_same_spaces
     from models.worlds import light_box
@@ -246,12 +246,11 @@ def fit_goal_posteriors(config: LightBoxConfig, seed: int) -> dict:
             light_box.demonstration(mdp, config.repetitions),
             uniform_box(config.prior_low, config.prior_high),
             eta=config.eta,
-            method="nuts",
+            kernel=NUTS(target_accept_prob=config.target_accept_prob),
             num_warmup=config.num_warmup,
             num_samples=config.num_samples,
             num_chains=config.num_chains,
             seed=teacher_seed,
-            kernel_kwargs={"target_accept_prob": config.target_accept_prob},
         )
     return posteriors
 

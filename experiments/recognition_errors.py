@@ -49,7 +49,14 @@ import numpy as np
 
 from experiments.files import write_csv
 from experiments.intervals import t_interval
-from experiments.recycling import ETA, birl_problem, learned_q_values
+from experiments.recycling import (
+    ETA,
+    MAP_LEARNING_RATE,
+    MAP_RESTARTS,
+    MAP_STEPS,
+    birl_problem,
+)
+from inference import MAP, fit_batch
 from models.checks import check_count, check_seed
 from models.demonstration import Demonstration
 from models.mdp import MDP
@@ -163,6 +170,9 @@ def policy_errors(
         ``[R, N]`` percentages of the 15 table states where the learned action is
         not optimal.
     """
+    unknown = set(map_options) - {"num_restarts", "num_steps", "learning_rate"}
+    if unknown:
+        raise ValueError(f"unknown MAP options {sorted(unknown)}")
     rates = np.asarray(error_rates, dtype=float)
     if rates.ndim != 1 or rates.size == 0 or not np.all((rates >= 0) & (rates <= 1)):
         raise ValueError(f"error_rates must be a non-empty 1-d array in [0, 1], got {rates}")
@@ -172,24 +182,44 @@ def policy_errors(
     optimal = task_optimal_actions(mdp)
     states = demonstration_states(mdp)
     evaluated = jnp.asarray(states[: len(TABLE_STATES)])
-    problem = birl_problem(mdp, Demonstration(mdp, states, optimal[states].argmax(-1)), eta)
+    problem = birl_problem(mdp, eta)
+    demo = Demonstration(mdp, states, optimal[states].argmax(-1))
     optimal_j = jnp.asarray(optimal)
+    kernel = MAP(
+        num_restarts=map_options.get("num_restarts", MAP_RESTARTS),
+        num_steps=map_options.get("num_steps", MAP_STEPS),
+        learning_rate=map_options.get("learning_rate", MAP_LEARNING_RATE),
+    )
 
-    def one_trial(trial_key, error_rate):
+    @jax.jit
+    def observed(trial_key, error_rate):
+        """The demonstrated actions as recognised, and the key of the MAP restarts."""
         key_demo, key_error, key_map = jax.random.split(trial_key, 3)
         actions = sample_demonstrations(key_demo, optimal_j, states)
-        actions = misrecognise(key_error, actions, error_rate, mdp.num_actions)
-        q_values, _, _ = learned_q_values(problem, key_map, actions, **map_options)
-        learned = jnp.argmax(q_values[evaluated], axis=-1)
-        return jnp.sum(~optimal_j[evaluated, learned])  # number of wrong states
+        return misrecognise(key_error, actions, error_rate, mdp.num_actions), key_map
 
     trial_keys = jax.random.split(jax.random.key(seed), num_trials)
     num_rates = rates.size
     # [R * N]: trial t has the same key at every rate (common random numbers)
     batch_keys = trial_keys[jnp.tile(jnp.arange(num_trials), num_rates)]
     batch_rates = jnp.repeat(jnp.asarray(rates, jnp.float32), num_trials)
-    wrong = np.asarray(jax.jit(jax.vmap(one_trial))(batch_keys, batch_rates))
+    actions, map_keys = jax.vmap(observed)(batch_keys, batch_rates)
+    batch = jax.vmap(demo.with_actions)(actions)  # [R * N] demonstrations of 45 pairs
+    maps = fit_batch(problem, batch, kernel=kernel, keys=map_keys)
+    wrong = np.asarray(_wrong_states(mdp, jnp.asarray(maps.rewards), evaluated, optimal_j))
     return 100.0 * wrong.reshape(num_rates, num_trials) / evaluated.shape[0]
+
+
+@jax.jit
+def _wrong_states(mdp: MDP, rewards, evaluated, optimal):
+    """``[B]`` evaluated states whose greedy action, replanned at full precision, is wrong."""
+
+    def one(reward):
+        q_values = value_iteration(mdp, reward).q_values
+        learned = jnp.argmax(q_values[evaluated], axis=-1)
+        return jnp.sum(~optimal[evaluated, learned])
+
+    return jax.vmap(one)(rewards)
 
 
 def summarise(errors, level: float = 0.95) -> dict[str, np.ndarray]:

@@ -15,7 +15,7 @@ demonstration by Bayesian IRL:
   ``eta`` in ``[0.5, 10]`` that we tried, and Fig. 5 barely changes over ``[1, 5]``;
   2 is a middle value;
 * the paper's *MAP selection*: the reward of highest posterior density, found
-  by :func:`inference.map.find_map` (Adam from several random starts, the best one
+  by :func:`inference.map_estimate.find_map` (Adam from several random starts, the best one
   kept). The learned policy is greedy on ``Q`` of that reward, replanned to full
   precision.
 
@@ -45,7 +45,7 @@ import jax
 import numpy as np
 
 from experiments.files import atomic_write_text, markdown_table, write_csv
-from inference.map import find_map
+from inference.map_estimate import find_map
 from models.birl import BIRLProblem
 from models.checks import check_seed
 from models.demonstration import Demonstration
@@ -152,11 +152,10 @@ def table_demonstration(mdp: MDP, table: dict[str, tuple[str, ...]]) -> Demonstr
     return Demonstration.from_pairs(mdp, pairs)
 
 
-def birl_problem(mdp: MDP, demonstration: Demonstration, eta: float = ETA) -> BIRLProblem:
+def birl_problem(mdp: MDP, eta: float = ETA) -> BIRLProblem:
     """The BIRL posterior of the recycling experiments (uniform box prior, fixed ``eta``)."""
     return BIRLProblem(
         mdp,
-        demonstration,
         uniform_box(PRIOR_LOW, PRIOR_HIGH),
         eta=eta,
         planning=dict(MAP_PLANNING),
@@ -165,8 +164,8 @@ def birl_problem(mdp: MDP, demonstration: Demonstration, eta: float = ETA) -> BI
 
 def learned_q_values(
     problem: BIRLProblem,
+    demonstration: Demonstration,
     key,
-    actions=None,
     *,
     num_restarts: int = MAP_RESTARTS,
     num_steps: int = MAP_STEPS,
@@ -175,9 +174,9 @@ def learned_q_values(
     """``Q`` of the MAP reward, replanned at full precision; pure (``jit``/``vmap`` it).
 
     Args:
-        problem: the posterior (its states are the demonstrated ones).
+        problem: the posterior.
+        demonstration: the pairs.
         key: PRNG key of the MAP restarts.
-        actions: optional ``[n]`` actions replacing the demonstration's.
         num_restarts, num_steps, learning_rate: the MAP search.
 
     Returns:
@@ -185,11 +184,11 @@ def learned_q_values(
     """
     result = find_map(
         problem,
+        demonstration,
         key,
         num_restarts=num_restarts,
         num_steps=num_steps,
         learning_rate=learning_rate,
-        actions=actions,
     )
     reward = result.params[problem.param_site]
     q_values = value_iteration(problem.mdp, problem.reward(reward)).q_values
@@ -228,12 +227,12 @@ def run_table1(seed: int = 0, *, mdp: MDP | None = None, eta: float = ETA) -> li
     """
     seed = check_seed(seed)
     mdp = recycling_world() if mdp is None else mdp
-    fit = jax.jit(lambda problem, key: learned_q_values(problem, key)[0], static_argnums=0)
+    fit = jax.jit(lambda problem, demo, key: learned_q_values(problem, demo, key)[0])
     keys = jax.random.split(jax.random.key(seed), 2)
     learned = {}
+    problem = birl_problem(mdp, eta)
     for column, table, key in (("learned1", DEMO1, keys[0]), ("learned2", DEMO2, keys[1])):
-        problem = birl_problem(mdp, table_demonstration(mdp, table), eta)
-        learned[column] = learned_actions(fit(problem, key))
+        learned[column] = learned_actions(fit(problem, table_demonstration(mdp, table), key))
     rows = []
     for state in TABLE_STATES:
         x = mdp.state_index(state)

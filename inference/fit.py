@@ -350,13 +350,18 @@ def fit_batch(
     kernel: MAP | None = None,
     parameterisation: Parameterisation | None = None,
     seed: int = 0,
+    keys=None,
     devices: Sequence[jax.Device] | None = None,
 ) -> BatchMAP:
     """MAP rewards of many demonstrations at once: one ``jit(vmap(...))`` program.
 
-    Demonstrations may differ in length: all are padded (with pairs of weight zero)
-    to the bucket length of the longest. Each gets its own restart points (keys
-    split from ``seed``), so the result does not depend on ``devices``.
+    ``demonstrations`` is a sequence of :class:`Demonstration` (they may differ in
+    length: all are padded, with pairs of weight zero, to the bucket length of the
+    longest) or one stacked batch (``Demonstration.stack``, or ``[B, n]`` arrays made
+    inside a jitted function, e.g. simulated ones). Each gets its own restart points:
+    ``keys`` (``[B]`` PRNG keys; give the same key to several demonstrations for
+    common random numbers across conditions) or keys split from ``seed``, so the
+    result does not depend on ``devices``.
 
     The batch axis is sharded over ``devices`` (default: all local devices, e.g. the
     CPU cores exposed by :func:`inference.use_cpu_cores`, or the GPUs). A batch that
@@ -367,20 +372,31 @@ def fit_batch(
     if not isinstance(kernel, MAP):
         raise ValueError(f"fit_batch runs the MAP() kernel, got {kernel!r}")
     parameterisation = Rewards() if parameterisation is None else parameterisation
-    demonstrations = list(demonstrations)
-    if not demonstrations:
-        raise ValueError("fit_batch needs at least one demonstration")
     problem = make_problem(
         mdp, prior, eta=eta, eta_prior=eta_prior, reward_model=reward_model, planning=planning
     )
-    for demo in demonstrations:
-        problem.check_demonstration(demo)
+    if isinstance(demonstrations, Demonstration) and demonstrations.batch_shape:
+        problem.check_demonstration(demonstrations)
+        length = bucket_length(len(demonstrations))
+        stacked = demonstrations.padded(length)
+    else:
+        demonstrations = list(demonstrations)
+        if not demonstrations:
+            raise ValueError("fit_batch needs at least one demonstration")
+        for demo in demonstrations:
+            problem.check_demonstration(demo)
+        length = bucket_length(max(len(d) for d in demonstrations))
+        stacked = Demonstration.stack([d.padded(length) for d in demonstrations])
     _check_combination(kernel, parameterisation, problem)
-    seed = check_seed(seed)
-    length = bucket_length(max(len(d) for d in demonstrations))
-    stacked = jax.tree.map(lambda *x: jnp.stack(x), *[d.padded(length) for d in demonstrations])
-    batch = len(demonstrations)
-    keys = jax.random.split(jax.random.key(seed), batch)
+    batch = stacked.batch_shape[0] if len(stacked.batch_shape) == 1 else None
+    if batch is None:
+        raise ValueError(f"a batch of demonstrations has one batch axis, got {stacked.batch_shape}")
+    if keys is None:
+        keys = jax.random.split(jax.random.key(check_seed(seed)), batch)
+    elif seed != 0:
+        raise ValueError("give seed or keys, not both")
+    elif jnp.shape(keys) != (batch,) or not jnp.issubdtype(keys.dtype, jax.dtypes.prng_key):
+        raise ValueError(f"keys must be {batch} typed PRNG keys (jax.random.split), got {keys!r}")
     stacked, keys = _shard_batch((stacked, keys), list(devices or jax.local_devices()))
     outputs = _map_batch(_map_config(kernel, parameterisation), problem, stacked, keys)
     rewards, policies, log_joints, params = jax.tree.map(lambda x: np.asarray(x)[:batch], outputs)

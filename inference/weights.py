@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from inference.fit import _chain_method
+from inference.fit import resolve_chain_method
 from models.checks import check_count, check_seed
 from models.weights import WeightData, check_weight_data, weights_model
 
@@ -37,7 +37,9 @@ def fit_weight_model(
     Returns:
         the run ``numpyro.infer.MCMC`` object.
     """
-    from numpyro.infer import MCMC, NUTS
+    from numpyro.infer import MCMC
+
+    from inference.kernels import NUTS
 
     utilities, head, trials = check_weight_data(data)
     check_count("num_samples", num_samples)
@@ -47,11 +49,11 @@ def fit_weight_model(
     if fixed is not None and not (np.isfinite(fixed) and fixed > 0):
         raise ValueError(f"a fixed choice_temperature must be positive, got {fixed}")
     mcmc = MCMC(
-        NUTS(weights_model, target_accept_prob=target_accept_prob),
+        NUTS(target_accept_prob=target_accept_prob).mcmc_kernel(model=weights_model),
         num_warmup=num_warmup,
         num_samples=num_samples,
         num_chains=num_chains,
-        chain_method=_chain_method(num_chains, None),
+        chain_method=resolve_chain_method(num_chains, None),
         progress_bar=False,
     )
     mcmc.run(

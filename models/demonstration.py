@@ -101,18 +101,46 @@ class Demonstration:
         return f"Demonstration(pairs={len(self)})"
 
     def padded(self, length: int) -> Demonstration:
-        """The same pairs followed by ``length - n`` pairs ``(0, 0)`` of weight zero."""
+        """The same pairs followed by ``length - n`` pairs ``(0, 0)`` of weight zero.
+
+        Pads the last axis, so a batch of demonstrations (``[B, n]`` arrays) pads too.
+        """
         extra = int(length) - len(self)
         if extra < 0:
             raise ValueError(f"cannot pad {len(self)} pairs to {length}")
         if extra == 0:
             return self
-        demo = object.__new__(Demonstration)
-        demo.num_states, demo.num_actions = self.num_states, self.num_actions
-        demo.states = jnp.concatenate([self.states, jnp.zeros(extra, self.states.dtype)])
-        demo.actions = jnp.concatenate([self.actions, jnp.zeros(extra, self.actions.dtype)])
-        demo.weights = jnp.concatenate([self.weights, jnp.zeros(extra, self.weights.dtype)])
-        return demo
+
+        def pad(x):
+            return jnp.concatenate([x, jnp.zeros(x.shape[:-1] + (extra,), x.dtype)], axis=-1)
+
+        return jax.tree.map(pad, self)
+
+    def with_actions(self, actions) -> Demonstration:
+        """The same states and weights with other ``[n]`` actions (not checked: for
+        actions computed inside a jitted function, e.g. misrecognised ones)."""
+        return jax.tree_util.tree_unflatten(
+            jax.tree.structure(self), (self.states, jnp.asarray(actions, jnp.int32), self.weights)
+        )
+
+    @classmethod
+    def stack(cls, demonstrations) -> Demonstration:
+        """A batch: ``[B, n]`` arrays from ``B`` demonstrations of one world and length."""
+        demonstrations = list(demonstrations)
+        if not demonstrations:
+            raise ValueError("stack needs at least one demonstration")
+        worlds = {(d.num_states, d.num_actions) for d in demonstrations}
+        if len(worlds) != 1:
+            raise ValueError(f"the demonstrations come from different worlds: {sorted(worlds)}")
+        lengths = {len(d) for d in demonstrations}
+        if len(lengths) != 1:
+            raise ValueError(f"stack needs equally long demonstrations, got {sorted(lengths)}")
+        return jax.tree.map(lambda *x: jnp.stack(x), *demonstrations)
+
+    @property
+    def batch_shape(self) -> tuple[int, ...]:
+        """``()`` for one demonstration, ``(B,)`` for a stacked batch."""
+        return tuple(self.states.shape[:-1])
 
     def counts(self):
         """``[S, A]`` number of times each action was shown in each state (weight > 0)."""
