@@ -25,7 +25,7 @@ from numpyro.infer.mcmc import MCMCKernel
 from numpyro.util import is_prng_key
 
 from inference.metropolis import metropolis_accept, running_mean
-from models.birl import BIRLProblem, birl_model
+from models.birl import BIRLProblem
 from models.demonstration import Demonstration
 from models.planning import policy_iteration
 from models.priors import box_bounds
@@ -93,9 +93,9 @@ class PolicyWalkKernel(MCMCKernel):
 
     @property
     def model(self):
-        # the model whose posterior it samples (ArviZ's converter reads it); the
-        # kernel itself evaluates the problem's log joint, never this model
-        return birl_model
+        # it evaluates the problem's log joint itself and runs no NumPyro model, so it
+        # names none (ArviZ's converter then skips the model-derived groups)
+        return None
 
     @property
     def default_fields(self):
