@@ -352,6 +352,11 @@ def kernel_mass_matrix(kernel: str, mass_matrix, num_params: int) -> str:
         return name
     if not isinstance(METRICS[mass_matrix], sampler.metrics):
         raise ValueError(f"{kernel} does not take the {mass_matrix} metric")
+    if mass_matrix == "laplace" and num_params > MAX_DIMENSION:
+        raise ValueError(
+            f"the laplace metric needs a dense Hessian: at most {MAX_DIMENSION} parameters, "
+            f"{kernel} has {num_params} here"
+        )
     return mass_matrix
 
 
@@ -404,9 +409,10 @@ def sample_speed(
     if mass_matrix != "none":
         options["metric"] = METRICS[mass_matrix]
     if start == "map":
-        found = fit(
-            mdp, demo, kernel=MAP(), parameterisation=parameterisation, seed=seed, **task_options
-        )
+        # the reward MAP, searched in the kernel's space (the ValueWalk posterior's
+        # mode is not the reward MAP, and the MAP search targets the stated one)
+        space = Values() if isinstance(parameterisation, Values) else Rewards()
+        found = fit(mdp, demo, kernel=MAP(), parameterisation=space, seed=seed, **task_options)
         options["init_theta"] = found.map_params()[found.problem.param_site]
     post = fit(
         mdp,

@@ -178,7 +178,8 @@ def find_value_space_map(
     """
     from numpyro.infer.util import log_density
 
-    check_value_space(problem)
+    if not isinstance(problem.mdp.probs, jax.core.Tracer):  # traced: fit checked it
+        check_value_space(problem)
     sites = _sites(problem)
     free_states = value_space_free_states(problem)
     kind, soft_temperature = problem.backup

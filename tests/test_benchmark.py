@@ -7,16 +7,18 @@ import pytest
 
 from experiments.benchmark import (
     COLUMNS,
+    KERNELS,
     PLANNING_COLUMNS,
     TASK_DEFAULTS,
-    _fit_options,
     agreement,
     kernel_mass_matrix,
+    kernel_objects,
     planning_speed,
     run,
     valuewalk_reward,
     valuewalk_task,
 )
+from inference import NUTS, PolicyWalk, Rewards
 
 
 def test_valuewalk_task_matches_its_specification():
@@ -53,16 +55,20 @@ def test_benchmark_writes_csv(tmp_path):
 
 
 def test_metric_per_kernel_and_size():
-    """The task default switches value space to diagonal above its Laplace limit; an
-    explicit metric holds up to the dense-Hessian cap."""
+    """The task default switches value space to diagonal above its Laplace limit (and
+    where the kernel takes no Laplace metric); an explicit metric a kernel cannot use
+    is an error, never a quiet swap."""
     default = TASK_DEFAULTS["valuewalk"]["mass_matrix"]
     assert kernel_mass_matrix("nuts-values-nojac", default, 144) == "laplace"
     assert kernel_mass_matrix("nuts-values-nojac", default, 1024) == "diagonal"
     assert kernel_mass_matrix("nuts", default, 144) == "diagonal"
     assert kernel_mass_matrix("nuts-values-nojac", "laplace", 1024) == "laplace"
-    assert kernel_mass_matrix("nuts-values-nojac", "laplace", 10_000) == "diagonal"
-    assert kernel_mass_matrix("mh-values", "laplace", 10) == "diagonal"
+    assert kernel_mass_matrix("mh-values", default, 10) == "diagonal"
     assert kernel_mass_matrix("map-values", default, 10) == "none"
+    with pytest.raises(ValueError, match="dense Hessian"):
+        kernel_mass_matrix("nuts-values-nojac", "laplace", 10_000)
+    with pytest.raises(ValueError, match="mh-values does not take the laplace metric"):
+        kernel_mass_matrix("mh-values", "laplace", 10)
 
 
 def test_benchmark_starts_chains_at_the_map(tmp_path):
@@ -112,11 +118,10 @@ def test_agreement_compares_kernels_with_the_same_target():
 def test_no_jacobian_kernel_on_rewards():
     """``nuts-nojac``: reward-space NUTS on the no-Jacobian posterior, compared with
     the value-space chains of that posterior."""
-    assert _fit_options("nuts-nojac", "diagonal", 0.1) == {
-        "method": "nuts",
-        "value_jacobian": False,
-        "mass_matrix": "diagonal",
-    }
+    kernel, parameterisation = kernel_objects("nuts-nojac", 0.1)
+    assert (kernel, parameterisation) == (NUTS(), Rewards(posterior="valuewalk"))
+    assert kernel_objects("policywalk", 0.5)[0] == PolicyWalk(step_size=0.5)
+    assert set(KERNELS) >= {"nuts", "mh", "policywalk", "map", "nuts-values-nojac"}
     default = TASK_DEFAULTS["valuewalk"]["mass_matrix"]
     assert kernel_mass_matrix("nuts-nojac", default, 144) == "diagonal"
     rows = [
