@@ -21,6 +21,7 @@ from experiments.benchmark import (
 from inference import NUTS, PolicyWalk, Rewards
 
 
+@pytest.mark.slow
 def test_valuewalk_task_matches_its_specification():
     reward = valuewalk_reward(6)
     grid = reward[:36].reshape(6, 6)
@@ -33,6 +34,7 @@ def test_valuewalk_task_matches_its_specification():
     assert options["reward_model"].param_shape == (36,)
 
 
+@pytest.mark.slow
 def test_benchmark_writes_csv(tmp_path):
     rows = run(
         [2],
@@ -71,6 +73,7 @@ def test_metric_per_kernel_and_size():
         kernel_mass_matrix("mh-values", "laplace", 10)
 
 
+@pytest.mark.slow
 def test_benchmark_starts_chains_at_the_map(tmp_path):
     """``start="map"``: recorded per row; Laplace rows keep their own start."""
     rows = run(

@@ -26,6 +26,7 @@ def task():
 
 
 @pytest.mark.parametrize("parameterisation", [Rewards(), Values()], ids=["reward", "values"])
+@pytest.mark.slow
 def test_chains_start_at_init_theta(task, parameterisation):
     """In value space the start is the optimal values of ``init_theta``; its reward comes back."""
     mdp, demo = task
@@ -42,6 +43,7 @@ def test_chains_start_at_init_theta(task, parameterisation):
     np.testing.assert_allclose(post.samples["reward"][0, 0], theta, atol=1e-3)
 
 
+@pytest.mark.slow
 def test_a_map_on_the_box_boundary_is_moved_inside(task):
     mdp, demo = task
     post = fit(
@@ -74,6 +76,7 @@ def test_bad_init_theta(task, theta, options, match):
         fit(mdp, demo, init_theta=theta, **FROZEN, **options)
 
 
+@pytest.mark.slow
 def test_vectorized_chains_sample_the_exact_posterior():
     """Four chains in lockstep on one device (one vmap) match the grid posterior mean."""
     from conftest import mean_and_mcse, three_state_exact_posterior

@@ -54,6 +54,7 @@ def test_unknown_experiment_names_the_valid_ones(tmp_path):
     assert not tmp_path.joinpath(".done.json").exists()
 
 
+@pytest.mark.slow
 def test_module_command_reports_a_bad_name_without_a_traceback(tmp_path):
     done = subprocess.run(
         [sys.executable, "-m", "experiments", "figure2", "--out", str(tmp_path)],
@@ -100,6 +101,7 @@ def test_readme_first_command_is_the_quick_experiments_and_ci_runs_both():
 # -- running, interrupting, resuming --------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_interrupted_run_keeps_finished_pieces_and_resume_finishes(tmp_path, tiny, monkeypatch):
     out = tmp_path / "results"
     real = recognition_errors.run
@@ -138,6 +140,7 @@ def test_interrupted_run_keeps_finished_pieces_and_resume_finishes(tmp_path, tin
     assert _mtimes(out, manifest["table1/table"]["outputs"]) != before
 
 
+@pytest.mark.slow
 def test_all_resumes_after_one_experiment_and_writes_everything(tmp_path, tiny):
     out = tmp_path / "results"
     first = _run(out, "table1")

@@ -42,6 +42,7 @@ def test_counts_are_validated(head, trials):
         w.check_counts(head, trials)
 
 
+@pytest.mark.slow
 def test_p_head_is_a_smooth_function_of_lambda_and_choice_temperature(data_template):
     utilities = jnp.asarray(data_template.utilities)
     assert utilities.shape == (2, 400, 3, 2)
@@ -61,6 +62,7 @@ def test_p_head_is_a_smooth_function_of_lambda_and_choice_temperature(data_templ
     np.testing.assert_allclose(only_costs, 0.0, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_fit_recovers_data_simulated_from_a_known_lambda(data_template):
     true_p = np.asarray(
         w.predicted_p_head(
@@ -102,6 +104,7 @@ def test_weights_model_rejects_bad_inputs(data_template):
         experiment.build_data([1, 2, 3], [4, 4, 4], reward_samples={})
 
 
+@pytest.mark.slow
 def test_run_and_write_give_the_four_outputs(tmp_path, reward_samples):
     config = experiment.FitWeightsConfig(
         head=(10, 3),

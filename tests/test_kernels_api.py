@@ -54,6 +54,7 @@ def test_mh_with_a_potential_fn_under_numpyro_mcmc():
     np.testing.assert_allclose(draws.reshape(-1, 2).std(0), np.sqrt(np.diag(cov)), rtol=0.1)
 
 
+@pytest.mark.slow
 def test_nuts_object_under_numpyro_mcmc_matches_the_exact_posterior():
     mdp, demo, prior, exact, _ = three_state_exact_posterior()
     problem = BIRLProblem(mdp, prior, eta=1.0)
@@ -70,6 +71,7 @@ def test_nuts_object_under_numpyro_mcmc_matches_the_exact_posterior():
     assert np.all(np.abs(est - exact) < Z * mcse + 0.02)  # 0.02: the grid's midpoint error
 
 
+@pytest.mark.slow
 def test_policywalk_kernel_under_numpyro_mcmc_agrees_with_fit():
     mdp = MDP(TRANSITIONS, discount=0.9)
     demo = Demonstration(mdp, [0, 1, 1, 2, 0, 2], [1, 1, 1, 0, 1, 0])

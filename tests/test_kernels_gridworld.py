@@ -42,6 +42,7 @@ def nuts(world):
     )
 
 
+@pytest.mark.slow
 def test_mh_agrees_with_nuts(world, nuts):
     mdp, demo = world
     mh = fit(
@@ -60,6 +61,7 @@ def test_mh_agrees_with_nuts(world, nuts):
     assert np.all(np.abs(m1 - m2) <= Z * np.hypot(e1, e2)), (m1, m2)
 
 
+@pytest.mark.slow
 def test_policywalk_agrees_with_nuts(world, nuts):
     """PolicyWalk's lattice posterior is a midpoint rule of the continuous one.
 
@@ -127,6 +129,7 @@ def test_fit_rejects_bad_arguments(world):
         fit(mdp, demo, eta_prior=dist.Normal(0.0, 1.0))
 
 
+@pytest.mark.slow
 def test_latent_eta_and_linear_reward(world):
     from models import LinearReward
 
@@ -155,6 +158,7 @@ def test_latent_eta_and_linear_reward(world):
     jax.clear_caches()
 
 
+@pytest.mark.slow
 def test_fit_batch_matches_one_at_a_time():
     from inference import fit_batch
 

@@ -67,6 +67,7 @@ def test_too_many_parameters_for_a_dense_hessian():
     ],
     ids=["nuts-reward", "nuts-values", "nuts-values-nojac"],
 )
+@pytest.mark.slow
 def test_laplace_metric_samples_the_exact_posterior(exact, options):
     """The grid posterior's mean (or the no-Jacobian one's) within MCSE."""
     mdp, demo, prior, exact_mean, exact_mean_no_jacobian = exact
@@ -90,6 +91,7 @@ def test_laplace_metric_samples_the_exact_posterior(exact, options):
     assert np.all(np.abs(estimate - target) <= Z * mcse + 2e-3), (estimate, target)
 
 
+@pytest.mark.slow
 def test_laplace_metric_is_the_inverse_hessian_at_the_mode(exact):
     """The fit's fixed metric is ``H^{-1}`` at the mode, found here anew; warm-up keeps it."""
     from jax.scipy.optimize import minimize

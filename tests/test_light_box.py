@@ -80,6 +80,7 @@ def test_costs_and_demonstration():
         lb.demonstration(lb.teacher_world("restricted"), repetitions=0)
 
 
+@pytest.mark.slow
 def test_birl_reads_the_means_into_the_goal_only_when_the_hand_was_available(reward_samples):
     head, hand = lb.STATE_LABELS.index("on_by_head"), lb.STATE_LABELS.index("on_by_hand")
     prefers_head = {t: np.mean(r[:, head] > r[:, hand]) for t, r in reward_samples.items()}

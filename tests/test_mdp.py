@@ -136,6 +136,7 @@ STORAGE_CASES = _storage_cases()
 
 
 @pytest.mark.parametrize("name, probs, expected", STORAGE_CASES, ids=[c[0] for c in STORAGE_CASES])
+@pytest.mark.slow
 def test_auto_storage_keeps_values_q_values_and_gradients(name, probs, expected):
     """The stored form is an implementation detail: value iteration cannot tell them apart."""
     dense = MDP(probs, 0.9, storage="dense")

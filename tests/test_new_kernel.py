@@ -35,6 +35,7 @@ class Barker(MCMCKernelSpec):
         )
 
 
+@pytest.mark.slow
 def test_a_new_kernel_samples_the_exact_posterior_through_fit():
     mdp, demo, prior, exact, _ = three_state_exact_posterior()
     post = fit(mdp, demo, prior, kernel=Barker(), num_warmup=1000, num_samples=8000, seed=0)

@@ -65,12 +65,14 @@ def assert_mean_matches(post, mean, quadrature_error):
     assert np.all(np.abs(estimate - mean) <= tolerance), (estimate, mean, tolerance)
 
 
+@pytest.mark.slow
 def test_grid_is_fine_enough(exact):
     mean, sd, quadrature_error = exact
     assert np.all(quadrature_error < 2e-3)
     assert np.all(sd > 0.3)  # a broad posterior: the test is not about a point mass
 
 
+@pytest.mark.slow
 def test_nuts_matches_exact_posterior(problem, demo, exact):
     post = fit(
         problem.mdp,
@@ -90,6 +92,7 @@ def test_nuts_matches_exact_posterior(problem, demo, exact):
     np.testing.assert_allclose(sd, exact[1], rtol=0.1)
 
 
+@pytest.mark.slow
 def test_mh_matches_exact_posterior(problem, demo, exact):
     post = fit(
         problem.mdp,
@@ -108,6 +111,7 @@ def test_mh_matches_exact_posterior(problem, demo, exact):
     assert_mean_matches(post, exact[0], exact[2])
 
 
+@pytest.mark.slow
 def test_policywalk_matches_exact_lattice_posterior(problem, demo):
     """PolicyWalk samples the posterior on its lattice; that is computed exactly."""
     step = 0.25
@@ -156,6 +160,7 @@ def test_log_joint_matches_numpyro_log_density(problem, demo):
     np.testing.assert_allclose(problem.log_joint({"reward": reward}, demo), expected, rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_same_seed_same_draws(problem, demo):
     kwargs = dict(eta=ETA, num_warmup=50, num_samples=50, num_chains=2)
     for kernel in (NUTS(), MH(), PolicyWalk()):
@@ -166,6 +171,7 @@ def test_same_seed_same_draws(problem, demo):
     assert not np.array_equal(a.reward_samples(), c.reward_samples())
 
 
+@pytest.mark.slow
 def test_idata_and_diagnostics(problem, demo):
     post = fit(
         problem.mdp,
@@ -189,6 +195,7 @@ def test_idata_and_diagnostics(problem, demo):
     )
 
 
+@pytest.mark.slow
 def test_batched_map_gradients_stay_finite():
     """jit(vmap) over many demonstrations: no step may see a non-finite gradient."""
     from inference import find_map

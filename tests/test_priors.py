@@ -49,6 +49,7 @@ def test_goal_prior_puts_the_mass_on_one_state():
     assert prior_for_shape(prior, (5,)) is prior
 
 
+@pytest.mark.slow
 def test_goal_prior_runs_under_mcmc():
     from inference import MH, fit
     from models import Demonstration
@@ -82,6 +83,7 @@ def test_box_bounds():
 
 
 @pytest.mark.parametrize("num_states, scale, concentration", [(3, 1.0, 0.1), (4, 2.5, 0.7)])
+@pytest.mark.slow
 def test_goal_prior_density_is_the_scaled_dirichlet(num_states, scale, concentration):
     """``log p(r) = log Dirichlet(r / scale) - (S - 1) log(scale)``, one number per draw."""
     from scipy.stats import dirichlet

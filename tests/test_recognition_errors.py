@@ -107,6 +107,7 @@ def small_run(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_outputs(small_run):
     assert sorted(p.name for p in small_run.iterdir()) == [
         "recognition_errors.csv",
@@ -121,8 +122,7 @@ def test_outputs(small_run):
     assert all(int(r["trials"]) == 4 for r in rows)
     for r in rows:
         low, mean, high = (
-            float(r[c])
-            for c in ("ci_low_percent", "mean_policy_error_percent", "ci_high_percent")
+            float(r[c]) for c in ("ci_low_percent", "mean_policy_error_percent", "ci_high_percent")
         )
         assert 0.0 <= low <= mean <= high <= 100.0
         # each trial's error is a multiple of 1/15 of the states

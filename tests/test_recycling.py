@@ -147,6 +147,7 @@ def table1_outputs(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_table1_outputs(table1_outputs):
     assert sorted(p.name for p in table1_outputs.iterdir()) == ["table1.csv", "table1.md"]
     with open(table1_outputs / "table1.csv", encoding="utf-8", newline="") as handle:

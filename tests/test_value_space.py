@@ -37,6 +37,7 @@ def test_jacobian_matches_autodiff(rng, backup_kind):
     )
 
 
+@pytest.mark.slow
 def test_value_space_nuts_matches_exact_posterior():
     """3 states, Normal(0, 1) prior: exact moments by a grid over [-5, 5]^3."""
     mdp, demo, prior, exact_mean, exact_mean_no_jacobian = three_state_exact_posterior()
@@ -70,6 +71,7 @@ def test_value_space_nuts_matches_exact_posterior():
     assert_matches(biased, exact_mean_no_jacobian)
 
 
+@pytest.mark.slow
 def test_reward_space_without_value_jacobian_matches_value_space():
     """``Rewards(posterior="valuewalk")``: the grid mean of p(r | H) / det(I - gamma P_pi)."""
     mdp, demo, prior, _, exact_mean_no_jacobian = three_state_exact_posterior()
@@ -115,6 +117,7 @@ def _three_state_normal_problem(eta_prior=None):
     return BIRLProblem(mdp, dist.Normal(0.0, 1.0), eta=eta, eta_prior=eta_prior), demo
 
 
+@pytest.mark.slow
 def test_value_space_map_finds_the_grid_maximum():
     """Searching over V finds the reward MAP: at least the best of a 61^3 reward grid."""
     problem, demo = _three_state_normal_problem()
@@ -129,6 +132,7 @@ def test_value_space_map_finds_the_grid_maximum():
     np.testing.assert_allclose(post.map_reward(), mesh[np.argmax(log_joint)], atol=0.1)
 
 
+@pytest.mark.slow
 def test_value_space_map_agrees_with_the_reward_space_search():
     """Latent eta too: both searches reach the same log joint and the same optimum."""
     problem, demo = _three_state_normal_problem(eta_prior=dist.Gamma(2.0, 1.0))
@@ -174,6 +178,7 @@ def test_value_space_rejects_what_it_cannot_do():
         )
 
 
+@pytest.mark.slow
 def test_partial_reward_with_absorbing_state_in_value_space():
     """Fixed absorbing reward: value-space and reward-space NUTS agree within MCSE."""
     from models import PartialStateReward

@@ -46,7 +46,9 @@ def gridworld(
         size: ``N``; the MDP has ``N^2`` states (plus one if ``absorbing_goal``).
         slip: probability of the random-action outcome.
         discount: ``gamma``.
-        sparse: store as ``K = 6`` successor lists instead of a dense tensor.
+        sparse: give the MDP as ``K = 6`` successor lists; otherwise as a dense tensor,
+            which :class:`~models.mdp.MDP` itself stores as successor lists where that
+            is cheaper (``storage="auto"``, from 48 states).
         absorbing_goal: optional goal cell from which every action leads to an extra
             absorbing state (index ``N^2``), as in the ValueWalk benchmark.
     """
