@@ -58,21 +58,21 @@ def resolve_chain_method(num_chains: int, chain_method: str | None) -> str:
     return chain_method
 
 
+def _refuse(given: dict, reason: str) -> None:
+    """``ValueError`` naming the first option of ``given`` that is not ``None``."""
+    for name, value in given.items():
+        if value is not None:
+            raise ValueError(f"{name} {reason}")
+
+
 def make_problem(
     mdp_or_problem, prior=None, *, eta=None, eta_prior=None, reward_model=None, planning=None
 ) -> BIRLProblem:
     """A :class:`BIRLProblem` from ``fit``'s arguments, or the given one unchanged."""
     if isinstance(mdp_or_problem, BIRLProblem):
-        given = {
-            "prior": prior,
-            "eta": eta,
-            "eta_prior": eta_prior,
-            "reward_model": reward_model,
-            "planning": planning,
-        }
-        for name, value in given.items():
-            if value is not None:
-                raise ValueError(f"{name} is part of the BIRLProblem given; do not pass it again")
+        given = {"prior": prior, "eta": eta, "eta_prior": eta_prior}
+        given |= {"reward_model": reward_model, "planning": planning}
+        _refuse(given, "is part of the BIRLProblem given; do not pass it again")
         return mdp_or_problem
     if not isinstance(mdp_or_problem, MDP):
         raise ValueError(f"expected an MDP or a BIRLProblem, got {type(mdp_or_problem).__name__}")
@@ -196,17 +196,9 @@ def fit(
     padded = demonstration.padded(bucket_length(len(demonstration)))
 
     if isinstance(kernel, MAP):
-        given = {
-            "metric": metric,
-            "num_warmup": num_warmup,
-            "num_samples": num_samples,
-            "num_chains": num_chains,
-            "chain_method": chain_method,
-            "init_theta": init_theta,
-        }
-        for name, value in given.items():
-            if value is not None:
-                raise ValueError(f"{name} does not apply to MAP(), which runs no chains")
+        given = {"metric": metric, "num_warmup": num_warmup, "num_samples": num_samples}
+        given |= {"num_chains": num_chains, "chain_method": chain_method, "init_theta": init_theta}
+        _refuse(given, "does not apply to MAP(), which runs no chains")
         result = _map_search(_map_config(kernel, parameterisation), problem, padded, key)
         result = jax.tree.map(np.asarray, result)
         return MAPFit(
