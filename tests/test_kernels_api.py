@@ -21,6 +21,7 @@ from inference import (
     Rewards,
     Values,
     fit,
+    fit_batch,
 )
 from models import MDP, BIRLProblem, Demonstration, birl_model
 from models.priors import uniform_box
@@ -145,3 +146,20 @@ def test_objects_check_their_own_options():
     problem = BIRLProblem(mdp, uniform_box())
     with pytest.raises(ValueError, match="prior is part of the BIRLProblem"):
         fit(problem, Demonstration(mdp, [0], [1]), uniform_box())
+
+
+def test_fit_batch_checks_its_keys():
+    mdp = MDP(TRANSITIONS, discount=0.9)
+    demos = [Demonstration(mdp, [0, 1], [1, 1]), Demonstration(mdp, [2], [0])]
+    keys = jax.random.split(jax.random.key(0), 2)
+    with pytest.raises(ValueError, match="give seed or keys, not both"):
+        fit_batch(mdp, demos, kernel=MAP(num_steps=5), keys=keys, seed=3)
+    with pytest.raises(ValueError, match="keys must be 2 typed PRNG keys"):
+        fit_batch(mdp, demos, kernel=MAP(num_steps=5), keys=keys[:1])
+    with pytest.raises(ValueError, match="fit_batch runs the MAP"):
+        fit_batch(mdp, demos, kernel=NUTS())
+    # one key for both: common random numbers give the same restarts to both fits
+    same = fit_batch(
+        mdp, [demos[0], demos[0]], kernel=MAP(num_steps=20), keys=keys[np.array([0, 0])]
+    )
+    np.testing.assert_array_equal(same.rewards[0], same.rewards[1])
