@@ -13,7 +13,7 @@ inverse mass matrix ``H^{-1}`` needs far shorter trees (measured in
 What is computed, in the sampler's unconstrained space ``z [D]``:
 
 1. the mode ``z*``: Adam from the model's initial point, then BFGS
-   (``optimistix.BFGS``, see below);
+   (``jax.scipy``'s and ``optimistix``'s BFGS, the lower end point; see below);
 2. ``H = d^2 U / dz^2`` at ``z*`` by forward-over-reverse differentiation (the
    implicit gradient of value iteration is itself differentiable);
 3. ``H = U diag(w) U^T`` and the metric ``H^{-1} = U diag(1 / max(|w|, floor)) U^T``:
@@ -40,14 +40,18 @@ ValueWalk 8x8, D = 64  **+0.34**, 2 ms (failed)  -3.0e-5, 3300 ms (cap)    -1.5e
 goal 7x7, D = 49       **+0.12**, 2 ms (failed)  -2.7e-5, 2900 ms (cap)    -7.7e-6, 62 ms
 =====================  ========================  ========================  =====================
 
-On the hard-max kinks ``jax.scipy``'s line search fails after one step and its last
-point can be *worse* than the start; ``optax.lbfgs`` descends but never meets a
-gradient tolerance there (the gradient jumps across a kink), so it runs to the
-iteration cap; ``optimistix.BFGS`` stops on small changes of ``z`` and ``U`` and
-reaches the lowest potential or within 2e-5 of it, in a few tens of milliseconds.
-Hence ``optimistix``. A result is kept only when it is finite and no higher than its
-start. Nothing here is hand-written but the metric's eigenvalue floor, for which no
-library has an equivalent.
+On the hard-max kinks ``jax.scipy``'s line search can fail after one step with its
+last point *worse* than the start (the 8x8 and 7x7 rows); ``optax.lbfgs`` descends
+but never meets a gradient tolerance there (the gradient jumps across a kink), so it
+runs to the iteration cap. ``optimistix.BFGS`` looked best in float64, but on the
+145-state ValueWalk task in float32 (what the benchmark runs) it stopped at
+``U = 535.785`` whatever its tolerance (1e-5 to 1e-9), where ``jax.scipy``'s BFGS
+reached ``535.516``; from that mode NUTS took trees of 95-127 steps (ESS 1210-1353
+of 2000 draws, 3.5 s a fit once compiled), from optimistix's 255-450 steps (ESS
+795-934, 10.6 s). Neither dominates, and both are cheap next to the sampling, so
+both run from Adam's point and the lower finite end point is kept (never one above
+the start). Nothing here is hand-written but that choice and the metric's
+eigenvalue floor, for which no library has an equivalent.
 """
 
 from __future__ import annotations
@@ -58,6 +62,7 @@ import jax
 import jax.numpy as jnp
 import optimistix as optx
 from jax.flatten_util import ravel_pytree
+from jax.scipy.optimize import minimize
 
 from inference.adam import adam, cosine_rates
 
@@ -93,26 +98,31 @@ def _regularised_inverse(hessian, floor: float):
     return (eigenvectors / clipped) @ eigenvectors.T, num_clipped
 
 
-def _bfgs_tolerance(dtype) -> float:
-    # relative and absolute, on successive z and U: well above each precision's rounding
-    return 1e-8 if jnp.finfo(dtype).bits == 64 else 1e-5
-
-
 def _bfgs(flat_potential, start, max_iterations: int):
-    """``(z, converged)``: BFGS from ``start [D]``; ``z`` never worse than ``start``."""
-    tolerance = _bfgs_tolerance(start.dtype)
-    solution = optx.minimise(
+    """``(z, converged)``: the lower end point of two BFGS searches from ``start [D]``.
+
+    ``jax.scipy``'s and ``optimistix``'s each stop short on some kinks of the hard-max
+    backup where the other does not (module docstring); ``z`` is never worse than
+    ``start`` and never NaN.
+    """
+    scipy = minimize(flat_potential, start, method="BFGS", options={"maxiter": max_iterations})
+    tolerance = 1e-8 if jnp.finfo(start.dtype).bits == 64 else 1e-5
+    optimistix = optx.minimise(
         lambda z, _: flat_potential(z),
         optx.BFGS(rtol=tolerance, atol=tolerance),
         start,
         max_steps=max_iterations,
         throw=False,  # a failed search still leaves a usable point
     )
-    z = solution.value
-    # a search can end on a NaN step or, past a kink, above where it began
-    better = jnp.all(jnp.isfinite(z)) & (flat_potential(z) <= flat_potential(start))
-    converged = solution.result == optx.RESULTS.successful
-    return jnp.where(better, z, start), converged & better
+    points = jnp.stack([start, scipy.x, optimistix.value])
+    values = jax.vmap(flat_potential)(points)
+    values = jnp.where(jnp.all(jnp.isfinite(points), axis=1), values, jnp.inf)
+    values = jnp.where(jnp.isnan(values), jnp.inf, values)
+    best = jnp.argmin(values)  # the start wins ties: no search made it worse
+    converged = jnp.where(
+        best == 1, scipy.success, (best == 2) & (optimistix.result == optx.RESULTS.successful)
+    )
+    return points[best], converged
 
 
 def laplace_approximation(
