@@ -16,6 +16,15 @@ import pytest  # noqa: E402
 jax.config.update("jax_enable_x64", True)
 
 
+#: ``transitions[a, x, y]`` of the 3-state, 2-action MDP the small tests share
+THREE_STATE_TRANSITIONS = np.array(
+    [
+        [[0.9, 0.1, 0.0], [0.0, 0.9, 0.1], [0.1, 0.0, 0.9]],
+        [[0.1, 0.9, 0.0], [0.0, 0.1, 0.9], [0.9, 0.0, 0.1]],
+    ]
+)
+
+
 @pytest.fixture
 def rng():
     return np.random.default_rng(0)
@@ -64,13 +73,7 @@ def three_state_exact_posterior():
     from models.planning import value_iteration
     from models.value_space import log_abs_det_jacobian
 
-    transitions = np.array(
-        [
-            [[0.9, 0.1, 0.0], [0.0, 0.9, 0.1], [0.1, 0.0, 0.9]],
-            [[0.1, 0.9, 0.0], [0.0, 0.1, 0.9], [0.9, 0.0, 0.1]],
-        ]
-    )
-    mdp = MDP(transitions, discount=0.9)
+    mdp = MDP(THREE_STATE_TRANSITIONS, discount=0.9)
     demo = Demonstration(mdp, [0, 1, 1, 2], [1, 1, 1, 0])
     prior = dist.Normal(0.0, 1.0)
     problem = BIRLProblem(mdp, prior, eta=1.0)

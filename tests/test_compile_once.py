@@ -3,6 +3,7 @@
 import numpy as np
 import numpyro.distributions as dist
 import pytest
+from conftest import THREE_STATE_TRANSITIONS
 
 from inference import (
     MAP,
@@ -19,12 +20,7 @@ from models import MDP, Demonstration
 from models.demonstration import bucket_length
 from models.priors import uniform_box
 
-TRANSITIONS = np.array(
-    [
-        [[0.9, 0.1, 0.0], [0.0, 0.9, 0.1], [0.1, 0.0, 0.9]],
-        [[0.1, 0.9, 0.0], [0.0, 0.1, 0.9], [0.9, 0.0, 0.1]],
-    ]
-)
+TRANSITIONS = THREE_STATE_TRANSITIONS
 
 SIZES = {"num_warmup": 30, "num_samples": 20, "num_chains": 1}
 

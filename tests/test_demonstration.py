@@ -2,16 +2,12 @@
 
 import numpy as np
 import pytest
+from conftest import THREE_STATE_TRANSITIONS
 
 from models import MDP, BIRLProblem, Demonstration
 from models.priors import uniform_box
 
-TRANSITIONS = np.array(
-    [
-        [[0.9, 0.1, 0.0], [0.0, 0.9, 0.1], [0.1, 0.0, 0.9]],
-        [[0.1, 0.9, 0.0], [0.0, 0.1, 0.9], [0.9, 0.0, 0.1]],
-    ]
-)
+TRANSITIONS = THREE_STATE_TRANSITIONS
 
 
 @pytest.fixture

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import numpyro.distributions as dist
 import pytest
-from conftest import mean_and_mcse, three_state_exact_posterior
+from conftest import THREE_STATE_TRANSITIONS, mean_and_mcse, three_state_exact_posterior
 from numpyro.infer import MCMC
 from scipy import stats
 
@@ -26,12 +26,7 @@ from inference import (
 from models import MDP, BIRLProblem, Demonstration, birl_model
 from models.priors import uniform_box
 
-TRANSITIONS = np.array(
-    [
-        [[0.9, 0.1, 0.0], [0.0, 0.9, 0.1], [0.1, 0.0, 0.9]],
-        [[0.1, 0.9, 0.0], [0.0, 0.1, 0.9], [0.9, 0.0, 0.1]],
-    ]
-)
+TRANSITIONS = THREE_STATE_TRANSITIONS
 # two-sided 99.9% normal quantile for a mean within its Monte Carlo standard error
 Z = stats.norm.ppf(1 - 0.001 / 2)
 
