@@ -104,6 +104,7 @@ def _program(plan: Plan, problem, demonstration, key, init_theta) -> Draws:
     args = (problem, demonstration)
     key_laplace, key_chains = jax.random.split(key)
     keys = jax.random.split(key_chains, plan.num_chains)
+    model = plan.parameterisation.model()
     if isinstance(plan.kernel, PolicyWalk):
         kernel = plan.kernel.mcmc_kernel()
         # the lattice origin, found (and checked against the box) before tracing
@@ -115,7 +116,6 @@ def _program(plan: Plan, problem, demonstration, key, init_theta) -> Draws:
         samples, stats = _map_chains(chain, plan, keys, starts)
         laplace = None
     else:
-        model = plan.parameterisation.model()
         if plan.start:
             strategy = init_to_value(values=plan.parameterisation.start(problem, init_theta))
         else:
@@ -137,7 +137,6 @@ def _program(plan: Plan, problem, demonstration, key, init_theta) -> Draws:
         kernel = plan.kernel.mcmc_kernel(potential_fn=potential_fn, metric=plan.metric, **options)
         chain = partial(_run_chain, kernel, plan, model_args=(), postprocess=postprocess)
         samples, stats = _map_chains(chain, plan, keys, starts)
-    model = plan.parameterisation.model()
     pointwise = log_likelihood(model, samples, *args, batch_ndims=2)["actions"]
     return Draws(samples, stats, pointwise, laplace)
 
