@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from inference.diagnostics import Diagnostics, diagnose
+from inference.predictive import greedy_policy_predictive, q_value_draws
 from models.birl import BIRLProblem
 from models.demonstration import Demonstration, bucket_length
 from models.mdp import MDP
@@ -160,6 +161,21 @@ class Posterior(_PointEstimate):
             best = int(np.argmax(self.log_joint_samples()))
             self._map_params = {k: v[best] for k, v in self.param_samples().items()}
         return self._map_params
+
+    def q_value_samples(self, mdp: MDP | None = None) -> np.ndarray:
+        """``[draws, S, A]`` every draw's action values, planned in ``mdp`` (default: teacher's)."""
+        theta = jnp.asarray(self._flat(self.problem.param_site))
+        return np.asarray(q_value_draws(self.problem, theta, mdp or self.problem.mdp))
+
+    def greedy_policy_predictive(self, mdp: MDP | None = None, atol: float = 1e-6) -> np.ndarray:
+        """``[S, A]`` posterior probability that each action is optimal in each state.
+
+        The posterior predictive of the greedy policy: over the draws, the share whose
+        greedy policy picks the action (ties within ``atol`` split evenly). It is what
+        a learner acting on the posterior does, and where it is unsure.
+        """
+        q_values = jnp.asarray(self.q_value_samples(mdp))
+        return np.asarray(greedy_policy_predictive(q_values, atol))
 
     def mean_reward(self) -> np.ndarray:
         """Posterior mean reward ``[S]`` (or ``[S, A]``)."""

@@ -4,29 +4,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import random_mdp_arrays
+from conftest import numpy_policy_iteration, random_mdp_arrays
 
 from models import MDP, policy_iteration, value_iteration
 from models.planning import optimal_actions, policy_evaluation
 from models.worlds.gridworld import gridworld
-
-
-def numpy_policy_iteration(probs, reward, discount):
-    """Howard's policy iteration with exact solves, written without the library."""
-    num_actions, num_states, _ = probs.shape
-    reward_sa = reward[:, None] * np.ones(num_actions) if reward.ndim == 1 else reward
-    policy = np.zeros(num_states, int)
-    for _ in range(1000):
-        p_pi = probs[policy, np.arange(num_states)]
-        r_pi = reward_sa[np.arange(num_states), policy]
-        values = np.linalg.solve(np.eye(num_states) - discount * p_pi, r_pi)
-        q = reward_sa + discount * np.einsum("axy,y->xa", probs, values)
-        best = q.max(1)
-        improved = np.where(best > q[np.arange(num_states), policy] + 1e-12, q.argmax(1), policy)
-        if np.array_equal(improved, policy):
-            return values, q, policy
-        policy = improved
-    raise AssertionError("policy iteration did not converge")
 
 
 @pytest.mark.parametrize("seed", range(5))
