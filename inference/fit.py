@@ -21,6 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 import numpyro.distributions as dist
 
+from inference.distributed import run_batched
 from inference.kernels import MAP, NUTS, Kernel, MCMCKernelSpec, PolicyWalk
 from inference.laplace import MAX_DIMENSION
 from inference.map_estimate import find_map, find_value_space_map
@@ -355,9 +356,12 @@ def fit_batch(
     common random numbers across conditions) or keys split from ``seed``, so the
     result does not depend on ``devices``.
 
-    The batch axis is sharded over ``devices`` (default: all local devices, e.g. the
-    CPU cores exposed by :func:`inference.use_cpu_cores`, or the GPUs). A batch that
-    does not divide evenly is padded with copies of the last demonstration, whose
+    The batch axis is sharded over ``devices`` (default: every device of every
+    process, e.g. the CPU cores exposed by :func:`inference.use_cpu_cores`, or the
+    GPUs, of each process joined by :func:`inference.distributed.initialize`); each
+    process fits its own contiguous block and every process receives the whole
+    result (:func:`inference.distributed.run_batched`). A batch that does not divide
+    evenly over the devices is padded with copies of the last demonstration, whose
     results are dropped.
     """
     kernel = MAP() if kernel is None else kernel
@@ -389,21 +393,7 @@ def fit_batch(
         raise ValueError("give seed or keys, not both")
     elif jnp.shape(keys) != (batch,) or not jnp.issubdtype(keys.dtype, jax.dtypes.prng_key):
         raise ValueError(f"keys must be {batch} typed PRNG keys (jax.random.split), got {keys!r}")
-    stacked, keys = _shard_batch((stacked, keys), list(devices or jax.local_devices()))
-    outputs = _map_batch(_map_config(kernel, parameterisation), problem, stacked, keys)
-    rewards, policies, log_joints, params = jax.tree.map(lambda x: np.asarray(x)[:batch], outputs)
+    static = (_map_config(kernel, parameterisation),)
+    outputs = run_batched(_map_batch, (stacked, keys), (problem,), static, devices=devices)
+    rewards, policies, log_joints, params = outputs
     return BatchMAP(rewards, policies, log_joints, params)
-
-
-def _shard_batch(trees, devices: list):
-    """Pad the leading axis to a multiple of ``len(devices)`` and shard it over them."""
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec
-
-    batch = jax.tree.leaves(trees)[0].shape[0]
-    padded = -(-batch // len(devices)) * len(devices)
-
-    def pad(x):
-        return jnp.concatenate([x, jnp.repeat(x[-1:], padded - batch, axis=0)])
-
-    sharding = NamedSharding(Mesh(np.array(devices), ("batch",)), PartitionSpec("batch"))
-    return jax.tree.map(lambda x: jax.device_put(pad(x), sharding), trees)

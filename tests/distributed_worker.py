@@ -1,0 +1,58 @@
+"""One process of a multi-process ``fit_batch`` run (started by tests/test_distributed.py).
+
+``python tests/distributed_worker.py OUT.npz`` with ``JAX_COORDINATOR_ADDRESS``,
+``SOCIALLEARNING_NUM_PROCESSES`` and ``SOCIALLEARNING_PROCESS_ID`` set: joins the
+other processes, fits :func:`case`'s batch and saves the gathered result.
+"""
+
+import os
+import sys
+
+import numpy as np
+
+#: CPU devices per process
+DEVICES_PER_PROCESS = 2
+
+
+def case():
+    """``(problem, demonstrations, kernel)``: 6 demonstrations of a 3 x 3 gridworld."""
+    import numpyro.distributions as dist
+
+    from inference import MAP
+    from models import BIRLProblem, Demonstration
+    from models.worlds.gridworld import gridworld
+
+    mdp = gridworld(3, discount=0.9)
+    problem = BIRLProblem(mdp, dist.Uniform(-1.0, 1.0), eta=3.0)
+    rng = np.random.default_rng(0)
+    lengths = (12, 12, 7, 12, 9, 12)  # two lengths: the shorter ones are padded
+    demos = [Demonstration(mdp, rng.integers(0, 9, n), rng.integers(0, 5, n)) for n in lengths]
+    return problem, demos, MAP(num_restarts=2, num_steps=200)
+
+
+def main(out: str) -> None:
+    os.environ.setdefault("JAX_PLATFORMS", "cpu")
+    from inference import distributed, use_cpu_cores
+
+    use_cpu_cores(DEVICES_PER_PROCESS)
+    processes = distributed.initialize(timeout_s=60)
+    import jax
+
+    jax.config.update("jax_enable_x64", True)  # as tests/conftest.py
+    from inference import fit_batch
+
+    problem, demos, kernel = case()
+    batch = fit_batch(problem, demos, kernel=kernel, seed=0)
+    np.savez(
+        out,
+        process_id=processes.process_id,
+        num_processes=processes.num_processes,
+        device_count=jax.device_count(),
+        rewards=batch.rewards,
+        policies=batch.policies,
+        log_joints=batch.log_joints,
+    )
+
+
+if __name__ == "__main__":
+    main(sys.argv[1])
