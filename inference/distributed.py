@@ -29,6 +29,7 @@ On CPU the processes exchange data with Gloo collectives over TCP
 from __future__ import annotations
 
 import os
+import zlib
 from collections.abc import Callable, Sequence
 from functools import partial
 from typing import NamedTuple
@@ -235,6 +236,35 @@ def _batch_size(batched) -> int:
     return size
 
 
+def _fingerprint(trees) -> int:
+    """A checksum of the values, dtypes and shapes of a pytree's leaves."""
+    # (not of reprs of the structure, which may hold addresses of objects)
+    checksums = []
+    for leaf in jax.tree.leaves(trees):
+        if isinstance(leaf, jax.Array) and jax.dtypes.issubdtype(leaf.dtype, jax.dtypes.prng_key):
+            leaf = jax.random.key_data(leaf)
+        leaf = np.ascontiguousarray(leaf)
+        checksums.append(zlib.crc32(f"{leaf.dtype}{leaf.shape}".encode() + leaf.tobytes()))
+    # sorted: some pytrees (NumPyro's distributions) order their leaves by string hashes,
+    # which differ between processes
+    return zlib.crc32(np.sort(np.array(checksums, dtype=np.uint32)).tobytes())
+
+
+def _check_same_everywhere(trees) -> None:
+    """``ValueError`` unless every process passed the same values (one small all-gather)."""
+    from jax.experimental import multihost_utils
+
+    mine = np.array([_fingerprint(trees)], dtype=np.uint32)
+    everyone = np.asarray(multihost_utils.process_allgather(mine)).ravel()
+    if np.any(everyone != everyone[0]):
+        differ = [p for p, c in enumerate(everyone) if c != everyone[0]]
+        raise ValueError(
+            f"every process must pass the same batch and shared arguments; processes "
+            f"{differ} differ from process 0 (e.g. another seed, or another list of "
+            "demonstrations)"
+        )
+
+
 def _gather(x: jax.Array, batch: int) -> np.ndarray:
     if not x.is_fully_addressable:
         from jax.experimental import multihost_utils
@@ -254,8 +284,9 @@ def _on_mesh(compute: Callable, static: tuple, mesh, shared: tuple, batched: tup
     # shard_map, not a sharded jit: each device runs the batch function on its own
     # block alone. Partitioned by XLA instead, the batched while-loops (value
     # iteration, the optimiser) would stop only when every device's items had
-    # converged, with an all-reduce over all processes at each iteration. Without the
-    # check of varying values: loops that start from constants are mapped per item.
+    # converged, with an all-reduce over all processes at each iteration. No check of
+    # values varying over the mesh (check_vma): the loops of value iteration start
+    # from constants, which it refuses, and no value here crosses devices anyway.
     in_specs = (PartitionSpec(), PartitionSpec("batch"))
     out_specs = PartitionSpec("batch")
     on_blocks = jax.shard_map(
@@ -276,8 +307,9 @@ def run_batched(
 
     Every process must call it with the same arguments (each process builds the
     whole batch, which is cheap for demonstrations and keys, and puts only its own
-    block on its devices). The program is compiled once per ``compute``, ``static``,
-    device mesh and argument shapes.
+    block on its devices); a checksum exchanged before the run checks that they do.
+    The program is compiled once per ``compute``, ``static``, device mesh and
+    argument shapes.
 
     Args:
         compute: a batch function whose result item ``i`` depends only on item ``i``
@@ -285,7 +317,8 @@ def run_batched(
             function (or a jitted one), so that it is the same object at each call.
         batched: a tuple of pytrees whose leaves share the leading batch axis
             ``[B, ...]`` (typed PRNG keys included).
-        shared: a tuple of pytrees passed whole to every device (e.g. the problem).
+        shared: a tuple of pytrees passed whole to every device (e.g. the problem),
+            of host values or arrays not committed to a device.
         static: a tuple of hashable arguments fixed at compile time (e.g. sizes);
             give them here rather than through :func:`functools.partial`, whose new
             object at each call would compile the program again.
@@ -315,16 +348,15 @@ def run_batched(
         xp = jax.numpy if isinstance(x, jax.Array) else np
         return xp.concatenate([x, xp.repeat(x[-1:], padded - batch, axis=0)])
 
-    def place(x, spec):
-        sharding = NamedSharding(mesh, spec)
+    def place(x):
+        sharding = NamedSharding(mesh, PartitionSpec("batch"))
         if local:
             return jax.device_put(x, sharding)
         # each process makes only its own devices' blocks of the (same) global value
-        x = x if isinstance(x, jax.Array) else np.asarray(x)
         return jax.make_array_from_callback(np.shape(x), sharding, lambda index: x[index])
 
-    batched = jax.tree.map(lambda x: place(pad(x), PartitionSpec("batch")), batched)
-    if not local:  # a jitted program over several processes takes only global arrays
-        shared = jax.tree.map(lambda x: place(x, PartitionSpec()), shared)
+    if not local:
+        _check_same_everywhere((batched, shared))
+    batched = jax.tree.map(lambda x: place(pad(x)), batched)
     outputs = _on_mesh(compute, static, mesh, shared, batched)
     return jax.tree.map(lambda x: _gather(x, batch), outputs)

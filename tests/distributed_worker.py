@@ -2,7 +2,8 @@
 
 ``python tests/distributed_worker.py OUT.npz`` with ``JAX_COORDINATOR_ADDRESS``,
 ``SOCIALLEARNING_NUM_PROCESSES`` and ``SOCIALLEARNING_PROCESS_ID`` set: joins the
-other processes, fits :func:`case`'s batch and saves the gathered result.
+other processes, fits :func:`case`'s batch and saves the gathered result (and the
+error of a first fit given a different seed on each process).
 """
 
 import os
@@ -42,12 +43,18 @@ def main(out: str) -> None:
     from inference import fit_batch
 
     problem, demos, kernel = case()
+    try:  # each process its own seed: its own keys, so not one batch
+        fit_batch(problem, demos, kernel=kernel, seed=processes.process_id)
+        mismatch = ""
+    except ValueError as error:
+        mismatch = str(error)
     batch = fit_batch(problem, demos, kernel=kernel, seed=0)
     np.savez(
         out,
         process_id=processes.process_id,
         num_processes=processes.num_processes,
         device_count=jax.device_count(),
+        mismatch=mismatch,
         rewards=batch.rewards,
         policies=batch.policies,
         log_joints=batch.log_joints,

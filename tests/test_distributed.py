@@ -87,6 +87,7 @@ def test_two_processes_give_the_maps_of_one(tmp_path):
         out = np.load(tmp_path / f"worker{i}.npz")
         assert (int(out["process_id"]), int(out["num_processes"])) == (i, 2)
         assert int(out["device_count"]) == 2 * DEVICES_PER_PROCESS
+        assert "processes [1] differ from process 0" in str(out["mismatch"])
         # 6 demonstrations padded to 8 over 4 devices, against 3 per device here: the
         # same per-item arithmetic, so the numbers agree to rounding (measured: exactly)
         np.testing.assert_allclose(out["rewards"], alone.rewards, rtol=0, atol=1e-9)
