@@ -119,7 +119,8 @@ def initialize(
             (the same on every process).
         num_processes: the number of processes.
         process_id: this process's index in ``0 .. num_processes - 1``.
-        timeout_s: seconds to wait for every process to join before failing.
+        timeout_s: seconds to wait for every process to join; then JAX aborts the
+            process.
 
     Returns:
         this process's :class:`Processes`.

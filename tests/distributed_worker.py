@@ -1,6 +1,6 @@
 """One process of a multi-process ``fit_batch`` run (started by tests/test_distributed.py).
 
-``python tests/distributed_worker.py OUT.npz`` with ``JAX_COORDINATOR_ADDRESS``,
+``python tests/distributed_worker.py OUT.npz [TIMEOUT_S]`` with ``JAX_COORDINATOR_ADDRESS``,
 ``SOCIALLEARNING_NUM_PROCESSES`` and ``SOCIALLEARNING_PROCESS_ID`` set: joins the
 other processes, fits :func:`case`'s batch and saves the gathered result (and the
 error of a first fit given a different seed on each process).
@@ -31,12 +31,12 @@ def case():
     return problem, demos, MAP(num_restarts=2, num_steps=200)
 
 
-def main(out: str) -> None:
+def main(out: str, timeout_s: int = 60) -> None:
     os.environ.setdefault("JAX_PLATFORMS", "cpu")
     from inference import distributed, use_cpu_cores
 
     use_cpu_cores(DEVICES_PER_PROCESS)
-    processes = distributed.initialize(timeout_s=60)
+    processes = distributed.initialize(timeout_s=timeout_s)
     import jax
 
     jax.config.update("jax_enable_x64", True)  # as tests/conftest.py
@@ -62,4 +62,4 @@ def main(out: str) -> None:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1])
+    main(sys.argv[1], *map(int, sys.argv[2:]))

@@ -31,7 +31,7 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _start(num_processes: int, started: int, tmp_path: Path):
+def _start(num_processes: int, started: int, tmp_path: Path, *args: str):
     """Start ``started`` of ``num_processes`` workers on a localhost coordinator."""
     port = _free_port()
     env = {k: v for k, v in os.environ.items() if k not in VARIABLES and k != "XLA_FLAGS"}
@@ -49,7 +49,7 @@ def _start(num_processes: int, started: int, tmp_path: Path):
         with open(logs[-1], "w") as log:
             workers.append(
                 subprocess.Popen(
-                    [sys.executable, str(WORKER), str(tmp_path / f"worker{i}.npz")],
+                    [sys.executable, str(WORKER), str(tmp_path / f"worker{i}.npz"), *args],
                     env=env | {"SOCIALLEARNING_PROCESS_ID": str(i)},
                     stdout=log,
                     stderr=subprocess.STDOUT,
@@ -98,12 +98,14 @@ def test_two_processes_give_the_maps_of_one(tmp_path):
 
 
 @pytest.mark.slow
-def test_a_missing_process_is_killed_at_the_deadline(tmp_path):
-    # process 0 of 2 waits for a partner that never starts
+def test_a_missing_process_stops_the_run(tmp_path):
+    # process 0 of 2 waits for a partner that never starts: JAX aborts it after its
+    # timeout, and a process that hangs is killed at the deadline
+    codes, logs = _wait(*_start(2, 1, tmp_path, "2"), deadline_s=120)
+    assert codes is not None and codes[0] != 0 and "DEADLINE_EXCEEDED" in logs[0], logs[0]
     start = time.monotonic()
-    codes, _ = _wait(*_start(2, 1, tmp_path), deadline_s=8)
-    assert codes is None
-    assert time.monotonic() - start < 30
+    codes, _ = _wait(*_start(2, 1, tmp_path, "60"), deadline_s=2)
+    assert codes is None and time.monotonic() - start < 10
 
 
 def test_initialize_checks_its_arguments(monkeypatch):
