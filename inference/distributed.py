@@ -14,7 +14,8 @@ simulation-based calibration):
     from inference import distributed
 
     distributed.initialize()  # first, before JAX starts; reads SLURM_* or its arguments
-    results = distributed.run_batched(batch_fn, (inputs, keys), shared=(problem,))
+    # batch_fn(plan, problem, demonstrations, keys): a vmap over the demonstrations
+    draws = distributed.run_batched(batch_fn, (demonstrations, keys), (problem,), (plan,))
 
 The rule for a batch that does not divide: it is padded to a multiple of the number
 of devices (over all processes) with copies of its last item, and their results are
