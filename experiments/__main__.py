@@ -2,7 +2,7 @@
 
 Names: ``light-box`` (Fig. 2), ``fit-weights`` (lambda fitted to infant data),
 ``table1`` (Table 1), ``recognition-errors`` (Fig. 5), ``benchmark`` (sampler
-speed), or ``all``. Options:
+speed), ``calibration`` (simulation-based calibration of every sampler), or ``all``. Options:
 
 ``--out DIR``   where everything goes (default ``results``): one folder per experiment
                 and ``DIR/report.md``, an index of every figure and table.
@@ -56,7 +56,14 @@ from pathlib import Path
 
 __all__ = ["EXPERIMENTS", "SIZES", "MANIFEST", "Piece", "pieces", "load_manifest", "main"]
 
-EXPERIMENTS = ("light-box", "fit-weights", "table1", "recognition-errors", "benchmark")
+EXPERIMENTS = (
+    "light-box",
+    "fit-weights",
+    "table1",
+    "recognition-errors",
+    "benchmark",
+    "calibration",
+)
 MANIFEST = ".done.json"
 
 SIZES = {
@@ -71,6 +78,12 @@ SIZES = {
             "warmup": 500,
             "samples": 1000,
         },
+        "calibration": {
+            "num_simulations": 200,
+            "num_ranks": 99,
+            "num_warmup": 300,
+            "num_samples": 500,
+        },
     },
     "quick": {
         "light-box": {"num_warmup": 300, "num_samples": 500, "num_chains": 2, "runs": 200},
@@ -82,6 +95,12 @@ SIZES = {
             "methods": ["nuts", "mh", "policywalk"],
             "warmup": 200,
             "samples": 300,
+        },
+        "calibration": {
+            "num_simulations": 40,
+            "num_ranks": 19,
+            "num_warmup": 100,
+            "num_samples": 100,
         },
     },
 }
@@ -257,6 +276,19 @@ def _fit_loop(run: Run) -> dict:
     return {row["kernel"]: row["later_fit_median_s"] for row in rows}
 
 
+def _calibration(run: Run) -> dict:
+    from experiments import calibration
+
+    sizes = dict(run.sizes["calibration"])
+    if "samplers" in sizes:
+        sizes["samplers"] = tuple(sizes["samplers"])
+    config = calibration.CalibrationConfig(**sizes, seed=run.seed)
+    result = calibration.run(config)
+    calibration.write(result, run.out / "calibration")
+    # the smallest p-value over components, per sampler
+    return {name: round(float(min(sbc.p_values)), 4) for name, sbc in result.calibrations.items()}
+
+
 def benchmark_settings(defaults: dict, args) -> dict:
     """The benchmark's settings: :data:`SIZES`' with the command's benchmark options.
 
@@ -270,6 +302,12 @@ def benchmark_settings(defaults: dict, args) -> dict:
     if given.get("task", "goal") != "goal":
         defaults = {"sizes": defaults["sizes"]}
     return {**defaults, **given}
+
+
+def _calibration_samplers(settings: dict) -> tuple[str, ...]:
+    from experiments.calibration import SAMPLERS
+
+    return tuple(settings.get("samplers", SAMPLERS))
 
 
 def pieces(sizes: dict) -> list[Piece]:
@@ -317,6 +355,16 @@ def pieces(sizes: dict) -> list[Piece]:
             sizes["recognition-errors"],
         ),
     ]
+    cal = sizes["calibration"]
+    out.append(
+        Piece(
+            "calibration/sbc",
+            ("calibration/calibration.csv", "calibration/calibration.md", "calibration/ranks.csv")
+            + tuple(f"calibration/ecdf_{name}.png" for name in _calibration_samplers(cal)),
+            _calibration,
+            cal,
+        )
+    )
     bm = sizes["benchmark"]
     if bm.get("task") == "fit-loop":
         settings = {"fits": bm.get("fits", 1000)}

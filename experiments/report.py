@@ -235,7 +235,55 @@ def _benchmark(out: Path, manifest: dict) -> list[str]:
     return lines
 
 
-SECTIONS = (_light_box, _fit_weights, _table1, _recognition_errors, _benchmark)
+def _calibration(out: Path, manifest: dict) -> list[str]:
+    lines = ["## Simulation-based calibration of the samplers (beyond the paper)", ""]
+    if not _done(manifest, out, "calibration/sbc"):
+        return lines + [_not_run("calibration"), ""]
+    rows = read_csv(out / "calibration/calibration.csv")
+    samplers = list(dict.fromkeys(r["sampler"] for r in rows))
+    worst = {s: min(r["p_pot_c_fraction"] for r in rows if r["sampler"] == s) for s in samplers}
+    found = "; ".join(
+        f"{s} {'calibrated' if worst[s] > 0.01 else 'off'} (min p {worst[s]:.3g})" for s in samplers
+    )
+    simulations = rows[0]["simulations"]
+    lines += [
+        "**Shows:** for truths drawn from the prior and a demonstration simulated from each "
+        "(the 3-state MDP, 4 Boltzmann actions per state, eta = 1), the rank of each true "
+        "reward component among L draws kept from the sampler's fit. A calibrated sampler "
+        "gives uniform ranks: the rank ECDF minus the uniform CDF stays inside the grey "
+        "simultaneous 95% band. PolicyWalk is ranked against its lattice prior; ValueWalk's "
+        "target (no Jacobian) against the stated Normal prior, which it does not sample.",
+        "",
+        "**Paper:** no calibration (the paper samples with PolicyWalk's MCMC).",
+        "",
+        f"**Here** ({simulations} simulations per sampler; a sampler counts as calibrated "
+        f"when the smallest pot_c p-value over its components is above 0.01): "
+        f"{found}.",
+        "",
+        markdown_table(
+            rows,
+            [
+                "sampler",
+                "component",
+                "p_pot_c_fraction",
+                "p_chi_square_fraction",
+                "median_min_ess_draws",
+                "fits_ess_below_kept_percent",
+            ],
+        ),
+        "",
+    ]
+    for s in samplers:
+        lines += [f"![rank ECDF of {s}](calibration/ecdf_{s}.png)", ""]
+    lines += [
+        "Data: [calibration.csv](calibration/calibration.csv), "
+        "[ranks.csv](calibration/ranks.csv). " + _settings(manifest, "calibration/sbc"),
+        "",
+    ]
+    return lines
+
+
+SECTIONS = (_light_box, _fit_weights, _table1, _recognition_errors, _benchmark, _calibration)
 
 
 def render_report(out: Path, manifest: dict) -> str:

@@ -30,7 +30,7 @@ from inference.metric import Metric, zeros_like_sites
 from inference.parameterisation import Parameterisation
 from inference.programs import count_trace
 
-__all__ = ["Plan", "Draws", "sample_chains"]
+__all__ = ["Plan", "Draws", "sample_chains", "sample_chains_batch"]
 
 
 class Plan(NamedTuple):
@@ -161,4 +161,40 @@ def sample_chains(plan: Plan, problem, demonstration, key, init_theta=None) -> D
     if init_theta is None:
         init_theta = jnp.zeros(problem.reward_model.param_shape)
     draws = _compiled(plan, problem, demonstration, key, init_theta)
+    return jax.tree.map(np.asarray, draws)
+
+
+def _batch_program(plan: Plan, problem, demonstrations, keys, init_theta) -> Draws:
+    count_trace("sample_batch")
+    return jax.vmap(lambda demo, key: _program(plan, problem, demo, key, init_theta))(
+        demonstrations, keys
+    )
+
+
+_compiled_batch = jax.jit(_batch_program, static_argnums=0)
+
+
+def sample_chains_batch(plan: Plan, problem, demonstrations, keys, init_theta=None) -> Draws:
+    """Run ``plan`` on each of a batch of demonstrations at once (``vmap`` of the program).
+
+    The fits are independent (each its own key); they run in lockstep, so a batch
+    costs about its slowest member's number of leapfrog steps times the batch size
+    in arithmetic. ``plan.chain_method`` must not be ``"parallel"``: the batch, not
+    the chains, is what is spread out.
+
+    Args:
+        plan: kernel, parameterisation, metric and sizes (one program per plan).
+        problem: the :class:`~models.birl.BIRLProblem` shared by every fit.
+        demonstrations: a stacked :class:`~models.demonstration.Demonstration`, ``[B, n]``.
+        keys: ``[B]`` PRNG keys.
+        init_theta: as in :func:`sample_chains`, shared by every fit.
+
+    Returns:
+        the :class:`Draws` with a leading ``[B]`` axis, as NumPy arrays.
+    """
+    if plan.chain_method == "parallel":
+        raise ValueError("a batch of fits runs its chains 'sequential' or 'vectorized'")
+    if init_theta is None:
+        init_theta = jnp.zeros(problem.reward_model.param_shape)
+    draws = _compiled_batch(plan, problem, demonstrations, keys, init_theta)
     return jax.tree.map(np.asarray, draws)
