@@ -21,7 +21,16 @@ equally spaced from the fit's draws:
   ``Normal(0, 1)`` prior: it targets another posterior, so it may show as
   miscalibrated.
 
-The random-walk samplers and ValueWalk make :data:`DRAWS_FACTOR` times as many
+Besides the three rewards, each sampler ranks one test quantity, the log Jacobian
+``log det(I - gamma P_pi)`` of the reward's greedy policy (:func:`log_det_quantity`):
+the factor by which ValueWalk's target differs from the stated one. The MDP is a
+cycle of three states, and the Jacobian depends only on the cyclic orientation of
+the rewards' order, so it leaves each reward's marginal as it is: only a function
+of the policy can show ValueWalk's error here.
+
+Every sampler gets the same seed: the same truths, the same demonstrations
+(common random numbers; PolicyWalk's truths are lattice points and differ). The
+random-walk samplers and ValueWalk make :data:`DRAWS_FACTOR` times as many
 draws, so that the kept ones are about as independent as NUTS's.
 
 Outputs (``DIR/calibration/``, written atomically by :func:`write`):
@@ -80,6 +89,8 @@ SAMPLERS = {
 #: ValueWalk's NUTS mix more slowly than NUTS on the rewards, so that they make more
 #: draws for the kept ones to be about as independent (see ``median_min_ess_draws``)
 DRAWS_FACTOR = {"mh": 10, "policywalk": 10, "valuewalk": 4}
+#: the test quantity ranked besides the reward components
+QUANTITY = "log_det(I - gamma P_pi)"
 #: the target each sampler is ranked against
 TARGETS = {"valuewalk": "ValueWalk's, ranked against the stated prior"}
 
@@ -145,14 +156,22 @@ def three_state_problem(box: bool):
     return BIRLProblem(MDP(transitions, discount=0.9), prior, eta=1.0)
 
 
+def log_det_quantity(problem):
+    """``theta -> log det(I - gamma P_pi(r))`` of the greedy policy: ValueWalk's factor.
+
+    A test quantity (a function of the greedy policy, so of few values): ValueWalk's
+    target divides the stated posterior by ``det(I - gamma P_pi(r))``, which by the
+    symmetry of this MDP leaves each reward's marginal alone but moves this.
+    """
+    from models.value_space import log_abs_det_jacobian
+
+    return lambda theta: log_abs_det_jacobian(problem.mdp, problem.solve(theta).values)
+
+
 def run(config: CalibrationConfig) -> CalibrationResult:
     """SBC of each sampler of ``config.samplers`` (see the module docstring)."""
-    import jax
-
     from inference.calibration import calibrate
 
-    names = list(SAMPLERS)
-    seeds = np.asarray(jax.random.randint(jax.random.key(config.seed), (len(names),), 0, 2**30))
     calibrations, seconds = {}, {}
     for name in config.samplers:
         kernel, parameterisation = SAMPLERS[name]
@@ -169,8 +188,11 @@ def run(config: CalibrationConfig) -> CalibrationResult:
             num_warmup=config.num_warmup * factor,
             num_samples=config.num_samples * factor,
             batch_size=config.batch_size,
-            # each sampler its own truths: a seed per sampler, from the master seed
-            seed=int(seeds[names.index(name)]),
+            quantities={QUANTITY: log_det_quantity(problem)},
+            # common random numbers: every sampler ranks the same truths on the same
+            # demonstrations (PolicyWalk's lattice truths aside), so a deviation that
+            # all share is the data set's and one of a single sampler is the sampler's
+            seed=config.seed,
         )
         seconds[name] = time.perf_counter() - start
     return CalibrationResult(config, calibrations, seconds)

@@ -248,11 +248,14 @@ def _calibration(out: Path, manifest: dict) -> list[str]:
     simulations = rows[0]["simulations"]
     lines += [
         "**Shows:** for truths drawn from the prior and a demonstration simulated from each "
-        "(the 3-state MDP, 4 Boltzmann actions per state, eta = 1), the rank of each true "
-        "reward component among L draws kept from the sampler's fit. A calibrated sampler "
-        "gives uniform ranks: the rank ECDF minus the uniform CDF stays inside the grey "
-        "simultaneous 95% band. PolicyWalk is ranked against its lattice prior; ValueWalk's "
-        "target (no Jacobian) against the stated Normal prior, which it does not sample.",
+        "(the 3-state cycle MDP, 4 Boltzmann actions per state, eta = 1), the rank of each true "
+        "reward component, and of the log Jacobian log det(I - gamma P_pi) of its greedy "
+        "policy, among L draws kept from the sampler's fit. A calibrated sampler gives "
+        "uniform ranks: the rank ECDF minus the uniform CDF stays inside the grey "
+        "simultaneous 95% band. All samplers see the same truths and demonstrations, "
+        "except PolicyWalk, ranked against its lattice prior. ValueWalk's target (without "
+        "that Jacobian) is ranked against the stated Normal prior, which it does not "
+        "sample; on this symmetric MDP only the policy's quantity can show it.",
         "",
         "**Paper:** no calibration (the paper samples with PolicyWalk's MCMC).",
         "",

@@ -12,8 +12,9 @@ uniform. :func:`calibrate` does this for a :class:`~models.birl.BIRLProblem`:
 3. fit each one with the kernel and parameterisation, all ``N`` in batches of one
    ``vmap`` program (:func:`fit_demonstrations`);
 4. keep ``L`` draws equally spaced over the chains' ``num_chains * num_samples``
-   draws (a fixed thinning factor) and count, per component, how many are below the
-   truth (:func:`sbc_ranks`): a rank in ``0..L``.
+   draws (a fixed thinning factor) and count, per component and per test quantity
+   (any scalar function of the reward, e.g. one of its greedy policy), how many are
+   below the truth (:func:`sbc_ranks`): a rank in ``0..L``.
 
 The ranks are uniform on ``0..L`` when the sampler is exact and the kept draws are
 independent; correlated draws bend the rank ECDF as an over-dispersed posterior
@@ -71,7 +72,7 @@ class Calibration(NamedTuple):
     num_ranks: int
     """``L``, the number of kept draws per simulation."""
     components: tuple[str, ...]
-    """``K`` names: ``reward[i]`` (or ``theta[i]``), then ``eta`` when it is latent."""
+    """``K`` names: ``reward[i]`` (or ``theta[i]``), ``eta`` when latent, the test quantities."""
     p_values: np.ndarray
     """``[K]`` ArviZ ``pot_c`` uniformity test of the randomised PIT values."""
     chi_square_p_values: np.ndarray
@@ -79,7 +80,7 @@ class Calibration(NamedTuple):
     pit: np.ndarray
     """``[N, K]`` randomised PIT values ``(rank + U) / (L + 1)``."""
     truths: np.ndarray
-    """``[N, K]`` the truths drawn from the prior."""
+    """``[N, K]`` the truths drawn from the prior (and their test quantities)."""
     min_ess: np.ndarray
     """``[N]`` each fit's smallest bulk ESS over the components (all its draws)."""
     thinning: float
@@ -231,8 +232,10 @@ def fit_demonstrations(plan: Plan, problem, demonstrations, keys, *, batch_size:
     Runs :func:`~inference.sampling.sample_chains_batch` on consecutive chunks of
     ``batch_size`` (the last one padded with copies of the last demonstration, whose
     fits are dropped), so every chunk runs one compiled program. The fits are
-    independent given their keys: any split of the batch -- over chunks here, or over
-    devices or processes -- gives the same draws.
+    independent given their keys: in float64 any split of the batch -- over chunks
+    here, or over devices or processes -- gives the same draws; in float32 the
+    batched arithmetic rounds differently with the chunk's size and the chains
+    amplify it, so only the same ``batch_size`` gives the same draws.
     """
     total = keys.shape[0]
     padded = -(-total // batch_size) * batch_size
@@ -258,12 +261,13 @@ def sbc_ranks(truths, draws, key=None, atol: float = 0.0) -> np.ndarray:
         truths: ``[N, K]``.
         draws: ``[N, L, K]`` posterior draws of each simulation.
         key: PRNG key for the ties (needed only when there are ties).
-        atol: a draw within ``atol`` of the truth is a tie (``0``: exactly equal).
+        atol: a draw within ``atol`` of the truth is a tie (``0``: exactly equal); a
+            number or ``[K]``, one per component.
 
     Returns:
         integer ranks in ``0..L``: ``#{draws < truth - atol} + U{0..#ties}``.
     """
-    truths, draws = np.asarray(truths), np.asarray(draws)
+    truths, draws, atol = np.asarray(truths), np.asarray(draws), np.asarray(atol)
     below = np.sum(draws < truths[:, None] - atol, axis=1)
     ties = np.sum(np.abs(draws - truths[:, None]) <= atol, axis=1)
     if not np.any(ties):
@@ -306,6 +310,15 @@ def _min_bulk_ess(draws) -> np.ndarray:
 # -- the whole -------------------------------------------------------------------------------------
 
 
+def _evaluate(quantities: dict, names: tuple, theta) -> np.ndarray:
+    """``[N, L, Q]`` each quantity at each of ``theta [N, L, ...]``."""
+
+    def one(t):
+        return jnp.stack([jnp.asarray(quantities[name](t), float) for name in names])
+
+    return np.asarray(jax.jit(jax.vmap(jax.vmap(one)))(jnp.asarray(theta)))
+
+
 def _component_names(problem: BIRLProblem) -> tuple[str, ...]:
     size = int(np.prod(problem.reward_model.param_shape))
     names = tuple(f"{problem.param_site}[{i}]" for i in range(size))
@@ -334,6 +347,7 @@ def calibrate(
     num_samples: int = 1000,
     num_chains: int = 1,
     batch_size: int = 100,
+    quantities: dict | None = None,
     seed: int = 0,
 ) -> Calibration:
     """Simulation-based calibration of ``kernel`` on ``problem`` (see the module docstring).
@@ -351,6 +365,9 @@ def calibrate(
         num_warmup, num_samples, num_chains: each fit's MCMC sizes (``num_chains *
             num_samples >= L``); chains run one after the other in each fit.
         batch_size: fits run together in one ``vmap`` program.
+        quantities: ``{name: f}``, test quantities ranked besides the components:
+            ``f(theta)`` a scalar (JAX-traceable) of the reward parameters, e.g. a
+            function of the greedy policy. Values within ``1e-6`` of each other tie.
         seed: PRNG seed; the same seed gives the same ranks.
 
     Returns:
@@ -378,6 +395,10 @@ def calibrate(
             f"{num_chains * num_samples}"
         )
     states = _check_states(problem, states)
+    quantities = dict(quantities or {})
+    for name, quantity in quantities.items():
+        if not isinstance(name, str) or not callable(quantity):
+            raise ValueError(f"quantities maps names to functions of theta, got {name!r}")
     shape = problem.reward_model.param_shape
     if prior is None and isinstance(kernel, PolicyWalk):
         prior = lattice_prior(problem, kernel.step_size)
@@ -421,15 +442,24 @@ def calibrate(
         draws = np.concatenate([draws, samples["eta"][..., None]], axis=-1)
         truth = np.concatenate([truth, np.asarray(truths["eta"])[:, None]], axis=-1)
     pooled = draws.reshape(num_simulations, num_chains * num_samples, -1)
-    kept = pooled[:, (np.arange(num_ranks) * pooled.shape[1]) // num_ranks]
-    atol = kernel.step_size / 4 if isinstance(kernel, PolicyWalk) else 0.0
+    keep = (np.arange(num_ranks) * pooled.shape[1]) // num_ranks
+    kept = pooled[:, keep]
+    atol = np.full(truth.shape[1], kernel.step_size / 4 if isinstance(kernel, PolicyWalk) else 0.0)
+    if quantities:
+        theta = samples[problem.param_site].reshape((num_simulations, -1) + shape)[:, keep]
+        names = tuple(quantities)
+        kept = np.concatenate([kept, _evaluate(quantities, names, theta)], axis=-1)
+        truth = np.concatenate(
+            [truth, _evaluate(quantities, names, truths[problem.param_site][:, None])[:, 0]], -1
+        )
+        atol = np.concatenate([atol, np.full(len(names), 1e-6)])
     ranks = sbc_ranks(truth, kept, key_ties, atol)
     pit = (ranks + np.asarray(jax.random.uniform(key_pit, ranks.shape))) / (num_ranks + 1)
     p_values, chi_square = uniformity_p_values(pit)
     return Calibration(
         ranks=ranks,
         num_ranks=num_ranks,
-        components=_component_names(problem),
+        components=_component_names(problem) + tuple(quantities),
         p_values=p_values,
         chi_square_p_values=chi_square,
         pit=pit,

@@ -184,6 +184,8 @@ def test_bad_states_and_eta_prior_are_refused():
     latent = _problem(dist.Normal(0.0, 1.0), eta_prior=_Unsampleable())
     with pytest.raises(ValueError, match="eta_prior _Unsampleable cannot be sampled"):
         calibrate(latent, STATES)
+    with pytest.raises(ValueError, match="quantities"):
+        calibrate(problem, STATES, quantities={"spread": 1.0})
     with pytest.raises(ValueError, match="BIRLProblem"):
         calibrate(MDP(THREE_STATE_TRANSITIONS, discount=0.9), STATES)
 

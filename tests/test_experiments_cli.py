@@ -22,6 +22,13 @@ TINY = {
     "table1": {},
     "recognition-errors": {"trials": 2},
     "benchmark": {"sizes": [2], "methods": ["nuts"], "warmup": 20, "samples": 20},
+    "calibration": {
+        "num_simulations": 8,
+        "num_ranks": 9,
+        "num_warmup": 20,
+        "num_samples": 20,
+        "samplers": ["mh"],
+    },
 }
 
 
@@ -175,9 +182,11 @@ def test_all_resumes_after_one_experiment_and_writes_everything(tmp_path, tiny):
         "fit-weights/fit_weights.png",
         "recognition-errors/recognition_errors.png",
         "benchmark/benchmark.png",
+        "calibration/ecdf_mh.png",
     ):
         assert f"]({image})" in report
-    assert report.count("**Paper:**") == 5 and "Not run yet" not in report
+    assert report.count("**Paper:**") == 6 and "Not run yet" not in report
+    assert "**Here** (8 simulations per sampler" in report
     assert "15 of 15 states for Demo 1" in report
 
     # everything finished: a second resume recomputes nothing
