@@ -1,5 +1,6 @@
 """Fitting reward posteriors: kernels, parameterisations and metrics as objects, one ``fit``."""
 
+from inference.calibration import Calibration, calibrate
 from inference.cores import use_cpu_cores
 from inference.diagnostics import ConvergenceWarning, Diagnostics, diagnose
 from inference.fit import BatchMAP, fit, fit_batch, make_problem
@@ -14,6 +15,7 @@ from inference.programs import trace_counts
 
 __all__ = [
     "BatchMAP",
+    "Calibration",
     "ConvergenceWarning",
     "Dense",
     "Diagnostics",
@@ -33,6 +35,7 @@ __all__ = [
     "RandomWalkMH",
     "Rewards",
     "Values",
+    "calibrate",
     "diagnose",
     "find_map",
     "find_value_space_map",
