@@ -25,7 +25,7 @@ Besides the three rewards, each sampler ranks one test quantity, the log Jacobia
 ``log det(I - gamma P_pi)`` of the reward's greedy policy (:func:`log_det_quantity`):
 the factor by which ValueWalk's target differs from the stated one. The MDP is a
 cycle of three states, and the Jacobian depends only on the cyclic orientation of
-the rewards' order, so it leaves each reward's marginal as it is: only a function
+the rewards' order, so it leaves each reward's prior marginal as it is: only a function
 of the policy can show ValueWalk's error here.
 
 Every sampler gets the same seed: the same truths, the same demonstrations

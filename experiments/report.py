@@ -255,7 +255,8 @@ def _calibration(out: Path, manifest: dict) -> list[str]:
         "simultaneous 95% band. All samplers see the same truths and demonstrations, "
         "except PolicyWalk, ranked against its lattice prior. ValueWalk's target (without "
         "that Jacobian) is ranked against the stated Normal prior, which it does not "
-        "sample; on this symmetric MDP only the policy's quantity can show it.",
+        "sample; on this symmetric MDP it leaves the rewards' marginals alone and shows in "
+        "the policy's quantity.",
         "",
         "**Paper:** no calibration (the paper samples with PolicyWalk's MCMC).",
         "",
