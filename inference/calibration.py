@@ -40,12 +40,13 @@ import numpy as np
 import numpyro.distributions as dist
 from numpyro.distributions import constraints
 
+from inference.distributed import run_batched
 from inference.kernels import NUTS, MCMCKernelSpec, PolicyWalk
 from inference.metric import Diagonal
 from inference.parameterisation import Parameterisation, Rewards
 from inference.policywalk import lattice_origin
 from inference.programs import count_trace
-from inference.sampling import Plan, sample_chains_batch
+from inference.sampling import Plan, _batch_program
 from models.birl import BIRLProblem
 from models.checks import check_count, check_seed
 from models.demonstration import Demonstration
@@ -226,17 +227,27 @@ def simulate_demonstrations(problem: BIRLProblem, truths: dict, states, key) -> 
 # -- the fits --------------------------------------------------------------------------------------
 
 
+def _fit_block(plan: Plan, problem, init_theta, demonstrations, keys) -> dict:
+    """``{site: [b, chains, draws, ...]}``: one device's block of fits (for ``run_batched``)."""
+    return _batch_program(plan, problem, demonstrations, keys, init_theta).samples
+
+
 def fit_demonstrations(plan: Plan, problem, demonstrations, keys, *, batch_size: int, init_theta):
     """``{site: [B, chains, draws, ...]}``: the fits of a batch of ``B`` demonstrations.
 
-    Runs :func:`~inference.sampling.sample_chains_batch` on consecutive chunks of
-    ``batch_size`` (the last one padded with copies of the last demonstration, whose
-    fits are dropped), so every chunk runs one compiled program. The fits are
-    independent given their keys: in float64 any split of the batch -- over chunks
-    here, or over devices or processes -- gives the same draws; in float32 the
-    batched arithmetic rounds differently with the chunk's size and the chains
-    amplify it, so only the same ``batch_size`` gives the same draws.
+    Runs the vmapped program on consecutive chunks of ``batch_size`` (the last one
+    padded with copies of the last demonstration, whose fits are dropped), each
+    chunk split over every device of every process joined by
+    :func:`inference.distributed.initialize` (:func:`inference.distributed.run_batched`;
+    on one process, its local devices, e.g. the CPU cores of
+    :func:`inference.use_cpu_cores`), so every chunk runs one compiled program and
+    every process gets all the fits. The fits are independent given their keys: in
+    float64 any split of the batch -- over chunks, devices or processes -- gives the
+    same draws; in float32 the batched arithmetic rounds differently with the block's
+    size and the chains amplify it, so only the same split gives the same draws.
     """
+    if init_theta is None:
+        init_theta = jnp.zeros(problem.reward_model.param_shape)
     total = keys.shape[0]
     padded = -(-total // batch_size) * batch_size
 
@@ -247,7 +258,7 @@ def fit_demonstrations(plan: Plan, problem, demonstrations, keys, *, batch_size:
     chunks = []
     for start in range(0, padded, batch_size):
         part = jax.tree.map(lambda x: x[start : start + batch_size], (demonstrations, keys))
-        chunks.append(sample_chains_batch(plan, problem, *part, init_theta).samples)
+        chunks.append(run_batched(_fit_block, part, (problem, init_theta), (plan,)))
     return {site: np.concatenate([c[site] for c in chunks])[:total] for site in chunks[0]}
 
 

@@ -2,8 +2,9 @@
 
 ``python tests/distributed_worker.py OUT.npz [TIMEOUT_S]`` with ``JAX_COORDINATOR_ADDRESS``,
 ``SOCIALLEARNING_NUM_PROCESSES`` and ``SOCIALLEARNING_PROCESS_ID`` set: joins the
-other processes, fits :func:`case`'s batch and saves the gathered result (and the
-error of a first fit given a different seed on each process).
+other processes, fits :func:`case`'s batch and :func:`calibration_case`'s, and saves
+the gathered results (and the error of a first fit given a different seed on each
+process).
 """
 
 import os
@@ -31,6 +32,26 @@ def case():
     return problem, demos, MAP(num_restarts=2, num_steps=200)
 
 
+def calibration_case():
+    """A small simulation-based calibration, its fits spread over the processes."""
+    import numpyro.distributions as dist
+
+    from inference import MH, calibrate
+    from models import MDP, BIRLProblem
+
+    transitions = np.array(
+        [
+            [[0.9, 0.1, 0.0], [0.0, 0.9, 0.1], [0.1, 0.0, 0.9]],
+            [[0.1, 0.9, 0.0], [0.0, 0.1, 0.9], [0.9, 0.0, 0.1]],
+        ]
+    )
+    problem = BIRLProblem(MDP(transitions, 0.9), dist.Normal(0.0, 1.0), eta=1.0)
+    return calibrate(
+        problem, [0, 1, 2, 0], kernel=MH(), num_simulations=6, num_ranks=9,
+        num_warmup=50, num_samples=60, batch_size=6, seed=1,
+    )  # fmt: skip
+
+
 def main(out: str, timeout_s: int = 60) -> None:
     os.environ.setdefault("JAX_PLATFORMS", "cpu")
     from inference import distributed, use_cpu_cores
@@ -49,6 +70,7 @@ def main(out: str, timeout_s: int = 60) -> None:
     except ValueError as error:
         mismatch = str(error)
     batch = fit_batch(problem, demos, kernel=kernel, seed=0)
+    calibration = calibration_case()
     np.savez(
         out,
         process_id=processes.process_id,
@@ -58,6 +80,7 @@ def main(out: str, timeout_s: int = 60) -> None:
         rewards=batch.rewards,
         policies=batch.policies,
         log_joints=batch.log_joints,
+        calibration_ranks=calibration.ranks,
     )
 
 

@@ -1,4 +1,4 @@
-"""Batches over processes: two local processes give the same MAPs as one."""
+"""Batches over processes: two local processes give the same MAPs, and calibration ranks, as one."""
 
 import os
 import signal
@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from distributed_worker import DEVICES_PER_PROCESS, case
+from distributed_worker import DEVICES_PER_PROCESS, calibration_case, case
 
 from inference import distributed, fit_batch
 
@@ -81,6 +81,7 @@ def test_two_processes_give_the_maps_of_one(tmp_path):
     problem, demos, kernel = case()
     # one process: the pytest process, with 2 devices (conftest), not initialised
     alone = fit_batch(problem, demos, kernel=kernel, seed=0)
+    alone_calibration = calibration_case()
     codes, logs = _wait(*workers, deadline_s=180)
     assert codes == [0, 0], "workers failed or timed out:\n" + "\n".join(logs)
     for i in range(2):
@@ -93,6 +94,8 @@ def test_two_processes_give_the_maps_of_one(tmp_path):
         np.testing.assert_allclose(out["rewards"], alone.rewards, rtol=0, atol=1e-9)
         np.testing.assert_allclose(out["log_joints"], alone.log_joints, rtol=1e-12)
         np.testing.assert_array_equal(out["policies"], alone.policies)
+        # a calibration's fits, 6 over 4 devices: the same ranks as here
+        np.testing.assert_array_equal(out["calibration_ranks"], alone_calibration.ranks)
     # the fits differ from each other, so a mix-up of the order would show
     assert len({tuple(r) for r in alone.policies}) == len(demos)
 
