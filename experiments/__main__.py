@@ -2,7 +2,7 @@
 
 Names: ``light-box`` (Fig. 2), ``fit-weights`` (lambda fitted to infant data),
 ``table1`` (Table 1), ``recognition-errors`` (Fig. 5), ``benchmark`` (sampler
-speed), or ``all``. Options:
+speed), ``active-learning`` (a learner that asks the demonstrator), or ``all``. Options:
 
 ``--out DIR``   where everything goes (default ``results``): one folder per experiment
                 and ``DIR/report.md``, an index of every figure and table.
@@ -56,7 +56,14 @@ from pathlib import Path
 
 __all__ = ["EXPERIMENTS", "SIZES", "MANIFEST", "Piece", "pieces", "load_manifest", "main"]
 
-EXPERIMENTS = ("light-box", "fit-weights", "table1", "recognition-errors", "benchmark")
+EXPERIMENTS = (
+    "light-box",
+    "fit-weights",
+    "table1",
+    "recognition-errors",
+    "benchmark",
+    "active-learning",
+)
 MANIFEST = ".done.json"
 
 SIZES = {
@@ -71,6 +78,7 @@ SIZES = {
             "warmup": 500,
             "samples": 1000,
         },
+        "active-learning": {"runs": 50, "budget": 20, "num_draws": 64},
     },
     "quick": {
         "light-box": {"num_warmup": 300, "num_samples": 500, "num_chains": 2, "runs": 200},
@@ -83,6 +91,7 @@ SIZES = {
             "warmup": 200,
             "samples": 300,
         },
+        "active-learning": {"runs": 4, "budget": 10, "num_draws": 16},
     },
 }
 """Sizes per experiment. Quick keeps every ``lambda`` (11 per panel) and every error
@@ -257,6 +266,34 @@ def _fit_loop(run: Run) -> dict:
     return {row["kernel"]: row["later_fit_median_s"] for row in rows}
 
 
+ACTIVE_LEARNING_OUTPUTS = tuple(
+    f"active-learning/{name}"
+    for name in (
+        "active_learning.csv",
+        "active_learning_paired.csv",
+        "active_learning_paired.md",
+        "active_learning.png",
+    )
+)
+
+
+def _active_learning(run: Run) -> dict:
+    from experiments import active_learning
+
+    s = run.sizes["active-learning"]
+    config = active_learning.ActiveLearningConfig(
+        runs=s["runs"], budget=s["budget"], num_draws=s["num_draws"], seed=run.seed
+    )
+    result = active_learning.run(config)
+    active_learning.write(result, run.out / "active-learning")
+    return {
+        f"{row['world']}_{row['criterion']}_minus_random": round(
+            row["policy_loss_difference_fraction"], 4
+        )
+        for row in result.paired
+    }
+
+
 def benchmark_settings(defaults: dict, args) -> dict:
     """The benchmark's settings: :data:`SIZES`' with the command's benchmark options.
 
@@ -317,6 +354,8 @@ def pieces(sizes: dict) -> list[Piece]:
             sizes["recognition-errors"],
         ),
     ]
+    al = sizes["active-learning"]
+    out.append(Piece("active-learning/runs", ACTIVE_LEARNING_OUTPUTS, _active_learning, al))
     bm = sizes["benchmark"]
     if bm.get("task") == "fit-loop":
         settings = {"fits": bm.get("fits", 1000)}

@@ -235,7 +235,71 @@ def _benchmark(out: Path, manifest: dict) -> list[str]:
     return lines
 
 
-SECTIONS = (_light_box, _fit_weights, _table1, _recognition_errors, _benchmark)
+def _active_learning(out: Path, manifest: dict) -> list[str]:
+    lines = ["## A learner that asks: active querying of the demonstrator (beyond the paper)", ""]
+    if not _done(manifest, out, "active-learning/runs"):
+        return lines + [_not_run("active-learning"), ""]
+    paired = read_csv(out / "active-learning/active_learning_paired.csv")
+    rows = read_csv(out / "active-learning/active_learning.csv")
+
+    def verdict(row) -> str:
+        low = row["policy_loss_difference_ci_low_fraction"]
+        high = row["policy_loss_difference_ci_high_fraction"]
+        if high < 0:
+            return "better than random"
+        if low > 0:
+            return "worse than random"
+        return "not distinguishable from random"
+
+    found = "; ".join(
+        f"{row['world']}, {row['criterion']}: {100 * row['policy_loss_difference_fraction']:+.1f}"
+        f" points [{100 * row['policy_loss_difference_ci_low_fraction']:+.1f}, "
+        f"{100 * row['policy_loss_difference_ci_high_fraction']:+.1f}], {verdict(row)}"
+        for row in paired
+    )
+    last = max(row["queries"] for row in rows)
+    final = "; ".join(
+        f"{row['world']}, {row['criterion']}: {row['mean_policy_loss_fraction']:.2f}"
+        for row in rows
+        if row["queries"] == last
+    )
+    lines += [
+        "![policy loss and EVD against queries](active-learning/active_learning.png)",
+        "",
+        "**Shows:** a learner that chooses where to ask the demonstrator (a Boltzmann "
+        "demonstrator under the true reward) after a 4-pair demonstration, refitting a "
+        "Laplace approximation of the BIRL posterior after every answer; the policy loss "
+        "(fraction of the queryable states whose learned action is not optimal) and the "
+        "expected value difference of the learned policy against the number of queries, "
+        "per criterion (mean over paired runs, 95% t-interval bands). Gridworld: 8 x 8, "
+        "any state; recycling game: which of the 15 object configurations to ask about.",
+        "",
+        "**Paper:** not in the paper, whose learner only watches; its authors' next step "
+        "(Lopes, Melo & Montesano, ECML PKDD 2009) let the learner ask where the posterior "
+        "policy is most uncertain (active sampling).",
+        "",
+        f"**Here:** after {paired[0]['queries']} queries the paired difference in policy loss, "
+        f"criterion minus random, is {found}. After {last} queries the mean policy loss is "
+        f"{final}.",
+        "",
+        (out / "active-learning/active_learning_paired.md").read_text().strip(),
+        "",
+        "Data: [active_learning.csv](active-learning/active_learning.csv), "
+        "[active_learning_paired.csv](active-learning/active_learning_paired.csv). "
+        + _settings(manifest, "active-learning/runs"),
+        "",
+    ]
+    return lines
+
+
+SECTIONS = (
+    _light_box,
+    _fit_weights,
+    _table1,
+    _recognition_errors,
+    _benchmark,
+    _active_learning,
+)
 
 
 def render_report(out: Path, manifest: dict) -> str:
