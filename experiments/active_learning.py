@@ -49,6 +49,7 @@ Outputs (``DIR/active-learning/``), written atomically by :func:`write`:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import NamedTuple
 
@@ -392,6 +393,8 @@ def figure(rows: list[dict]):
 
     One row of panels per world, one curve per criterion with its 95% band.
     """
+    from matplotlib.ticker import MaxNLocator
+
     from experiments.plots import _pyplot, interval_curve
 
     plt = _pyplot()
@@ -415,6 +418,7 @@ def figure(rows: list[dict]):
                     color=COLOURS.get(criterion, None), marker=".",
                 )  # fmt: skip
             ax.set_xlabel("queries asked")
+            ax.xaxis.set_major_locator(MaxNLocator(integer=True))
             ax.set_ylabel(label)
             ax.set_ylim(bottom=0)
             ax.grid(True, alpha=0.3)
@@ -435,3 +439,147 @@ def write(result: ActiveLearningResult, out_dir) -> list[Path]:
         atomic_write_text(out_dir / "active_learning_paired.md", paired_markdown(result.paired)),
         plots.save_figure(figure(result.rows), out_dir / "active_learning.png", dpi=150),
     ]
+
+
+def refit_warmup_study(
+    warmups=(10, 25, 50, 100, 200),
+    *,
+    grid_size: int = 5,
+    first_pairs: int = 6,
+    num_samples: int = 500,
+    reference_warmup: int = 1000,
+    reference_samples: int = 2000,
+    repeats: int = 3,
+    seed: int = 0,
+) -> list[dict]:
+    """How short may a refit's NUTS warm-up be when it starts at the previous posterior?
+
+    On the notebook's gridworld (``grid_size`` x ``grid_size``, goal (0, N - 1), trap
+    (1, N - 2), ``eta = 10``): a posterior on ``first_pairs`` Boltzmann pairs, one more
+    pair, and then refits on the longer demonstration whose chain starts at the
+    first posterior's mean reward, with each warm-up of ``warmups``. Each is compared
+    with a reference fit of the longer demonstration (two chains of
+    ``reference_warmup`` + ``reference_samples``) by the mean over states of the total
+    variation distance between their posterior predictives of the greedy policy; a
+    cold fit (NumPyro's random start, warm-up 500) of the same size gives the
+    Monte Carlo floor. ``repeats`` demonstrations, each a row per warm-up.
+
+    Returns:
+        rows ``{repeat, start, warmup, tv_distance_fraction}`` (``start`` is
+        ``"previous mean"`` or ``"cold"``).
+    """
+    from inference import NUTS, fit
+    from models.worlds.gridworld import gridworld
+
+    mdp = gridworld(grid_size, discount=0.9)
+    reward = np.zeros(mdp.num_states)
+    reward[grid_size - 1], reward[grid_size + grid_size - 2] = 1.0, -1.0
+    true_q = np.asarray(value_iteration(mdp, jnp.asarray(reward)).q_values)
+    problem = BIRLProblem(mdp, uniform_box(-1.0, 1.0), eta=GRID_ETA)
+    world = World("gridworld", problem, reward, true_q, None)
+    rows = []
+    for repeat in range(repeats):
+        key = jax.random.fold_in(jax.random.key(seed), repeat)
+        demos = first_demonstrations(key, world, 1, first_pairs + 1)
+        longer = Demonstration(mdp, np.asarray(demos.states[0]), np.asarray(demos.actions[0]))
+        shorter = Demonstration(
+            mdp, np.asarray(longer.states)[:-1], np.asarray(longer.actions)[:-1]
+        )
+        options = {"kernel": NUTS(), "num_chains": 1, "seed": repeat}
+        previous = fit(problem, shorter, num_warmup=500, num_samples=num_samples, **options)
+        start = previous.param_samples()[problem.param_site].mean(axis=0)
+        reference = fit(
+            problem, longer, kernel=NUTS(), num_warmup=reference_warmup,
+            num_samples=reference_samples, num_chains=2, seed=1000 + repeat,
+        ).greedy_policy_predictive()  # fmt: skip
+
+        def distance(posterior) -> float:
+            return float(
+                np.mean(0.5 * np.abs(posterior.greedy_policy_predictive() - reference).sum(-1))
+            )
+
+        cold = fit(problem, longer, num_warmup=500, num_samples=num_samples, **options)
+        rows.append(
+            {
+                "repeat": repeat,
+                "start": "cold",
+                "warmup": 500,
+                "tv_distance_fraction": distance(cold),
+            }
+        )
+        for warmup in warmups:
+            warm = fit(
+                problem, longer, num_warmup=warmup, num_samples=num_samples, init_theta=start,
+                **options,
+            )  # fmt: skip
+            rows.append(
+                {"repeat": repeat, "start": "previous mean", "warmup": warmup,
+                 "tv_distance_fraction": distance(warm)}
+            )  # fmt: skip
+    return rows
+
+
+def laplace_refit_study(
+    refit_rounds=(1, 2, 4), *, runs: int = 20, first_pairs: int = 8, seed: int = 0
+) -> list[dict]:
+    """Is one round of Adam from the previous mode enough for a Laplace refit?
+
+    On the experiment's gridworld: for ``runs`` demonstrations of ``first_pairs + 1``
+    Boltzmann pairs, the mode of the first ``first_pairs`` (a cold search of
+    :class:`~inference.active.LaplaceDraws`' ``first_rounds``), then a refit with the
+    last pair from that mode with ``refit_rounds`` rounds, against a cold search on all
+    the pairs. Compared by the mean over states of the total variation distance
+    between the greedy-policy predictives of 64 draws each (the same Gaussian noise:
+    the distance is that of the modes and curvatures), and by the increase of the
+    potential at the refit's mode over the cold one's (nats; negative: the refit
+    found a better point). The floor is the distance between two cold fits with
+    different noise.
+    """
+    from inference.active import _potential, laplace_reward_draws
+    from inference.adam import cosine_rates
+    from inference.predictive import greedy_policy_predictive
+
+    world = make_world("gridworld")
+    problem = world.problem
+    settings = LaplaceDraws()
+    demos = first_demonstrations(jax.random.key(seed), world, runs, first_pairs + 1)
+    shorter = jax.tree.map(lambda x: x[:, :-1], demos)
+    cold_rates = cosine_rates(settings.first_learning_rate, settings.steps)
+    refit_rates = cosine_rates(settings.refit_learning_rate, settings.steps)
+
+    @partial(jax.jit, static_argnums=0)
+    def compare(rounds, demo, short, key):
+        z0 = jnp.zeros(problem.mdp.num_states)
+        draws = partial(laplace_reward_draws, problem, num_draws=settings.num_draws)
+        previous, _ = draws(short, key, z0, cold_rates, settings.first_rounds)
+        cold, theta_cold = draws(demo, key, z0, cold_rates, settings.first_rounds)
+        warm, theta_warm = draws(demo, key, previous, refit_rates, rounds)
+        _, theta_other = draws(
+            demo, jax.random.fold_in(key, 1), z0, cold_rates, settings.first_rounds
+        )
+
+        def predictive(theta):
+            return greedy_policy_predictive(jax.vmap(lambda t: problem.solve(t).q_values)(theta))
+
+        reference = predictive(theta_cold)
+
+        def tv(theta):
+            return jnp.mean(0.5 * jnp.abs(predictive(theta) - reference).sum(-1))
+
+        gap = _potential(problem, demo, warm) - _potential(problem, demo, cold)
+        return tv(theta_warm), tv(theta_other), gap
+
+    keys = jax.random.split(jax.random.key(seed + 1), runs)
+    rows = []
+    for rounds in refit_rounds:
+        warm, floor, gap = jax.vmap(partial(compare, rounds))(demos, shorter, keys)
+        rows.append(
+            {
+                "refit_rounds": rounds,
+                "refit_steps": rounds * settings.steps,
+                "tv_distance_fraction": float(np.mean(warm)),
+                "floor_tv_distance_fraction": float(np.mean(floor)),
+                "potential_gap_nats": float(np.mean(gap)),
+            }
+        )
+    return rows

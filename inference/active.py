@@ -527,6 +527,7 @@ def query_runs(
     approximation: LaplaceDraws | None = None,
     alpha: float = VAR_LEVEL,
     seed: int = 0,
+    shard: bool = True,
 ) -> QueryRuns:
     """``R`` independent runs of ``budget`` queries for each criterion, as one program.
 
@@ -548,6 +549,10 @@ def query_runs(
         approximation: the :class:`LaplaceDraws` settings.
         alpha: the value at risk's level.
         seed: the runs' keys derive from it.
+        shard: split the runs over the local devices (e.g. the CPU cores of
+            :func:`inference.use_cpu_cores`). The results agree in distribution, not
+            bit for bit, with an unsplit run: rounding differs, and in states where the
+            posterior barely separates two actions a draw's greedy action can flip.
     """
     indices = [criterion_index(c) for c in criteria]
     if not indices:
@@ -576,12 +581,18 @@ def query_runs(
     # room for the answers: pairs of weight zero until they are asked
     stacked = stacked.padded(length + budget)
     keys = jax.random.split(jax.random.key(check_seed(seed)), num_runs)
+    if shard:
+        from inference.fit import _shard_batch
+
+        # the runs are independent: each device takes its share (padded with copies
+        # of the last run, dropped below)
+        stacked, keys = _shard_batch((stacked, keys), jax.local_devices())
     config = (approximation, length, budget)
-    states, actions, scores, policies, demos = jax.tree.map(
-        np.asarray,
-        _query_runs(
-            config, jnp.asarray(indices), problem, stacked, keys, mask, true_q,
-            jnp.asarray(eta, jnp.result_type(float)), jnp.asarray(alpha, jnp.result_type(float)),
-        ),
+    outputs = _query_runs(
+        config, jnp.asarray(indices), problem, stacked, keys, mask, true_q,
+        jnp.asarray(eta, jnp.result_type(float)), jnp.asarray(alpha, jnp.result_type(float)),
     )  # fmt: skip
+    states, actions, scores, policies, demos = jax.tree.map(
+        lambda x: np.asarray(x)[:, :num_runs], outputs
+    )
     return QueryRuns(tuple(criteria), states, actions, scores, policies, demos)

@@ -19,6 +19,7 @@ from inference.active import (
     query_runs,
     queryable_states,
 )
+from inference.adam import cosine_rates
 from inference.predictive import q_value_draws
 from inference.query_criteria import (
     entropy,
@@ -204,11 +205,13 @@ def test_laplace_draws_are_exact_for_a_gaussian_posterior():
     mdp = MDP(STAY_SWITCH, discount=GAMMA)
     problem = BIRLProblem(mdp, dist.Normal(0.5, 2.0), eta=2.0)
     demo = Demonstration(mdp, [0, 1], [0, 1], weights=[0.0, 0.0])
-    rates = jnp.full(40, 0.3)
+    rates = cosine_rates(0.3, 40)
     mode, theta = jax.jit(laplace_reward_draws, static_argnums=6)(
         problem, demo, jax.random.key(0), jnp.zeros(2), rates, 5, 4000
     )
-    np.testing.assert_allclose(mode, [0.5, 0.5], atol=1e-3)
+    # Adam's steps are about the step size whatever the gradient: its last ones, at 1%
+    # of 0.3, leave the mode within about 0.01
+    np.testing.assert_allclose(mode, [0.5, 0.5], atol=0.02)
     # 4000 draws: the mean's standard error is 2 / sqrt(4000) = 0.03, the sd's about 0.02
     np.testing.assert_allclose(np.mean(theta, axis=0), [0.5, 0.5], atol=0.12)
     np.testing.assert_allclose(np.std(theta, axis=0), [2.0, 2.0], atol=0.1)
@@ -218,18 +221,19 @@ def test_laplace_draws_are_exact_for_a_gaussian_posterior():
 def test_query_loop_refits_compile_once_per_bucket_and_repeat_with_the_seed():
     problem, true_q = _grid_problem()
     first = Demonstration(problem.mdp, [0, 1, 3, 4, 6, 7], [2, 2, 3, 2, 3, 2])
-    options = {"criterion": "active-sampling", "budget": 4, "num_warmup": 40}
+    options = {"criterion": "active-sampling", "budget": 3, "num_warmup": 40}
     options |= {"refit_warmup": 15, "num_samples": 40, "seed": 2}
     before = trace_counts().get("sample", 0)
     loop = query_loop(problem, first, true_q, **options)
-    # 6 pairs, then 7, ..., 10: the first fit (its own plan) and the refits of the
-    # buckets 8 and 16 (6 to 10 pairs)
-    buckets = {bucket_length(n) for n in range(7, 11)}
+    # 6 pairs, then 7, 8, 9: the first fit (its own plan) and the refits of the
+    # buckets 8 (7 and 8 pairs) and 16 (9 pairs)
+    buckets = {bucket_length(n) for n in range(7, 10)}
+    assert buckets == {8, 16}
     assert trace_counts()["sample"] - before <= 1 + len(buckets)
-    assert len(loop.demonstration) == 6 + 4 and loop.states.shape == (4,)
+    assert len(loop.demonstration) == 6 + 3 and loop.states.shape == (3,)
     np.testing.assert_array_equal(loop.demonstration.states[6:], loop.states)
     np.testing.assert_array_equal(loop.demonstration.actions[6:], loop.actions)
-    assert loop.policies.shape == (5, 9) and loop.scores.shape == (4, 9)
+    assert loop.policies.shape == (4, 9) and loop.scores.shape == (3, 9)
     middle = trace_counts()["sample"]
     again = query_loop(problem, first, true_q, **options)
     assert trace_counts()["sample"] == middle  # nothing compiled again
