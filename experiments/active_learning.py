@@ -44,6 +44,12 @@ Outputs (``DIR/active-learning/``), written atomically by :func:`write`:
   random, of both measures over the runs (negative: the criterion does better) and
   its 95% t-interval;
 * ``active_learning.png`` -- both measures against the number of queries.
+
+How short the refits may be is measured by :func:`laplace_refit_study` (one round of
+40 Adam steps from the previous mode, the default, is as good as a cold search) and,
+for the NUTS loop :func:`inference.active.query_loop`, by :func:`refit_warmup_study`
+(50 warm-up steps from the previous posterior mean are at the Monte Carlo floor); the
+numbers are in the docstrings of :mod:`inference.active`.
 """
 
 from __future__ import annotations

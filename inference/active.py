@@ -26,7 +26,14 @@ Two implementations of step 2:
   the Gaussian ``N(z*, H^{-1})`` at the mode ``z*`` of ``U(z) = -log p(T(z), H) -
   log |T'(z)|`` with ``H`` its Hessian (:func:`inference.laplace.laplace_approximation`,
   eigenvalues made positive). The mode is found by Adam, each refit starting from the
-  previous mode. Draws ``z_d ~ N(z*, H^{-1})`` give rewards ``T(z_d)``. This is a
+  previous mode. Draws ``z_d ~ N(z*, H^{-1})`` give rewards ``T(z_d)``. One round of
+  40 Adam steps from the previous mode is enough for a refit: on the 8 x 8 gridworld
+  of :mod:`experiments.active_learning` (20 demonstrations of 9 pairs,
+  :func:`experiments.active_learning.laplace_refit_study`) it reaches a potential
+  0.22 nats *below* a cold search of 320 steps, and its greedy-policy predictive is
+  0.080 (mean total variation over states) from the cold one's with the same
+  Gaussian noise, against 0.126 between two cold fits with different noise; 2 or 4
+  rounds change that to 0.077. This is a
   cheap, smooth approximation, not the posterior: it misses skew and multiple modes
   (on a prior box it is a Gaussian bump mapped through a logistic), which is enough
   to rank states by how uncertain the learner is there but not to report posterior
@@ -306,7 +313,13 @@ def query_loop(
         candidates: states that may be asked (default: every non-absorbing state).
         num_warmup: warm-up of the first fit, from NumPyro's random start.
         refit_warmup: warm-up of each refit, started at the previous posterior mean
-            reward (see :mod:`experiments.active_learning` for how short is enough).
+            reward. 50 is enough: on a 5 x 5 gridworld (6 pairs, then 7;
+            :func:`experiments.active_learning.refit_warmup_study`, 2 demonstrations)
+            the greedy-policy predictive of 300 draws after 50 warm-up steps is 0.025
+            and 0.027 (mean total variation over states) from a reference of two
+            chains of 500 + 1000, where a cold fit with 500 warm-up steps is 0.030
+            and 0.043; 10 steps give 0.037 and 0.035, but 25 give 0.085 and 0.071
+            (NumPyro's mass-matrix windows, too short to estimate it, start at 20).
         num_samples, num_chains: draws per chain and chains of every fit.
         alpha: the value at risk's level.
         seed: every random choice (fits, ties, random scores, answers) derives from it.
