@@ -2,7 +2,8 @@
 
 Names: ``light-box`` (Fig. 2), ``fit-weights`` (lambda fitted to infant data),
 ``table1`` (Table 1), ``recognition-errors`` (Fig. 5), ``benchmark`` (sampler
-speed), ``calibration`` (simulation-based calibration of every sampler), or ``all``. Options:
+speed), ``calibration`` (simulation-based calibration of every sampler),
+``active-learning`` (a learner that asks the demonstrator), or ``all``. Options:
 
 ``--out DIR``   where everything goes (default ``results``): one folder per experiment
                 and ``DIR/report.md``, an index of every figure and table.
@@ -63,6 +64,7 @@ EXPERIMENTS = (
     "recognition-errors",
     "benchmark",
     "calibration",
+    "active-learning",
 )
 MANIFEST = ".done.json"
 
@@ -84,6 +86,7 @@ SIZES = {
             "num_warmup": 300,
             "num_samples": 500,
         },
+        "active-learning": {"runs": 50, "budget": 20, "num_draws": 64},
     },
     "quick": {
         "light-box": {"num_warmup": 300, "num_samples": 500, "num_chains": 2, "runs": 200},
@@ -102,6 +105,7 @@ SIZES = {
             "num_warmup": 100,
             "num_samples": 100,
         },
+        "active-learning": {"runs": 4, "budget": 10, "num_draws": 16},
     },
 }
 """Sizes per experiment. Quick keeps every ``lambda`` (11 per panel) and every error
@@ -287,6 +291,32 @@ def _calibration(run: Run) -> dict:
     calibration.write(result, run.out / "calibration")
     # the smallest p-value over components, per sampler
     return {name: round(float(min(sbc.p_values)), 4) for name, sbc in result.calibrations.items()}
+ACTIVE_LEARNING_OUTPUTS = tuple(
+    f"active-learning/{name}"
+    for name in (
+        "active_learning.csv",
+        "active_learning_paired.csv",
+        "active_learning_paired.md",
+        "active_learning.png",
+    )
+)
+
+
+def _active_learning(run: Run) -> dict:
+    from experiments import active_learning
+
+    s = run.sizes["active-learning"]
+    config = active_learning.ActiveLearningConfig(
+        runs=s["runs"], budget=s["budget"], num_draws=s["num_draws"], seed=run.seed
+    )
+    result = active_learning.run(config)
+    active_learning.write(result, run.out / "active-learning")
+    return {
+        f"{row['world']}_{row['criterion']}_minus_random": round(
+            row["policy_loss_difference_fraction"], 4
+        )
+        for row in result.paired
+    }
 
 
 def benchmark_settings(defaults: dict, args) -> dict:
@@ -365,6 +395,8 @@ def pieces(sizes: dict) -> list[Piece]:
             cal,
         )
     )
+    al = sizes["active-learning"]
+    out.append(Piece("active-learning/runs", ACTIVE_LEARNING_OUTPUTS, _active_learning, al))
     bm = sizes["benchmark"]
     if bm.get("task") == "fit-loop":
         settings = {"fits": bm.get("fits", 1000)}
