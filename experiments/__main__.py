@@ -291,6 +291,8 @@ def _calibration(run: Run) -> dict:
     calibration.write(result, run.out / "calibration")
     # the smallest p-value over components, per sampler
     return {name: round(float(min(sbc.p_values)), 4) for name, sbc in result.calibrations.items()}
+
+
 ACTIVE_LEARNING_OUTPUTS = tuple(
     f"active-learning/{name}"
     for name in (

@@ -282,6 +282,11 @@ def _calibration(out: Path, manifest: dict) -> list[str]:
     lines += [
         "Data: [calibration.csv](calibration/calibration.csv), "
         "[ranks.csv](calibration/ranks.csv). " + _settings(manifest, "calibration/sbc"),
+        "",
+    ]
+    return lines
+
+
 def _active_learning(out: Path, manifest: dict) -> list[str]:
     lines = ["## A learner that asks: active querying of the demonstrator (beyond the paper)", ""]
     if not _done(manifest, out, "active-learning/runs"):
