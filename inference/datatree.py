@@ -1,7 +1,11 @@
 """A :class:`~inference.posterior.Posterior` as an ArviZ ``DataTree``.
 
 Groups ``posterior``, ``sample_stats`` (under ArviZ's names), ``log_likelihood``
-(pointwise, for PSIS-LOO) and ``observed_data``. Built from the arrays the compiled
+(pointwise, for PSIS-LOO), ``log_prior`` (per sampled site, for power-scaling
+sensitivity), ``observed_data`` and, once replicated demonstrations were drawn
+(:meth:`~inference.posterior.Posterior.with_posterior_predictive`),
+``posterior_predictive``: the observed and replicated ``actions`` share the name and
+the ``pair`` dimension, as ArviZ's checks expect. Built from the arrays the compiled
 run already returned, rather than by ``arviz.from_numpyro``, which runs the model
 eagerly (about a second of compiling small operations per fit).
 """
@@ -54,4 +58,10 @@ def to_datatree(posterior):
         "log_likelihood": {"actions": posterior.pointwise_log_likelihood[..., :num_pairs]},
         "observed_data": {"actions": np.asarray(demo.actions)},
     }
-    return az.from_dict(data, coords=coords, dims=dims)
+    if posterior.posterior_predictive is not None:
+        data["posterior_predictive"] = dict(posterior.posterior_predictive)
+    tree = az.from_dict(data, coords=coords, dims=dims)
+    # its own call: the log prior of a site is one number per draw, whatever the
+    # site's dims in the posterior
+    tree["log_prior"] = az.from_dict({"log_prior": posterior.log_prior_samples()})["log_prior"]
+    return tree

@@ -9,15 +9,22 @@ compiles once.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from functools import partial
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from inference.diagnostics import Diagnostics, diagnose
-from inference.predictive import greedy_policy_predictive, q_value_draws
+from inference.predictive import (
+    boltzmann_policy_predictive,
+    greedy_policy_predictive,
+    q_value_draws,
+    replicated_actions,
+)
 from models.birl import BIRLProblem
+from models.checks import check_seed
 from models.demonstration import Demonstration, bucket_length
 from models.mdp import MDP
 
@@ -32,6 +39,24 @@ def _q_values(problem: BIRLProblem, theta, mdp: MDP):
 @jax.jit
 def _rewards(problem: BIRLProblem, theta):
     return jax.vmap(problem.reward)(theta)
+
+
+def _log_density(distribution, value):
+    # -inf off the support, as BIRLProblem.log_prior (NumPyro does not check it)
+    return jnp.where(distribution.support.check(value), distribution.log_prob(value), -jnp.inf)
+
+
+@jax.jit
+def _log_priors(problem: BIRLProblem, params: dict) -> dict:
+    """``{site: [draws]}`` each site's log prior density; they sum to ``problem.log_prior``."""
+    out = {
+        problem.param_site: jax.vmap(partial(_log_density, problem.prior))(
+            params[problem.param_site]
+        )
+    }
+    if problem.latent_eta:
+        out["eta"] = jax.vmap(partial(_log_density, problem.eta_prior))(params["eta"])
+    return out
 
 
 @jax.jit
@@ -99,6 +124,8 @@ class Posterior(_PointEstimate):
         stats: ``{field: [chains, draws]}`` NumPyro's per-draw kernel fields.
         pointwise_log_likelihood: ``[chains, draws, n]`` ``log L_r(x_i, a_i)``.
         laplace: the Laplace approximation of a Laplace metric (else ``None``).
+        posterior_predictive: ``{"actions": [chains, draws, n]}`` replicated
+            demonstrations (:meth:`with_posterior_predictive`), else ``None``.
     """
 
     problem: BIRLProblem
@@ -110,6 +137,7 @@ class Posterior(_PointEstimate):
     stats: dict
     pointwise_log_likelihood: np.ndarray
     laplace: object = None
+    posterior_predictive: dict | None = field(default=None, repr=False)
     _idata: object = field(default=None, repr=False)
     _map_params: dict | None = field(default=None, repr=False)
 
@@ -148,6 +176,26 @@ class Posterior(_PointEstimate):
         names = [self.problem.param_site] + (["eta"] if self.problem.latent_eta else [])
         return {name: self._flat(name) for name in names}
 
+    def eta_samples(self) -> np.ndarray:
+        """``[draws]`` the confidence of every draw (a fixed ``eta`` repeated), chains stacked."""
+        if self.problem.latent_eta:
+            return self._flat("eta")
+        draws = np.shape(self.samples[self.problem.param_site])[:2]
+        return np.full(int(np.prod(draws)), float(self.problem.eta))
+
+    def log_prior_samples(self) -> dict:
+        """``{site: [chains, draws]}`` log prior density of every draw, per sampled site.
+
+        The reward parameters' (``reward`` or ``theta``) and, when latent, ``eta``'s:
+        their sum is :meth:`~models.birl.BIRLProblem.log_prior`. ArviZ's ``log_prior``
+        group, which power-scaling sensitivity (``arviz_stats.psense``) scales.
+        """
+        params = {k: jnp.asarray(v) for k, v in self.param_samples().items()}
+        shape = np.shape(self.samples[self.problem.param_site])[:2]
+        return {
+            k: np.asarray(v).reshape(shape) for k, v in _log_priors(self.problem, params).items()
+        }
+
     def log_joint_samples(self) -> np.ndarray:
         """``[draws]`` log joint density ``log p(theta, H)`` of every draw."""
         params = {k: jnp.asarray(v) for k, v in self.param_samples().items()}
@@ -176,6 +224,42 @@ class Posterior(_PointEstimate):
         """
         q_values = jnp.asarray(self.q_value_samples(mdp))
         return np.asarray(greedy_policy_predictive(q_values, atol))
+
+    def boltzmann_policy_predictive(self, mdp: MDP | None = None) -> np.ndarray:
+        """``[S, A]`` the posterior predictive policy ``E[softmax(eta Q_r(x, .))]``.
+
+        The probability, averaged over the draws of the reward (and ``eta``), that the
+        demonstrator picks each action in each state: what the replicated actions of
+        :meth:`replicated_actions` are drawn from, state by state.
+        """
+        q_values = jnp.asarray(self.q_value_samples(mdp))
+        eta = jnp.asarray(self.eta_samples(), q_values.dtype)
+        return np.asarray(boltzmann_policy_predictive(q_values, eta))
+
+    def replicated_actions(self, seed: int = 0) -> np.ndarray:
+        """``[chains, draws, n]`` replicated demonstrations at the observed states.
+
+        The posterior predictive of the actions: for every draw ``(r, eta)``, one action
+        ``a_i ~ softmax(eta Q_r(x_i, .))`` at each demonstrated state ``x_i`` (in the
+        teacher's world). The same ``seed`` gives the same actions.
+        """
+        key = jax.random.key(check_seed(seed))
+        q_values = jnp.asarray(self.q_value_samples())
+        eta = jnp.asarray(self.eta_samples(), q_values.dtype)
+        actions = replicated_actions(key, q_values, eta, self.demonstration.states)
+        shape = np.shape(self.samples[self.problem.param_site])[:2]
+        return np.asarray(actions).reshape(shape + (len(self.demonstration),))
+
+    def with_posterior_predictive(self, seed: int = 0) -> Posterior:
+        """The same posterior with replicated demonstrations (:meth:`replicated_actions`).
+
+        Its ``idata`` has a ``posterior_predictive`` group (``actions [chain, draw,
+        pair]``, beside ``observed_data``), which posterior predictive and LOO-PIT plots
+        (``arviz_plots.plot_ppc_rootogram``, ``plot_loo_pit``) read. Replicates cost one
+        value iteration per draw, so a fit does not make them unasked.
+        """
+        predictive = {"actions": self.replicated_actions(seed)}
+        return replace(self, posterior_predictive=predictive, _idata=None)
 
     def mean_reward(self) -> np.ndarray:
         """Posterior mean reward ``[S]`` (or ``[S, A]``)."""
