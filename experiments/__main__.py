@@ -2,7 +2,8 @@
 
 Names: ``light-box`` (Fig. 2), ``fit-weights`` (lambda fitted to infant data),
 ``table1`` (Table 1), ``recognition-errors`` (Fig. 5), ``benchmark`` (sampler
-speed), or ``all``. Options:
+speed), ``sensitivity`` (priors and ``eta`` compared: power-scaling, PSIS-LOO,
+predictive checks), or ``all``. Options:
 
 ``--out DIR``   where everything goes (default ``results``): one folder per experiment
                 and ``DIR/report.md``, an index of every figure and table.
@@ -56,7 +57,14 @@ from pathlib import Path
 
 __all__ = ["EXPERIMENTS", "SIZES", "MANIFEST", "Piece", "pieces", "load_manifest", "main"]
 
-EXPERIMENTS = ("light-box", "fit-weights", "table1", "recognition-errors", "benchmark")
+EXPERIMENTS = (
+    "light-box",
+    "fit-weights",
+    "table1",
+    "recognition-errors",
+    "benchmark",
+    "sensitivity",
+)
 MANIFEST = ".done.json"
 
 SIZES = {
@@ -71,6 +79,7 @@ SIZES = {
             "warmup": 500,
             "samples": 1000,
         },
+        "sensitivity": {"num_warmup": 500, "num_samples": 1000, "num_chains": 2},
     },
     "quick": {
         "light-box": {"num_warmup": 300, "num_samples": 500, "num_chains": 2, "runs": 200},
@@ -83,6 +92,7 @@ SIZES = {
             "warmup": 200,
             "samples": 300,
         },
+        "sensitivity": {"num_warmup": 150, "num_samples": 250, "num_chains": 2},
     },
 }
 """Sizes per experiment. Quick keeps every ``lambda`` (11 per panel) and every error
@@ -257,6 +267,21 @@ def _fit_loop(run: Run) -> dict:
     return {row["kernel"]: row["later_fit_median_s"] for row in rows}
 
 
+def _sensitivity_world(world: str) -> Callable[[Run], dict]:
+    def compute(run: Run) -> dict:
+        from experiments import sensitivity
+
+        config = sensitivity.SensitivityConfig(
+            worlds=(world,), seed=run.seed, **run.sizes["sensitivity"]
+        )
+        result = sensitivity.run(config)
+        sensitivity.write(result, run.out / "sensitivity")
+        best = {r["comparison"]: r["model"] for r in result.loo[world] if r["rank"] == 0}
+        return {f"best_{comparison}": model for comparison, model in best.items()}
+
+    return compute
+
+
 def benchmark_settings(defaults: dict, args) -> dict:
     """The benchmark's settings: :data:`SIZES`' with the command's benchmark options.
 
@@ -317,6 +342,17 @@ def pieces(sizes: dict) -> list[Piece]:
             sizes["recognition-errors"],
         ),
     ]
+    from experiments.sensitivity import outputs as sensitivity_outputs
+
+    for world in ("gridworld", "light-box"):
+        out.append(
+            Piece(
+                f"sensitivity/{world}",
+                tuple(f"sensitivity/{name}" for name in sensitivity_outputs(world)),
+                _sensitivity_world(world),
+                sizes["sensitivity"],
+            )
+        )
     bm = sizes["benchmark"]
     if bm.get("task") == "fit-loop":
         settings = {"fits": bm.get("fits", 1000)}

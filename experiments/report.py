@@ -235,7 +235,103 @@ def _benchmark(out: Path, manifest: dict) -> list[str]:
     return lines
 
 
-SECTIONS = (_light_box, _fit_weights, _table1, _recognition_errors, _benchmark)
+def _best(rows: list[dict], comparison: str) -> str:
+    ranked = sorted((r for r in rows if r["comparison"] == comparison), key=lambda r: r["rank"])
+    if len(ranked) < 2:
+        return "n/a"
+    first, second = ranked[0], ranked[1]
+    return (
+        f"{first['model']} (elpd {first['elpd_loo_nats']:.1f} nats; next {second['model']}, "
+        f"{second['elpd_diff_nats']:.2f} ± {second['dse_nats']:.2f})"
+    )
+
+
+def _sensitivity(out: Path, manifest: dict) -> list[str]:
+    lines = ["## Priors and eta compared (beyond the paper)", ""]
+    worlds = [w for w in ("gridworld", "light-box") if _done(manifest, out, f"sensitivity/{w}")]
+    if not worlds:
+        return lines + [_not_run("sensitivity"), ""]
+    from experiments.sensitivity import psense_overview
+
+    psense = [row for w in worlds for row in read_csv(out / f"sensitivity/{w}_psense.csv")]
+    overview = psense_overview(psense)
+    loo_columns = [
+        "comparison", "model", "rank", "elpd_loo_nats", "se_nats", "elpd_diff_nats",
+        "dse_nats", "p_loo", "weight_fraction", "max_pareto_k", "bad_pareto_k_fraction",
+        "max_rhat", "divergences",
+    ]  # fmt: skip
+    lines += [
+        "One demonstration per world (a 4 x 4 gridworld, 40 pairs from a demonstrator with "
+        "eta = 5; the light box's restricted teacher, (off, head) three times), fitted by "
+        "NUTS under four priors at eta = 5 (uniform box [-1, 1], Normal(0, 0.5), "
+        "Laplace(0, 0.5), the goal prior on the simplex) and, with the uniform box, at "
+        "eta = 1, 20 and eta latent (Gamma(2, 0.4)). Every model sees the same pairs, so "
+        "their PSIS-LOO elpd compare.",
+        "",
+        "**Sensitivity** (power-scaling, `arviz_stats.psense`): per model, the largest "
+        "prior and likelihood sensitivity over the reward components (and eta), and how "
+        "many components are flagged (above 0.05: prior-data conflict when both are, "
+        "strong prior / weak likelihood when only the prior is). A flat prior (the uniform "
+        "box, the goal prior's flat directions) has prior sensitivity 0: power-scaling "
+        "cannot see a box's bounds.",
+        "",
+        markdown_table(overview, list(overview[0])),
+        "",
+        "Per component: "
+        + ", ".join(f"[{w}_psense.csv](sensitivity/{w}_psense.csv)" for w in worlds)
+        + ".",
+        "",
+    ]
+    for world in worlds:
+        lines += [
+            f"![{world}: power-scaled posteriors](sensitivity/{world}_psense.png)",
+            "",
+            f"**Shows ({world}):** each reward component's posterior (normal prior) with the "
+            "prior (top) or the likelihood (bottom) raised to the powers 0.8 and 1.25; "
+            "curves that move apart mark a component the prior or the data decides.",
+            "",
+        ]
+    for world in worlds:
+        rows = read_csv(out / f"sensitivity/{world}_loo.csv")
+        lines += [
+            f"**PSIS-LOO, {world}** (`arviz_stats.compare`, stacking weights; Pareto k above "
+            f"{rows[0]['pareto_k_threshold']:.2f} makes a pair's elpd term unreliable):",
+            "",
+            markdown_table(rows, loo_columns),
+            "",
+            f"**Here ({world}):** best prior {_best(rows, 'prior')}; best eta model "
+            f"{_best(rows, 'eta')}.",
+            "",
+        ]
+    if "gridworld" in worlds:
+        lines += [
+            "![gridworld: posterior predictive check](sensitivity/gridworld_ppc.png)",
+            "",
+            "**Shows:** how many of the 40 pairs show each action, in the demonstration "
+            "(observed) and in replicated demonstrations at the same states (one per "
+            "posterior draw of the uniform-prior, eta = 5 model: mean and interval).",
+            "",
+            "![gridworld: LOO-PIT](sensitivity/gridworld_loo_pit.png)",
+            "",
+            "**Shows:** the ECDF of the randomised LOO-PIT values of the demonstrated actions "
+            "minus the uniform CDF, with its simultaneous band: a curve inside the band is a "
+            "model whose leave-one-out predictions are calibrated for these pairs.",
+            "",
+        ]
+    names = [f"sensitivity/{w}" for w in worlds]
+    lines += [
+        "**Paper:** not in the paper, which uses the uniform box and a fixed eta.",
+        "",
+        "Data: "
+        + ", ".join(f"[{w}_loo.csv](sensitivity/{w}_loo.csv)" for w in worlds)
+        + ". "
+        + _settings(manifest, *names),
+        "",
+    ]
+    return lines
+
+
+SECTIONS = (_light_box, _fit_weights, _table1, _recognition_errors, _benchmark, _sensitivity)
 
 
 def render_report(out: Path, manifest: dict) -> str:

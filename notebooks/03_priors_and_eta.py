@@ -14,40 +14,36 @@
 # One demonstration, several models of it. BIRL's posterior
 # `p(r | H) ∝ p(r) Π_i softmax(η Q_r(x_i, ·))[a_i]` has two modelling choices:
 #
-# * the **prior** `p(r)`: the paper's uniform box, a sparse Laplace, or a prior on
-#   the simplex (non-negative rewards summing to 1, a Dirichlet);
+# * the **prior** `p(r)`: the paper's uniform box, a Normal, a sparse Laplace, or the
+#   goal prior on the simplex (non-negative rewards summing to 1, a Dirichlet);
 # * the **confidence η** of the Boltzmann likelihood: how close to optimal the learner
 #   believes the demonstrator is — fixed, or latent with a hyperprior.
 #
 # We fit each, compare them by PSIS-LOO (the expected log predictive density of a
-# held-out demonstrated pair, `arviz.compare`) and look at their posterior predictive
-# policies.
+# held-out demonstrated pair), ask how much each posterior depends on its prior
+# (power-scaling sensitivity), and check the model against the demonstration it was
+# fitted to (replicated demonstrations, LOO-PIT). The functions are those of
+# `python -m experiments sensitivity` (`experiments/sensitivity.py`).
 
 # %%
 import os
-import warnings
 
 from inference import use_cpu_cores
 
 use_cpu_cores(2)
 
-import arviz as az
-import jax
-import jax.numpy as jnp
 import matplotlib.pyplot as plt
 import numpy as np
-import numpyro.distributions as dist
 import pandas as pd
 
-from experiments import plots
-from inference import fit
-from models.likelihood import boltzmann_log_policy
+from experiments import plots, sensitivity
 from models.planning import value_iteration
-from models.priors import goal_prior, laplace, uniform_box
-from models.worlds.gridworld import goal_reward, gridworld, sample_demonstration
+from models.worlds.gridworld import goal_reward
 
 QUICK = os.environ.get("SOCIALLEARNING_QUICK") == "1"
-NUM_WARMUP, NUM_SAMPLES = (150, 250) if QUICK else (500, 1000)
+config = sensitivity.SensitivityConfig(
+    worlds=("gridworld",), num_warmup=150 if QUICK else 500, num_samples=250 if QUICK else 1000
+)
 
 # %% [markdown]
 # ## The demonstration
@@ -56,52 +52,35 @@ NUM_WARMUP, NUM_SAMPLES = (150, 250) if QUICK else (500, 1000)
 # η = 5 starting in the bottom-left cell.
 
 # %%
-N, TRUE_ETA = 4, 5.0
-mdp = gridworld(N, discount=0.9, sparse=True)
+mdp, demo, kernel = sensitivity.world_problem("gridworld", config, seed=3)
+N = config.grid_size
 S = N * N
-true_reward = goal_reward(S, N - 1)
-true_q = np.asarray(value_iteration(mdp, true_reward).q_values)
-demo = sample_demonstration(
-    jax.random.key(3), mdp, true_q, TRUE_ETA, start=(N - 1) * N, num_pairs=40, episode_length=2 * N
-)
+true_q = np.asarray(value_iteration(mdp, goal_reward(S, N - 1)).q_values)
 optimal = true_q >= true_q.max(axis=1, keepdims=True) - 1e-9  # [S, A]
 
 # %% [markdown]
 # ## The models
 #
-# Three priors at the true η = 5 (`models.priors.normal` is another option); the
-# uniform prior with η = 1 (a sloppy demonstrator) and η = 20 (a near-perfect one);
-# and η latent with a `Gamma(2, 0.4)` hyperprior (mean 5, sd 3.5).
-#
-# The simplex prior is `goal_prior(S, concentration=1)`, a flat Dirichlet. With a
-# concentration well below 1 it becomes a "one goal somewhere" prior, but then the
-# posterior has one sharp mode per candidate goal cell and NUTS stays in the mode it
-# starts near (MH with long chains fares better); a flat Dirichlet keeps this notebook
-# honest.
+# Four priors at the true η = 5: the uniform box on [−1, 1], `Normal(0, 0.5)`,
+# `Laplace(0, 0.5)` and the goal prior `goal_prior(S, concentration=0.5)`; and the
+# uniform prior with η = 1 (a sloppy demonstrator), η = 20 (a near-perfect one) and η
+# latent with a `Gamma(2, 0.4)` hyperprior (mean 5, sd 3.5). With a concentration well
+# below 0.5 the goal prior becomes a "one goal somewhere" prior, but then the posterior
+# has one sharp mode per candidate goal cell and NUTS stays in the mode it starts near:
+# check R-hat below.
 
 # %%
-models = {
-    "uniform, η=5": {"prior": uniform_box(-1.0, 1.0), "eta": 5.0},
-    "laplace(0, 0.5), η=5": {"prior": laplace(0.0, 0.5), "eta": 5.0},
-    "simplex, η=5": {"prior": goal_prior(S, scale=1.0, concentration=1.0), "eta": 5.0},
-    "uniform, η=1": {"prior": uniform_box(-1.0, 1.0), "eta": 1.0},
-    "uniform, η=20": {"prior": uniform_box(-1.0, 1.0), "eta": 20.0},
-    "uniform, η latent": {"prior": uniform_box(-1.0, 1.0), "eta_prior": dist.Gamma(2.0, 0.4)},
-}
-posteriors = {
-    name: fit(
-        mdp,
-        demo,
-        options["prior"],
-        eta=options.get("eta"),
-        eta_prior=options.get("eta_prior"),
-            num_warmup=NUM_WARMUP,
-        num_samples=NUM_SAMPLES,
-        num_chains=2,
-        seed=0,
-    )
-    for name, options in models.items()
-}
+specs = sensitivity.model_specs(config, S)
+posteriors = sensitivity.fit_models(
+    mdp,
+    demo,
+    specs,
+    kernel=kernel,
+    seeds=range(len(specs)),
+    num_warmup=config.num_warmup,
+    num_samples=config.num_samples,
+    num_chains=config.num_chains,
+)
 pd.DataFrame(
     {
         name: {
@@ -117,11 +96,11 @@ pd.DataFrame(
 # ## The posterior mean reward under each prior
 #
 # The prior shapes what the demonstration leaves open: the uniform box spreads the
-# unconstrained cells over [−1, 1]; the Laplace prior shrinks them towards 0; the
-# simplex prior has one unit of reward to share out, and gives most of it to the goal.
+# unconstrained cells over [−1, 1]; the Normal and Laplace priors shrink them towards 0;
+# the goal prior has one unit of reward to share out, and gives most of it to the goal.
 
 # %%
-shown = ["uniform, η=5", "laplace(0, 0.5), η=5", "simplex, η=5"]
+shown = ["uniform", "normal", "laplace", "goal"]
 fig, axes = plt.subplots(1, len(shown), figsize=(4.2 * len(shown), 3.8))
 for ax, name in zip(axes, shown):
     plots.grid_heatmap(
@@ -135,14 +114,14 @@ fig.tight_layout()
 # With η latent the demonstration also informs how rational the demonstrator was.
 
 # %%
-eta_draws = posteriors["uniform, η latent"].param_samples()["eta"]
+
+eta_draws = posteriors["uniform eta latent"].eta_samples()
+eta_prior = specs["uniform eta latent"]["eta_prior"]
 fig, ax = plt.subplots(figsize=(5.5, 3.4))
 ax.hist(eta_draws, bins=40, density=True, color="#9ecae1", edgecolor="#08519c", label="posterior")
 grid = np.linspace(0.01, max(25.0, eta_draws.max()), 300)
-ax.plot(
-    grid, np.exp(dist.Gamma(2.0, 0.4).log_prob(grid)), color="black", label="Gamma(2, 0.4) prior"
-)
-ax.axvline(TRUE_ETA, color="tab:red", ls="--", label="demonstrator's η")
+ax.plot(grid, np.exp(eta_prior.log_prob(grid)), color="black", label="Gamma(2, 0.4) prior")
+ax.axvline(config.demonstrator_eta, color="tab:red", ls="--", label="demonstrator's η")
 ax.set_xlabel("η (confidence of the Boltzmann likelihood)")
 ax.set_ylabel("density")
 ax.set_title("Posterior of η")
@@ -156,82 +135,93 @@ print(f"posterior mean η = {eta_draws.mean():.2f}, 90% interval [{low:.2f}, {hi
 #
 # ## Model comparison by PSIS-LOO
 #
-# `post.idata` holds the pointwise log likelihood of every demonstrated pair, so ArviZ
-# can estimate each model's expected log predictive density (elpd) by Pareto-smoothed
-# importance-sampling leave-one-out. Higher is better; `elpd_diff` and `dse` are the
-# difference from the best and its standard error.
+# Every model saw the same 40 pairs, so ArviZ can compare their expected log predictive
+# density (elpd) by Pareto-smoothed importance-sampling leave-one-out. Higher is better;
+# `elpd_diff_nats` and `dse_nats` are the difference from the best and its standard
+# error. PSIS also reports its own reliability: the Pareto k of each pair (above the
+# threshold the estimate for that pair is unreliable, and the model's elpd with it).
 
 # %%
-with warnings.catch_warnings():
-    # ArviZ warns about every model with a high Pareto k; we tabulate k below instead
-    warnings.filterwarnings("ignore", message="Estimated shape parameter of Pareto")
-    comparison = az.compare(
-        {name: post.idata for name, post in posteriors.items()}, round_to="none"
-    )
-comparison[["rank", "elpd", "se", "elpd_diff", "dse", "p", "weight"]].astype(float).round(2)
+columns = ["model", "rank", "elpd_loo_nats", "se_nats", "elpd_diff_nats", "dse_nats",
+           "weight_fraction", "max_pareto_k", "bad_pareto_k_fraction"]  # fmt: skip
+tables = {
+    comparison: pd.DataFrame(
+        sensitivity.loo_rows(
+            {n: p for n, p in posteriors.items() if comparison in specs[n]["comparisons"]},
+            comparison,
+        )
+    )[columns].round(2)
+    for comparison in ("prior", "eta")
+}
+tables["prior"]
 
 # %%
-order = comparison.sort_values("elpd")
+tables["eta"]
+
+# %%
+order = pd.concat(tables.values()).drop_duplicates("model").sort_values("elpd_loo_nats")
 fig, ax = plt.subplots(figsize=(6.5, 3.6))
-ax.errorbar(order["elpd"], np.arange(len(order)), xerr=order["se"], fmt="o", capsize=3)
-ax.set_yticks(np.arange(len(order)), order.index)
-ax.set_xlabel("elpd (PSIS-LOO), ± one standard error")
+ax.errorbar(
+    order["elpd_loo_nats"], np.arange(len(order)), xerr=order["se_nats"], fmt="o", capsize=3
+)
+ax.set_yticks(np.arange(len(order)), order["model"])
+ax.set_xlabel("elpd (PSIS-LOO, nats), ± one standard error")
 ax.set_title("Which model predicts a held-out pair best?")
 ax.grid(axis="x", alpha=0.3)
 fig.tight_layout()
 
 # %% [markdown]
 # η matters more than the prior: η = 1 predicts the demonstrator's choices as nearly
-# random and loses clearly, and η = 20 is overconfident; latent η lands close to the
-# best fixed value. The priors differ mainly in cells the demonstration never visits,
-# which a held-out pair says little about, so their differences are within a standard
-# error or two. PSIS also reports its own reliability — the Pareto k of each pair
-# (k > 0.7: the estimate for that pair is unreliable, and the model's elpd with it;
-# longer chains, i.e. without `SOCIALLEARNING_QUICK`, help):
+# random, and η = 20 is overconfident; latent η lands close to the best fixed value. The
+# priors differ mainly in cells the demonstration never visits, which a held-out pair says
+# little about, so their differences are within a standard error or two.
+#
+# ## How much does the posterior depend on the prior?
+#
+# Power-scaling (`arviz_stats.psense`): raise the prior (or the likelihood) to a power α
+# near 1, reweight the draws by importance sampling, and measure how far each reward
+# component's posterior moves (a cumulative Jensen–Shannon distance per unit log α).
+# Above 0.05 with the likelihood below it: the prior decides that component. The uniform
+# box is flat, so power-scaling cannot see it (its bounds are what matters).
 
 # %%
-with warnings.catch_warnings():
-    warnings.filterwarnings("ignore", message="Estimated shape parameter of Pareto")
-    pareto_k = {
-        name: np.asarray(az.loo(post.idata, pointwise=True).pareto_k)
-        for name, post in posteriors.items()
-    }
-pd.DataFrame(
-    {
-        name: {"max Pareto k": k.max(), "pairs with k > 0.7": int((k > 0.7).sum())}
-        for name, k in pareto_k.items()
-    }
-).T.round(2)
+rows = [r for n, p in posteriors.items() for r in sensitivity.sensitivity_rows(p, n)]
+pd.DataFrame(sensitivity.psense_overview(rows)).drop(columns="world").round(3)
 
+# %%
+sensitivity.psense_figure(posteriors["normal"], "Normal prior: power-scaled posteriors")
+# %% [markdown]
+# ## Does the model reproduce its data?
+#
+# Replicated demonstrations at the demonstrated states, one per posterior draw
+# (`posterior.with_posterior_predictive(seed)`), against the demonstration: how often each
+# action is shown, and the LOO-PIT of each demonstrated action (randomised, as actions are
+# discrete): inside the band, the model's leave-one-out predictions are calibrated.
+
+# %%
+checked = {
+    name: posteriors[name].with_posterior_predictive(seed=0)
+    for name in ("uniform", "uniform eta=1")
+}
+sensitivity.ppc_figure(checked["uniform"], "uniform prior, η = 5: replicated actions")
+# %%
+sensitivity.loo_pit_figure(checked["uniform"], "uniform prior, η = 5: LOO-PIT")
+# %%
+sensitivity.loo_pit_figure(checked["uniform eta=1"], "uniform prior, η = 1: LOO-PIT")
 # %% [markdown]
 # ## Posterior predictive policies
 #
-# What would each model predict the demonstrator does in every cell? Average the
-# Boltzmann policy `softmax(η Q_r)` over posterior draws of `r` (and of η, if latent):
-# arrows show the most probable action, their length and the colour its probability.
-
+# What would each model predict the demonstrator does in every cell? The Boltzmann policy
+# `softmax(η Q_r)` averaged over posterior draws of `r` (and of η, if latent),
+# `posterior.boltzmann_policy_predictive()`: arrows show the most probable action, their
+# length and the colour its probability.
 
 # %%
-def predictive_policy(post, max_draws: int = 200) -> np.ndarray:
-    """``[S, A]`` posterior predictive policy: the Boltzmann policy averaged over draws."""
-    params = post.param_samples()
-    step = max(1, len(post.reward_samples()) // max_draws)
-    rewards = jnp.asarray(post.reward_samples()[::step])
-    etas = jnp.asarray(
-        params["eta"][::step] if "eta" in params else np.full(len(rewards), post.problem.eta)
-    )
-
-    def one(reward, eta):
-        return jnp.exp(boltzmann_log_policy(value_iteration(mdp, reward).q_values, eta))
-
-    return np.asarray(jax.vmap(one)(rewards, etas).mean(axis=0))
-
-
-shown = ["uniform, η=5", "laplace(0, 0.5), η=5", "uniform, η=1", "uniform, η latent"]
+shown = ["uniform", "laplace", "uniform eta=1", "uniform eta latent"]
 fig, axes = plt.subplots(1, len(shown), figsize=(4.2 * len(shown), 3.8))
 summary = {}
 for ax, name in zip(axes, shown):
-    policy = predictive_policy(posteriors[name])
+    policy = posteriors[name].boltzmann_policy_predictive()
     best = policy.argmax(axis=1)
     plots.grid_heatmap(
         ax, policy.max(axis=1), N, cmap="Blues", vmin=0, vmax=1, label="P(action)", title=name

@@ -22,6 +22,7 @@ TINY = {
     "table1": {},
     "recognition-errors": {"trials": 2},
     "benchmark": {"sizes": [2], "methods": ["nuts"], "warmup": 20, "samples": 20},
+    "sensitivity": {"num_warmup": 40, "num_samples": 60, "num_chains": 2},
 }
 
 
@@ -85,6 +86,11 @@ def test_pieces_and_what_they_need():
     assert quick["light-box"]["runs"] < full["light-box"]["runs"] == 2000
     assert quick["recognition-errors"]["trials"] < full["recognition-errors"]["trials"] == 100
     assert quick["benchmark"]["sizes"] == [3, 6]
+    assert quick["sensitivity"]["num_samples"] < full["sensitivity"]["num_samples"]
+    assert [p.name for p in cli.select(pieces, ["sensitivity"])] == [
+        "sensitivity/gridworld",
+        "sensitivity/light-box",
+    ]
 
 
 def test_readme_first_command_is_the_quick_experiments_and_ci_runs_both():
@@ -175,9 +181,13 @@ def test_all_resumes_after_one_experiment_and_writes_everything(tmp_path, tiny):
         "fit-weights/fit_weights.png",
         "recognition-errors/recognition_errors.png",
         "benchmark/benchmark.png",
+        "sensitivity/gridworld_ppc.png",
+        "sensitivity/gridworld_loo_pit.png",
+        "sensitivity/light-box_psense.png",
     ):
         assert f"]({image})" in report
-    assert report.count("**Paper:**") == 5 and "Not run yet" not in report
+    assert report.count("**Paper:**") == 6 and "Not run yet" not in report
+    assert "| light-box | uniform | 3 | 0 |" in report  # a flat prior: no prior sensitivity
     assert "15 of 15 states for Demo 1" in report
 
     # everything finished: a second resume recomputes nothing

@@ -1,0 +1,122 @@
+"""The sensitivity experiment's helpers: power-scaling, PSIS-LOO tables, their inputs."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import numpyro.distributions as dist
+import pytest
+from conftest import random_mdp_arrays
+
+from experiments import sensitivity
+from inference import NUTS, Diagonal, Posterior, Rewards
+from models import MDP, BIRLProblem, Demonstration
+
+FOUR_ACTIONS = random_mdp_arrays(np.random.default_rng(7), 3, 4)
+
+
+@jax.jit
+def _pointwise(problem, theta, demo):
+    return jax.vmap(lambda r: problem.pointwise_log_likelihood({"reward": r}, demo))(theta)
+
+
+def _posterior(prior, demo_actions=(1, 2, 0, 3, 1, 2), eta=2.0, seed=0, draws=250):
+    """A :class:`Posterior` of importance-resampled prior draws: a posterior without a sampler.
+
+    Draws from the prior, resampled in proportion to the likelihood, are draws from the
+    posterior (approximately, for many prior draws), so psense and PSIS-LOO see a real one.
+    """
+    mdp = MDP(FOUR_ACTIONS, discount=0.9)
+    demo = Demonstration(mdp, states=[0, 1, 1, 2, 2, 2], actions=list(demo_actions))
+    problem = BIRLProblem(mdp, prior, eta=eta)
+    key_prior, key_resample = jax.random.split(jax.random.key(seed))
+    theta = problem.prior.sample(key_prior, (10 * draws,))
+    pointwise = _pointwise(problem, theta, demo)
+    pick = jax.random.categorical(key_resample, pointwise.sum(-1), shape=(2 * draws,))
+    reward = np.asarray(theta[pick]).reshape(2, draws, 3)
+    return Posterior(
+        problem, demo, NUTS(), Rewards(), Diagonal(), {"reward": reward}, {},
+        np.asarray(pointwise[pick]).reshape(2, draws, len(demo)),
+    )  # fmt: skip
+
+
+def test_precise_log_likelihood_is_the_likelihood_without_rounding():
+    post = _posterior(dist.Normal(0.0, 1.0))
+    precise = sensitivity.precise_log_likelihood(post)
+    # float64 here: the two agree to value iteration's tolerance
+    np.testing.assert_allclose(precise, post.pointwise_log_likelihood, atol=1e-5)
+    # a nearly certain action: float32 rounds log(1 - 1e-9) to 0, the precise form does not
+    q = np.array([[0.0, 20.0]])
+    big = jax.nn.log_softmax(jnp.asarray(q, jnp.float32) * 1.04)[0, 1]
+    assert float(big) == 0.0
+    post = _posterior(dist.Normal(0.0, 1.0), eta=60.0)
+    assert np.all(sensitivity.precise_log_likelihood(post) < 0)
+
+
+def test_sensitivity_rows_are_arviz_psense_and_a_flat_prior_is_insensitive():
+    import arviz_stats as azs
+
+    post = _posterior(dist.Normal(0.0, 0.5))
+    rows = sensitivity.sensitivity_rows(post, "normal", "test")
+    assert [r["component"] for r in rows] == ["0", "1", "2"]
+    with sensitivity._quiet_arviz():
+        tree = sensitivity.checked_tree(post)
+        prior = azs.psense(tree, var_names=["reward"], group="prior")["reward"].values
+        likelihood = azs.psense(tree, var_names=["reward"], group="likelihood")["reward"].values
+    np.testing.assert_allclose([r["prior_sensitivity_cjs"] for r in rows], prior)
+    np.testing.assert_allclose([r["likelihood_sensitivity_cjs"] for r in rows], likelihood)
+    # six pairs against a Normal(0, 0.5) prior: the prior has its say
+    assert max(prior) > sensitivity.THRESHOLD
+    flat = sensitivity.sensitivity_rows(_posterior(dist.Uniform(-1.0, 1.0)), "uniform")
+    assert [r["prior_sensitivity_cjs"] for r in flat] == [0.0, 0.0, 0.0]
+    assert {r["diagnosis"] for r in flat} <= {"ok"}
+    assert sensitivity._diagnosis(0.1, 0.1) == "potential prior-data conflict"
+    assert sensitivity._diagnosis(0.1, 0.01) == "potential strong prior / weak likelihood"
+    overview = sensitivity.psense_overview(rows + flat)
+    assert [o["components"] for o in overview] == [3, 3]
+
+
+def test_loo_rows_rank_models_of_one_demonstration():
+    import arviz_stats as azs
+
+    models = {
+        "normal": _posterior(dist.Normal(0.0, 1.0), seed=1),
+        "eta=0.1": _posterior(dist.Normal(0.0, 1.0), eta=0.1, seed=2),
+    }
+    rows = sensitivity.loo_rows(models, "eta", "test")
+    assert sorted(r["rank"] for r in rows) == [0, 1]
+    assert abs(sum(r["weight_fraction"] for r in rows) - 1.0) < 1e-9
+    for row in rows:
+        with sensitivity._quiet_arviz():
+            loo = azs.loo(sensitivity.checked_tree(models[row["model"]]), pointwise=True)
+        assert row["elpd_loo_nats"] == pytest.approx(float(loo.elpd))
+        assert row["max_pareto_k"] == pytest.approx(float(np.max(loo.pareto_k)))
+        assert set(row) == set(sensitivity.LOO_COLUMNS)
+    other = {"a": models["normal"], "b": _posterior(dist.Normal(0.0, 1.0), (0, 0, 0, 0, 0, 0))}
+    with pytest.raises(ValueError, match="one demonstration"):
+        sensitivity.loo_rows(other)
+
+
+def test_bad_settings_and_missing_replicates_raise():
+    with pytest.raises(ValueError, match="worlds"):
+        sensitivity.SensitivityConfig(worlds=("moon",))
+    with pytest.raises(ValueError, match="eta"):
+        sensitivity.SensitivityConfig(eta=0.0)
+    with pytest.raises(ValueError, match="other_etas"):
+        sensitivity.SensitivityConfig(other_etas=(1.0, -2.0))
+    with pytest.raises(ValueError, match="num_samples"):
+        sensitivity.SensitivityConfig(num_samples=0)
+    with pytest.raises(ValueError, match="world"):
+        sensitivity.outputs("moon")
+    with pytest.raises(ValueError, match="one seed per model"):
+        sensitivity.fit_models(None, None, {"a": {}}, kernel=NUTS(), seeds=[])
+    post = _posterior(dist.Normal(0.0, 1.0))
+    with pytest.raises(ValueError, match="with_posterior_predictive"):
+        sensitivity.ppc_figure(post)
+    with pytest.raises(ValueError, match="with_posterior_predictive"):
+        sensitivity.loo_pit_figure(post)
+    specs = sensitivity.model_specs(sensitivity.SensitivityConfig(), 3)
+    assert list(specs) == [
+        "uniform", "normal", "laplace", "goal", "uniform eta=1", "uniform eta=20",
+        "uniform eta latent",
+    ]  # fmt: skip
+    assert [n for n, s in specs.items() if "prior" in s["comparisons"]] == list(specs)[:4]
