@@ -271,9 +271,9 @@ def _sensitivity(out: Path, manifest: dict) -> list[str]:
         "**Sensitivity** (power-scaling, `arviz_stats.psense`): per model, the largest "
         "prior and likelihood sensitivity over the reward components (and eta), and how "
         "many components are flagged (above 0.05: prior-data conflict when both are, "
-        "strong prior / weak likelihood when only the prior is). A flat prior (the uniform "
-        "box, the goal prior's flat directions) has prior sensitivity 0: power-scaling "
-        "cannot see a box's bounds.",
+        "strong prior / weak likelihood when only the prior is). The uniform box with a fixed "
+        "eta is flat, so its prior sensitivity is 0: power-scaling cannot see a box's "
+        "bounds.",
         "",
         markdown_table(overview, list(overview[0])),
         "",
@@ -286,9 +286,10 @@ def _sensitivity(out: Path, manifest: dict) -> list[str]:
         lines += [
             f"![{world}: power-scaled posteriors](sensitivity/{world}_psense.png)",
             "",
-            f"**Shows ({world}):** each reward component's posterior (normal prior) with the "
-            "prior (top) or the likelihood (bottom) raised to the powers 0.8 and 1.25; "
-            "curves that move apart mark a component the prior or the data decides.",
+            f"**Shows ({world}):** the posterior of the reward components most sensitive to "
+            "the prior (at most four; Normal prior, eta = 5) with the prior (left) or the "
+            "likelihood (right) raised to the powers 0.8 and 1.25: curves that move apart "
+            "mark a component the prior, or the data, decides.",
             "",
         ]
     for world in worlds:
@@ -300,7 +301,13 @@ def _sensitivity(out: Path, manifest: dict) -> list[str]:
             markdown_table(rows, loo_columns),
             "",
             f"**Here ({world}):** best prior {_best(rows, 'prior')}; best eta model "
-            f"{_best(rows, 'eta')}.",
+            f"{_best(rows, 'eta')}."
+            + (
+                " The demonstration repeats one pair, so the pointwise elpd has no spread "
+                "and its standard errors are 0."
+                if all(r["se_nats"] == 0 for r in rows)
+                else ""
+            ),
             "",
         ]
     if "gridworld" in worlds:

@@ -486,7 +486,11 @@ def psense_figure(posterior, title: str = "", max_components: int = 4):
         components = {reward.name: reward}
     tree["posterior"] = xr.DataTree(xr.Dataset(components))
     with _quiet_arviz():
-        pc = azp.plot_psense_dist(tree, backend="matplotlib")
+        pc = azp.plot_psense_dist(
+            tree,
+            backend="matplotlib",
+            figure_kwargs={"figsize": (9.0, 1.0 + 2.6 * len(components))},
+        )
     figure = _figure(pc, title or "Power-scaled posteriors of the reward")
     for ax in figure.axes:
         ax.set_xlabel("reward")
@@ -551,10 +555,12 @@ def run(config: SensitivityConfig) -> SensitivityResult:
         world_seed = _seeds(config.seed, len(WORLDS))[WORLDS.index(world)]
         mdp, demo, kernel = world_problem(world, config, _seeds(world_seed, 1)[0])
         specs = model_specs(config, mdp.num_states)
-        seeds = _seeds(world_seed, 1 + len(specs))[1:]
-        fitted = fit_models(mdp, demo, specs, kernel=kernel, seeds=seeds, **sizes)
+        # the demonstration's seed first, then one per fit, then the replicates'
+        seeds = _seeds(world_seed, 2 + len(specs))
+        fitted = fit_models(mdp, demo, specs, kernel=kernel, seeds=seeds[1:-1], **sizes)
         if world == "gridworld":
-            fitted[CHECKED_MODEL] = fitted[CHECKED_MODEL].with_posterior_predictive(seeds[0])
+            checked = fitted[CHECKED_MODEL].with_posterior_predictive(seeds[-1])
+            fitted[CHECKED_MODEL] = checked
         posteriors[world] = fitted
         psense_tables[world] = [
             row for name, p in fitted.items() for row in sensitivity_rows(p, name, world)

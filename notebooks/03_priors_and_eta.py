@@ -171,10 +171,13 @@ ax.grid(axis="x", alpha=0.3)
 fig.tight_layout()
 
 # %% [markdown]
-# η matters more than the prior: η = 1 predicts the demonstrator's choices as nearly
-# random, and η = 20 is overconfident; latent η lands close to the best fixed value. The
-# priors differ mainly in cells the demonstration never visits, which a held-out pair says
-# little about, so their differences are within a standard error or two.
+# η = 1 predicts the demonstrator's choices as nearly random and loses clearly. Forty
+# pairs cannot tell a demonstrator of η = 5 from one of η = 20, and latent η lands with
+# them: their differences are within a standard error or two. The priors differ mainly
+# in cells the demonstration never visits, which a held-out pair says little about; a
+# prior that shrinks those cells towards 0 (Normal, Laplace) predicts a held-out pair a
+# little better than the box. Where many pairs have a high Pareto k (often η = 20: a
+# confident model leans on single pairs), that model's elpd is itself uncertain.
 #
 # ## How much does the posterior depend on the prior?
 #

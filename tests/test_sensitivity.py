@@ -1,5 +1,7 @@
 """The sensitivity experiment's helpers: power-scaling, PSIS-LOO tables, their inputs."""
 
+import warnings
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -9,33 +11,27 @@ from conftest import random_mdp_arrays
 
 from experiments import sensitivity
 from inference import NUTS, Diagonal, Posterior, Rewards
+from inference.predictive import q_value_draws
 from models import MDP, BIRLProblem, Demonstration
 
 FOUR_ACTIONS = random_mdp_arrays(np.random.default_rng(7), 3, 4)
 
 
-@jax.jit
-def _pointwise(problem, theta, demo):
-    return jax.vmap(lambda r: problem.pointwise_log_likelihood({"reward": r}, demo))(theta)
-
-
 def _posterior(prior, demo_actions=(1, 2, 0, 3, 1, 2), eta=2.0, seed=0, draws=250):
-    """A :class:`Posterior` of importance-resampled prior draws: a posterior without a sampler.
-
-    Draws from the prior, resampled in proportion to the likelihood, are draws from the
-    posterior (approximately, for many prior draws), so psense and PSIS-LOO see a real one.
-    """
+    """A :class:`Posterior` holding prior draws: what the helpers compute is a function of
+    the draws and their densities alone, whatever sampled them."""
     mdp = MDP(FOUR_ACTIONS, discount=0.9)
     demo = Demonstration(mdp, states=[0, 1, 1, 2, 2, 2], actions=list(demo_actions))
     problem = BIRLProblem(mdp, prior, eta=eta)
-    key_prior, key_resample = jax.random.split(jax.random.key(seed))
-    theta = problem.prior.sample(key_prior, (10 * draws,))
-    pointwise = _pointwise(problem, theta, demo)
-    pick = jax.random.categorical(key_resample, pointwise.sum(-1), shape=(2 * draws,))
-    reward = np.asarray(theta[pick]).reshape(2, draws, 3)
+    theta = problem.prior.sample(jax.random.key(seed), (2 * draws,))
+    # the same function and shapes as Posterior.q_value_samples: compiled once per prior
+    q_values = np.asarray(q_value_draws(problem, theta, mdp))
+    log_policy = np.asarray(jax.nn.log_softmax(eta * q_values, axis=-1))
+    pointwise = log_policy[:, np.asarray(demo.states), np.asarray(demo.actions)]
     return Posterior(
-        problem, demo, NUTS(), Rewards(), Diagonal(), {"reward": reward}, {},
-        np.asarray(pointwise[pick]).reshape(2, draws, len(demo)),
+        problem, demo, NUTS(), Rewards(), Diagonal(),
+        {"reward": np.asarray(theta).reshape(2, draws, 3)}, {},
+        pointwise.reshape(2, draws, len(demo)),
     )  # fmt: skip
 
 
@@ -64,8 +60,8 @@ def test_sensitivity_rows_are_arviz_psense_and_a_flat_prior_is_insensitive():
         likelihood = azs.psense(tree, var_names=["reward"], group="likelihood")["reward"].values
     np.testing.assert_allclose([r["prior_sensitivity_cjs"] for r in rows], prior)
     np.testing.assert_allclose([r["likelihood_sensitivity_cjs"] for r in rows], likelihood)
-    # six pairs against a Normal(0, 0.5) prior: the prior has its say
-    assert max(prior) > sensitivity.THRESHOLD
+    # the draws are the prior's: scaling the prior moves them, scaling the likelihood less
+    assert min(prior) > sensitivity.THRESHOLD
     flat = sensitivity.sensitivity_rows(_posterior(dist.Uniform(-1.0, 1.0)), "uniform")
     assert [r["prior_sensitivity_cjs"] for r in flat] == [0.0, 0.0, 0.0]
     assert {r["diagnosis"] for r in flat} <= {"ok"}
@@ -86,7 +82,8 @@ def test_loo_rows_rank_models_of_one_demonstration():
     assert sorted(r["rank"] for r in rows) == [0, 1]
     assert abs(sum(r["weight_fraction"] for r in rows) - 1.0) < 1e-9
     for row in rows:
-        with sensitivity._quiet_arviz():
+        with sensitivity._quiet_arviz(), warnings.catch_warnings():
+            warnings.filterwarnings("ignore", "Estimated shape parameter of Pareto")
             loo = azs.loo(sensitivity.checked_tree(models[row["model"]]), pointwise=True)
         assert row["elpd_loo_nats"] == pytest.approx(float(loo.elpd))
         assert row["max_pareto_k"] == pytest.approx(float(np.max(loo.pareto_k)))
