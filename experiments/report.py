@@ -320,9 +320,12 @@ def _sensitivity(out: Path, manifest: dict) -> list[str]:
             "",
             "![gridworld: LOO-PIT](sensitivity/gridworld_loo_pit.png)",
             "",
-            "**Shows:** the ECDF of the randomised LOO-PIT values of the demonstrated actions "
-            "minus the uniform CDF, with its simultaneous band: a curve inside the band is a "
-            "model whose leave-one-out predictions are calibrated for these pairs.",
+            "**Shows:** the ECDF of the LOO-PIT values of the 40 demonstrated actions minus "
+            "the uniform CDF (same model), randomised within each action's step as the "
+            "actions are discrete, and the p-value of ArviZ's uniformity test (`prit_c`; "
+            "points that make it fail are marked): p above 0.01 says the leave-one-out "
+            "predictions are calibrated for these pairs. The PIT orders the actions by "
+            "index, which changes the curve's shape, not its uniformity under the model.",
             "",
         ]
     names = [f"sensitivity/{w}" for w in worlds]
