@@ -3,7 +3,8 @@
 Names: ``light-box`` (Fig. 2), ``fit-weights`` (lambda fitted to infant data),
 ``table1`` (Table 1), ``recognition-errors`` (Fig. 5), ``benchmark`` (sampler
 speed), ``calibration`` (simulation-based calibration of every sampler),
-``active-learning`` (a learner that asks the demonstrator), or ``all``. Options:
+``sensitivity`` (priors and ``eta`` compared: power-scaling, PSIS-LOO, predictive
+checks), ``active-learning`` (a learner that asks the demonstrator), or ``all``. Options:
 
 ``--out DIR``   where everything goes (default ``results``): one folder per experiment
                 and ``DIR/report.md``, an index of every figure and table.
@@ -65,6 +66,7 @@ EXPERIMENTS = (
     "benchmark",
     "calibration",
     "active-learning",
+    "sensitivity",
 )
 MANIFEST = ".done.json"
 
@@ -87,6 +89,7 @@ SIZES = {
             "num_samples": 500,
         },
         "active-learning": {"runs": 50, "budget": 20, "num_draws": 64},
+        "sensitivity": {"num_warmup": 500, "num_samples": 1000, "num_chains": 2},
     },
     "quick": {
         "light-box": {"num_warmup": 300, "num_samples": 500, "num_chains": 2, "runs": 200},
@@ -106,6 +109,7 @@ SIZES = {
             "num_samples": 100,
         },
         "active-learning": {"runs": 4, "budget": 10, "num_draws": 16},
+        "sensitivity": {"num_warmup": 150, "num_samples": 250, "num_chains": 2},
     },
 }
 """Sizes per experiment. Quick keeps every ``lambda`` (11 per panel) and every error
@@ -321,6 +325,21 @@ def _active_learning(run: Run) -> dict:
     }
 
 
+def _sensitivity_world(world: str) -> Callable[[Run], dict]:
+    def compute(run: Run) -> dict:
+        from experiments import sensitivity
+
+        config = sensitivity.SensitivityConfig(
+            worlds=(world,), seed=run.seed, **run.sizes["sensitivity"]
+        )
+        result = sensitivity.run(config)
+        sensitivity.write(result, run.out / "sensitivity")
+        best = {r["comparison"]: r["model"] for r in result.loo[world] if r["rank"] == 0}
+        return {f"best_{comparison}": model for comparison, model in best.items()}
+
+    return compute
+
+
 def benchmark_settings(defaults: dict, args) -> dict:
     """The benchmark's settings: :data:`SIZES`' with the command's benchmark options.
 
@@ -399,6 +418,17 @@ def pieces(sizes: dict) -> list[Piece]:
     )
     al = sizes["active-learning"]
     out.append(Piece("active-learning/runs", ACTIVE_LEARNING_OUTPUTS, _active_learning, al))
+    from experiments.sensitivity import outputs as sensitivity_outputs
+
+    for world in ("gridworld", "light-box"):
+        out.append(
+            Piece(
+                f"sensitivity/{world}",
+                tuple(f"sensitivity/{name}" for name in sensitivity_outputs(world)),
+                _sensitivity_world(world),
+                sizes["sensitivity"],
+            )
+        )
     bm = sizes["benchmark"]
     if bm.get("task") == "fit-loop":
         settings = {"fits": bm.get("fits", 1000)}

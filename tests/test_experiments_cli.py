@@ -30,6 +30,7 @@ TINY = {
         "samplers": ["mh"],
     },
     "active-learning": {"runs": 2, "budget": 1, "num_draws": 4},
+    "sensitivity": {"num_warmup": 40, "num_samples": 60, "num_chains": 2},
 }
 
 
@@ -94,6 +95,11 @@ def test_pieces_and_what_they_need():
     assert quick["recognition-errors"]["trials"] < full["recognition-errors"]["trials"] == 100
     assert quick["benchmark"]["sizes"] == [3, 6]
     assert quick["active-learning"]["runs"] < full["active-learning"]["runs"] == 50
+    assert quick["sensitivity"]["num_samples"] < full["sensitivity"]["num_samples"]
+    assert [p.name for p in cli.select(pieces, ["sensitivity"])] == [
+        "sensitivity/gridworld",
+        "sensitivity/light-box",
+    ]
 
 
 def test_readme_first_command_is_the_quick_experiments_and_ci_runs_both():
@@ -186,10 +192,14 @@ def test_all_resumes_after_one_experiment_and_writes_everything(tmp_path, tiny):
         "benchmark/benchmark.png",
         "calibration/ecdf_mh.png",
         "active-learning/active_learning.png",
+        "sensitivity/gridworld_ppc.png",
+        "sensitivity/gridworld_loo_pit.png",
+        "sensitivity/light-box_psense.png",
     ):
         assert f"]({image})" in report
-    assert report.count("**Paper:**") == 7 and "Not run yet" not in report
+    assert report.count("**Paper:**") == 8 and "Not run yet" not in report
     assert "**Here** (8 simulations per sampler" in report
+    assert "| light-box | uniform | 3 | 0 |" in report  # a flat prior: no prior sensitivity
     assert "15 of 15 states for Demo 1" in report
 
     # everything finished: a second resume recomputes nothing
