@@ -103,6 +103,7 @@ def _lattice_sbc(problem, step, num_simulations, num_ranks, other_data: bool, se
     return uniformity_p_values(_pit(ranks, num_ranks))
 
 
+@pytest.mark.slow  # 512 lattice posteriors enumerated: seconds
 def test_exact_lattice_posterior_of_simulated_demonstrations_is_calibrated():
     problem = _problem(dist.Uniform(-1.0, 1.0), eta=2.0)
     pot_c, chi_square = _lattice_sbc(problem, 0.25, 300, 39, other_data=False)

@@ -91,6 +91,7 @@ def test_fit_recovers_data_simulated_from_a_known_lambda(data_template):
     np.testing.assert_allclose(draws.sum(axis=1), 1.0, rtol=1e-5)
 
 
+@pytest.mark.slow  # a fitted posterior: seconds
 def test_weights_model_rejects_bad_inputs(data_template):
     with pytest.raises(ValueError):
         fit_weight_model(

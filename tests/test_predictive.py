@@ -22,6 +22,7 @@ def test_ties_are_split_evenly_and_rows_sum_to_one():
     np.testing.assert_allclose(predictive.sum(-1), 1.0)
 
 
+@pytest.mark.slow  # a fitted posterior: seconds
 def test_posterior_greedy_predictive_matches_numpy_policy_iteration():
     mdp = MDP(THREE_STATE_TRANSITIONS, discount=0.9)
     demo = Demonstration(mdp, states=[0, 1, 2], actions=[1, 1, 0])
