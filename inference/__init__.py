@@ -3,7 +3,7 @@
 from inference.cores import use_cpu_cores
 from inference.diagnostics import ConvergenceWarning, Diagnostics, diagnose
 from inference.fit import BatchMAP, fit, fit_batch, make_problem
-from inference.kernels import MAP, MH, NUTS, Kernel, PolicyWalk
+from inference.kernels import MAP, MH, NUTS, Kernel, PolicyWalk, RefractiveNUTS
 from inference.map_estimate import MAPResult, find_map, find_value_space_map
 from inference.metric import Dense, Diagonal, Laplace, Metric
 from inference.mh import RandomWalkMH
@@ -31,6 +31,7 @@ __all__ = [
     "PolicyWalkKernel",
     "Posterior",
     "RandomWalkMH",
+    "RefractiveNUTS",
     "Rewards",
     "Values",
     "diagnose",

@@ -108,7 +108,7 @@ def _check_combination(kernel: Kernel, parameterisation: Parameterisation, probl
         raise ValueError(f"{type(kernel).__name__} samples the reward only: give a fixed eta")
     if isinstance(kernel, PolicyWalk) and problem.backup[0] != "hard":
         raise ValueError("PolicyWalk needs the hard (max) Bellman backup")
-    parameterisation.check(problem)
+    kernel.check(problem, parameterisation)
 
 
 def _check_init_theta(problem: BIRLProblem, theta) -> jax.Array:

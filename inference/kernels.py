@@ -1,6 +1,9 @@
 """Kernels as objects: what :func:`inference.fit` runs, each with its own options.
 
 * :class:`NUTS` -- NumPyro's No-U-Turn sampler;
+* :class:`RefractiveNUTS` -- NUTS in value space with refraction at the greedy-policy
+  boundaries (:mod:`inference.exact_values`): the stated posterior, Jacobian and box
+  priors included, sampled exactly;
 * :class:`MH` -- adaptive random-walk Metropolis-Hastings (:mod:`inference.mh`);
 * :class:`PolicyWalk` -- the classic BIRL sampler on a lattice (:mod:`inference.policywalk`);
 * :class:`MAP` -- the maximum a posteriori reward, by Adam from several starts
@@ -30,7 +33,7 @@ from inference.parameterisation import Rewards, Values
 from inference.policywalk import PolicyWalkKernel
 from models.checks import check_count
 
-__all__ = ["Kernel", "MCMCKernelSpec", "NUTS", "MH", "PolicyWalk", "MAP"]
+__all__ = ["Kernel", "MCMCKernelSpec", "NUTS", "RefractiveNUTS", "MH", "PolicyWalk", "MAP"]
 
 
 class Kernel:
@@ -50,6 +53,10 @@ class Kernel:
     @property
     def name(self) -> str:
         return type(self).__name__.lower()
+
+    def check(self, problem, parameterisation) -> None:
+        """Raise ``ValueError`` where this kernel cannot sample ``problem`` this way."""
+        parameterisation.check(problem)
 
 
 class MCMCKernelSpec(Kernel):
@@ -96,6 +103,79 @@ class NUTS(MCMCKernelSpec):
             target_accept_prob=self.target_accept_prob,
             max_tree_depth=self.max_tree_depth,
             step_size=self.step_size,
+            **options,
+        )
+
+
+@dataclass(frozen=True)
+class RefractiveNUTS(MCMCKernelSpec):
+    """NUTS in value space with refraction and reflection (:mod:`inference.exact_values`).
+
+    Samples ``Values(posterior="stated")`` exactly: the Jacobian
+    ``log det(I - gamma P_pi)``, which jumps where the greedy policy changes, and a
+    box prior's walls are met exactly along each leapfrog drift
+    (:mod:`inference.refraction`). With ``Values(posterior="valuewalk")`` it samples
+    ValueWalk's posterior (no jumps; the same as :class:`NUTS` there). State rewards
+    (fixed ones on absorbing states), the hard backup, a fixed ``eta``, and priors
+    with unbounded support (Normal, Laplace...) or a box (``uniform_box``).
+
+    Args:
+        target_accept_prob: step-size adaptation target.
+        max_tree_depth: the largest tree is ``2**max_tree_depth`` leapfrog steps.
+        step_size: initial step size (adapted during warm-up).
+        max_events: boundary and wall events allowed in one drift; a drift that
+            reaches it finishes unrefracted, and is counted in the ``capped_drifts``
+            statistic (it should stay 0).
+    """
+
+    target_accept_prob: float = 0.8
+    max_tree_depth: int = 10
+    step_size: float = 1.0
+    max_events: int = 1000
+    parameterisations = (Values,)
+    metrics = (Diagonal, Dense, Laplace)
+    latent_eta = False
+    vectorized = True
+    extra_fields = (
+        "potential_energy",
+        "diverging",
+        "accept_prob",
+        "num_steps",
+        "refractions",
+        "reflections",
+        "wall_reflections",
+        "capped_drifts",
+    )
+
+    def __post_init__(self):
+        if not 0 < self.target_accept_prob < 1:
+            raise ValueError(f"target_accept_prob must be in (0, 1), got {self.target_accept_prob}")
+        check_count("max_tree_depth", self.max_tree_depth)
+        check_count("max_events", self.max_events)
+        if not self.step_size > 0:
+            raise ValueError(f"step_size must be positive, got {self.step_size}")
+
+    def check(self, problem, parameterisation) -> None:
+        from inference.exact_values import check_refractive
+
+        check_refractive(problem)
+
+    def mcmc_kernel(self, model=None, potential_fn=None, *, metric=None, target=None, **kw):
+        """The :class:`~inference.exact_values.RefractiveNUTSKernel` on ``target``."""
+        from inference.exact_values import RefractiveNUTSKernel
+
+        if model is not None or potential_fn is not None or target is None:
+            raise ValueError(
+                "RefractiveNUTS samples a PiecewiseTarget (inference.refraction), built from "
+                "the BIRLProblem and Demonstration: give target=, not a model or potential_fn"
+            )
+        options = (metric or Diagonal()).options() | kw
+        return RefractiveNUTSKernel(
+            target,
+            step_size=self.step_size,
+            target_accept_prob=self.target_accept_prob,
+            max_tree_depth=self.max_tree_depth,
+            max_events=self.max_events,
             **options,
         )
 

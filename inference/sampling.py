@@ -25,7 +25,7 @@ from jax import lax
 from numpyro.infer import init_to_uniform, init_to_value, log_likelihood
 from numpyro.infer.util import initialize_model
 
-from inference.kernels import MCMCKernelSpec, PolicyWalk
+from inference.kernels import MCMCKernelSpec, PolicyWalk, RefractiveNUTS
 from inference.metric import Metric, zeros_like_sites
 from inference.parameterisation import Parameterisation
 from inference.programs import count_trace
@@ -115,6 +115,10 @@ def _program(plan: Plan, problem, demonstration, key, init_theta) -> Draws:
 
         samples, stats = _map_chains(chain, plan, keys, starts)
         laplace = None
+    elif isinstance(plan.kernel, RefractiveNUTS):
+        samples, stats, laplace = _refractive_chains(
+            plan, model, args, key_laplace, keys, init_theta
+        )
     else:
         if plan.start:
             strategy = init_to_value(values=plan.parameterisation.start(problem, init_theta))
@@ -139,6 +143,43 @@ def _program(plan: Plan, problem, demonstration, key, init_theta) -> Draws:
         samples, stats = _map_chains(chain, plan, keys, starts)
     pointwise = log_likelihood(model, samples, *args, batch_ndims=2)["actions"]
     return Draws(samples, stats, pointwise, laplace)
+
+
+def _refractive_chains(plan: Plan, model, args, key_laplace, keys, init_theta):
+    """``(samples, stats, laplace)`` of :class:`RefractiveNUTS` chains (value space).
+
+    NumPyro's model is used for the Laplace metric (its smooth part: the Hessian of
+    the piecewise-constant determinant is zero) and to add the deterministic sites.
+    """
+    from inference.exact_values import box_start, refractive_starts
+    from inference.refraction import PiecewiseTarget
+
+    problem = args[0]
+    target = PiecewiseTarget(*args, jacobian=plan.parameterisation.posterior == "stated")
+    info, potential_fn, postprocess, _ = initialize_model(
+        key_laplace, model, model_args=args, init_strategy=init_to_uniform
+    )
+    if plan.start:
+        start = box_start(problem, target, init_theta)
+        starts = jnp.broadcast_to(start, (plan.num_chains,) + start.shape)
+    else:
+        starts = refractive_starts(problem, target, keys)
+    options, laplace = {}, None
+    if plan.metric.sets_starts:
+        options, laplace_starts, laplace = plan.metric.prepare(
+            potential_fn, zeros_like_sites(info.z), key_laplace, plan.num_chains
+        )
+        if target.box is None:  # a box's Laplace draws may fall outside it
+            starts = laplace_starts["values"]
+    kernel = plan.kernel.mcmc_kernel(target=target, metric=plan.metric, **options)
+
+    def chain(key, start):
+        return _run_chain(
+            kernel, plan, key, start, (), lambda values: postprocess({"values": values})
+        )
+
+    samples, stats = _map_chains(chain, plan, keys, starts)
+    return samples, stats, laplace
 
 
 _compiled = jax.jit(_program, static_argnums=0)

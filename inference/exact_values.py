@@ -1,0 +1,270 @@
+"""NUTS in value space with refraction: the stated posterior, exactly, at value-space speed.
+
+:class:`RefractiveNUTSKernel` is NumPyro's NUTS (its multinomial tree builder
+``build_tree``, its dual-averaging step size and windowed mass-matrix adaptation)
+with the leapfrog step replaced by :func:`inference.refraction.refractive_leapfrog`:
+the potential includes ``-log det(I - gamma P_pi)``, which jumps at the greedy-policy
+boundaries, and a box prior's walls, both met exactly along each drift. The tree
+builder needs only a reversible, volume-preserving integrator and the energy at each
+leaf, which refraction conserves.
+
+The particle (values, region, ``A^-1``, ``log det``) is NumPyro's ``z``; the momentum
+is over the free values. Its inverse and determinant are computed afresh at the start
+of every transition, so rounding in the rank-one updates does not accumulate.
+"""
+
+from __future__ import annotations
+
+from collections import namedtuple
+
+import jax
+import jax.numpy as jnp
+from jax import random
+from numpyro.distributions import constraints
+from numpyro.infer.hmc import momentum_generator
+from numpyro.infer.hmc_util import (
+    IntegratorState,
+    build_tree,
+    euclidean_kinetic_energy,
+    warmup_adapter,
+)
+from numpyro.infer.mcmc import MCMCKernel
+
+from inference.metropolis import running_mean
+from inference.refraction import PiecewiseTarget, refractive_leapfrog
+from models.planning import value_iteration
+from models.priors import box_bounds
+from models.value_space import check_state_reward
+
+__all__ = ["RefractiveNUTSKernel", "RefractiveState", "check_refractive", "refractive_starts"]
+
+
+def check_refractive(problem) -> None:
+    """Raise ``ValueError`` unless refraction in value space samples ``problem`` exactly.
+
+    It needs ``V -> r`` to be a bijection (a state reward; fixed rewards on absorbing
+    states), the hard backup (the regions are those of a greedy policy), and a
+    prior whose support is the real line or a box (its walls are planes in a region).
+    """
+    check_state_reward(problem)
+    kind, _ = problem.backup
+    if kind != "hard":
+        raise ValueError(
+            f"RefractiveNUTS needs the hard (max) Bellman backup, got backup_kind={kind!r}; "
+            "with the soft backup the Jacobian is smooth: use NUTS with Values()"
+        )
+    support = problem.prior.support
+    unbounded = support is constraints.real_vector or (
+        getattr(support, "base_constraint", None) is constraints.real
+    )
+    if not unbounded and box_bounds(support) is None:
+        raise ValueError(
+            "RefractiveNUTS needs a prior with unbounded support (Normal, Laplace...) or a "
+            f"box (uniform_box); got support {support}"
+        )
+
+
+def refractive_starts(problem, target: PiecewiseTarget, keys):
+    """``[chains, F]`` starting values, one per key, inside the prior's support.
+
+    Unbounded prior: ``V`` uniform on ``(-2, 2)``, as NumPyro's ``init_to_uniform``
+    starts value-space NUTS. Box prior: the optimal values of a reward drawn
+    uniformly from the box's middle half (a point of the box in value space).
+    """
+    size = len(target.free)
+    if target.box is None:
+        return jax.vmap(lambda k: random.uniform(k, (size,), minval=-2.0, maxval=2.0))(keys)
+    low, high = target.box
+
+    def one(key):
+        middle = (0.75 * low + 0.25 * high, 0.25 * low + 0.75 * high)
+        theta = random.uniform(key, (size,), minval=middle[0], maxval=middle[1])
+        return box_start(problem, target, theta)
+
+    return jax.vmap(one)(keys)
+
+
+def box_start(problem, target: PiecewiseTarget, theta):
+    """``[F]`` the free optimal values of reward parameters ``theta`` moved inside the box."""
+    if target.box is not None:
+        low, high = target.box
+        margin = 1e-3 * (high - low)
+        theta = jnp.clip(theta, low + margin, high - margin)
+    values = value_iteration(problem.mdp, problem.reward(theta), **problem.planning).values
+    return values[jnp.asarray(target.free)]
+
+
+RefractiveState = namedtuple(
+    "RefractiveState",
+    [
+        "i",
+        "values",
+        "particle",
+        "potential_energy",
+        "grad",
+        "accept_prob",
+        "mean_accept_prob",
+        "diverging",
+        "num_steps",
+        "refractions",
+        "reflections",
+        "wall_reflections",
+        "capped_drifts",
+        "adapt_state",
+        "rng_key",
+    ],
+)
+RefractiveState.__doc__ = """State of :class:`RefractiveNUTSKernel`.
+
+ - **i** - iteration, warm-up included.
+ - **values** - ``[F]`` the free states' values (the draw).
+ - **particle** - the :class:`~inference.refraction.Particle` at ``values``.
+ - **potential_energy** - ``-log p(V | H)``, the determinant included.
+ - **grad** - ``[F]`` its gradient inside the particle's region.
+ - **accept_prob**, **mean_accept_prob**, **diverging**, **num_steps** - as NumPyro's NUTS.
+ - **refractions**, **reflections** - policy boundaries crossed / reflected from over
+   the whole trajectory (both ends of the tree).
+ - **wall_reflections** - reflections at the box prior's walls over the trajectory.
+ - **capped_drifts** - drifts cut short by ``max_events`` (inexact; should be 0).
+ - **adapt_state** - NumPyro ``HMCAdaptState``.
+ - **rng_key** - PRNG key.
+"""
+
+
+class RefractiveNUTSKernel(MCMCKernel):
+    """NUTS with a refractive leapfrog step on a :class:`~inference.refraction.PiecewiseTarget`.
+
+    Args:
+        target: the problem's piecewise value-space posterior.
+        step_size: initial step size (adapted during warm-up).
+        target_accept_prob: step-size adaptation target.
+        max_tree_depth: the largest tree is ``2**max_tree_depth`` leapfrog steps.
+        max_events: plane events allowed in one drift.
+        dense_mass: adapt a dense instead of a diagonal mass matrix.
+        inverse_mass_matrix: a fixed initial inverse mass matrix (``[F]`` or ``[F, F]``).
+        adapt_mass_matrix: adapt the mass matrix over the warm-up.
+    """
+
+    sample_field = "values"
+
+    def __init__(
+        self,
+        target: PiecewiseTarget,
+        step_size: float = 1.0,
+        target_accept_prob: float = 0.8,
+        max_tree_depth: int = 10,
+        max_events: int = 1000,
+        dense_mass: bool = False,
+        inverse_mass_matrix=None,
+        adapt_mass_matrix: bool = True,
+    ):
+        self.target = target
+        self._step_size = step_size
+        self._target_accept_prob = target_accept_prob
+        self._max_tree_depth = max_tree_depth
+        self._dense_mass = dense_mass
+        self._inverse_mass_matrix = inverse_mass_matrix
+        self._adapt_mass_matrix = adapt_mass_matrix
+        self._update = refractive_leapfrog(target, max_events)
+        self._num_warmup = 0
+        self._wa_update = None
+
+    @property
+    def model(self):
+        return None
+
+    @property
+    def default_fields(self):
+        return ("values",)
+
+    def init(self, rng_key, num_warmup, init_params, model_args, model_kwargs):
+        self._num_warmup = num_warmup
+        values = init_params["values"] if isinstance(init_params, dict) else init_params
+        rng_key, key_wa = random.split(rng_key)
+        wa_init, self._wa_update = warmup_adapter(
+            num_warmup,
+            adapt_step_size=True,
+            adapt_mass_matrix=self._adapt_mass_matrix,
+            dense_mass=self._dense_mass,
+            target_accept_prob=self._target_accept_prob,
+        )
+        particle = self.target.particle(values)
+        potential, grad = self.target.potential_and_grad(particle)
+        wa_state = wa_init(
+            IntegratorState(values, None, potential, grad),
+            key_wa,
+            self._step_size,
+            inverse_mass_matrix=self._inverse_mass_matrix,
+            mass_matrix_size=values.shape[0],
+        )
+        zero = jnp.zeros((), values.dtype)
+        zero_int = jnp.array(0, jnp.result_type(int))
+        return RefractiveState(
+            zero_int,
+            values,
+            particle,
+            potential,
+            grad,
+            zero,
+            zero,
+            jnp.array(False),
+            zero_int,
+            zero,
+            zero,
+            zero,
+            zero,
+            wa_state,
+            rng_key,
+        )
+
+    def sample(self, state, model_args, model_kwargs):
+        rng_key, key_momentum, key_tree = random.split(state.rng_key, 3)
+        adapt = state.adapt_state
+        # a fresh factorisation of the region's Jacobian at every transition
+        particle = self.target.particle(state.values, state.particle.policy)
+        potential, grad = self.target.potential_and_grad(particle)
+        momentum = momentum_generator(state.values, adapt.mass_matrix_sqrt, key_momentum)
+        tree = build_tree(
+            self._update,
+            euclidean_kinetic_energy,
+            IntegratorState(particle, momentum, potential, grad),
+            adapt.inverse_mass_matrix,
+            adapt.step_size,
+            key_tree,
+            max_tree_depth=self._max_tree_depth,
+        )
+        accept_prob = tree.sum_accept_probs / tree.num_proposals
+        proposal = tree.z_proposal
+        counts = tree.z_left.counts + tree.z_right.counts
+        new = IntegratorState(proposal.values, None, tree.z_proposal_pe, tree.z_proposal_grad)
+        adapt = jax.lax.cond(
+            state.i < self._num_warmup,
+            lambda s: self._wa_update(state.i, accept_prob, new, s),
+            lambda s: s,
+            adapt,
+        )
+        mean_accept_prob = running_mean(
+            state.mean_accept_prob, accept_prob, state.i, self._num_warmup
+        )
+        return RefractiveState(
+            state.i + 1,
+            proposal.values,
+            proposal._replace(counts=jnp.zeros_like(proposal.counts)),
+            tree.z_proposal_pe,
+            tree.z_proposal_grad,
+            accept_prob,
+            mean_accept_prob,
+            tree.diverging,
+            tree.num_proposals,
+            counts[0],
+            counts[1],
+            counts[2],
+            counts[3],
+            adapt,
+            rng_key,
+        )
+
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        state["_wa_update"] = None
+        return state

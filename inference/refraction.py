@@ -1,0 +1,380 @@
+"""Hamiltonian dynamics in value space with refraction at the greedy-policy boundaries.
+
+For a state reward and the hard backup the stated posterior over the optimal values
+``V [F]`` (the free states' values) is
+
+    p(V | H) = p(r(V)) L(H | Q(V)) det(I - gamma P_pi(V))_ff,
+
+where ``pi(V)`` is the greedy policy of ``gamma P_a V``. Inside a *region* (a fixed
+greedy policy) ``r = (I - gamma P_pi) V + const`` is affine, the prior and the
+Boltzmann likelihood are smooth, and ``det`` is constant. Between regions the
+potential ``U = -log p`` jumps by ``Delta U`` (only the determinant changes: ``r``
+and ``Q`` are continuous), at the hyperplanes ``(P_a V)(x) = (P_pi(x) V)(x)``. A box
+prior on ``r`` adds walls ``r_x(V) = low`` or ``high``, hyperplanes inside each region.
+
+The drift of a leapfrog step moves in a straight line, so it meets these planes at
+roots of affine functions of the drift time: found exactly, in order, by
+:func:`refractive_drift`. At a policy boundary the momentum's component normal to it
+pays ``Delta U`` (refraction) or, when it carries too little kinetic energy, is
+reversed (reflection); a wall always reflects. This is the integrator of Mohasel
+Afshar & Domke, "Reflection, Refraction, and Hamiltonian Monte Carlo" (NeurIPS 2015),
+which is reversible and volume preserving, written for a mass matrix ``M``: with
+``c`` the plane's normal (the gradient of its affine function),
+
+    p' = p + (alpha - 1) (c . M^-1 p) / (c . M^-1 c) c,
+    alpha = sqrt(1 - Delta U / K_n)  (refract, when K_n > Delta U),  -1 (reflect),
+
+where ``K_n = (c . M^-1 p)^2 / (2 c . M^-1 c)`` is the normal kinetic energy (the
+identity-mass rule in whitened coordinates).
+
+The jump follows from the matrix determinant lemma: crossing into action ``a`` at
+state ``x`` changes row ``x`` of ``A = (I - gamma P_pi)_ff`` by ``-c``, so
+``det A' / det A = 1 - c . A^-1 e_x``; the particle carries ``A^-1``, updated by
+Sherman-Morrison (``O(F^2)`` per crossing instead of a new ``O(F^3)`` factorisation).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+
+from models.birl import BIRLProblem
+from models.demonstration import Demonstration
+from models.likelihood import boltzmann_log_policy
+from models.priors import box_bounds
+from models.value_space import value_space_free_states
+
+__all__ = [
+    "Particle",
+    "PiecewiseTarget",
+    "crossing_times",
+    "wall_times",
+    "refract",
+    "refractive_drift",
+    "refractive_leapfrog",
+    "NUM_COUNTERS",
+]
+
+#: counters a particle carries: refractions, reflections at policy boundaries,
+#: reflections at prior walls, drifts cut short by the cap on events
+NUM_COUNTERS = 4
+
+
+class Particle(NamedTuple):
+    """A position in value space and the region it is in.
+
+    The policy is carried, not recomputed from ``values``: after a crossing the
+    particle lies on the boundary, where ``argmax`` could pick either side.
+    """
+
+    values: jax.Array
+    """``[F]`` the free states' values."""
+    policy: jax.Array
+    """``[S]`` int, the greedy action of every state (of the region)."""
+    log_det: jax.Array
+    """``log det(I - gamma P_pi)_ff`` of the region."""
+    inverse: jax.Array
+    """``[F, F]`` ``(I - gamma P_pi)_ff^-1``."""
+    counts: jax.Array
+    """``[NUM_COUNTERS]`` events since the trajectory began (see :data:`NUM_COUNTERS`)."""
+
+
+class PiecewiseTarget:
+    """The stated value-space posterior of a state-reward, hard-backup problem, by region.
+
+    Built inside a trace from the problem and the (padded) demonstration; every
+    method is a pure function of its arguments.
+    """
+
+    def __init__(self, problem: BIRLProblem, demonstration: Demonstration, jacobian: bool = True):
+        mdp = problem.mdp
+        #: whether the potential includes ``-log det`` (``False``: ValueWalk's posterior)
+        self.with_jacobian = jacobian
+        self.problem = problem
+        self.demonstration = demonstration
+        self.mdp = mdp
+        self.num_states = mdp.num_states
+        self.num_actions = mdp.num_actions
+        free = value_space_free_states(problem)
+        self.free = np.arange(mdp.num_states) if free is None else np.asarray(free)
+        dtype = jnp.result_type(float)
+        base = jnp.zeros(mdp.num_states, dtype)
+        if free is not None:
+            model = problem.reward_model
+            fixed = jnp.asarray([model.fixed[s] for s in model.fixed_states], dtype)
+            base = base.at[model.fixed_states].set(fixed / (1 - mdp.discount))
+        self.base = base
+        is_free = np.zeros(mdp.num_states, bool)
+        is_free[self.free] = True
+        self.is_free = jnp.asarray(is_free)
+        box = box_bounds(problem.prior.support)
+        self.box = None
+        if box is not None:
+            shape = (len(self.free),)
+            self.box = tuple(jnp.broadcast_to(jnp.asarray(b, dtype), shape) for b in box)
+        self.distinct = self._distinct_rows()
+
+    # -- maps between free values, full values and rewards -------------------------------
+    def full(self, values):
+        """``[S]`` values: the free ones sampled, the fixed absorbing ones known."""
+        return self.base.at[self.free].set(values)
+
+    def embed(self, velocity):
+        """``[S]`` a direction in free values, zero on the fixed states."""
+        return jnp.zeros(self.num_states, velocity.dtype).at[self.free].set(velocity)
+
+    def continuation(self, full_values):
+        """``[S, A]`` ``gamma (P_a V)(x)``."""
+        return self.mdp.discount * self.mdp.expected_next(full_values)
+
+    def greedy_policy(self, values):
+        """``[S]`` the greedy action of each state at ``values`` (first among ties)."""
+        return jnp.argmax(self.continuation(self.full(values)), axis=-1)
+
+    def reward(self, values, policy):
+        """``[S]`` ``r = V - gamma P_pi V``, affine in ``values`` inside a region."""
+        full = self.full(values)
+        own = jnp.take_along_axis(self.continuation(full), policy[:, None], -1)[:, 0]
+        return full - own
+
+    # -- the potential -----------------------------------------------------------------
+    def smooth_potential(self, values, policy):
+        """``-log p(r) - log L(H)`` in the region of ``policy`` (no determinant).
+
+        Continuous across the region's boundaries; a box prior contributes only its
+        constant inside the box (its walls are the integrator's).
+        """
+        full = self.full(values)
+        continuation = self.continuation(full)
+        own = jnp.take_along_axis(continuation, policy[:, None], -1)[:, 0]
+        reward = full - own
+        q_values = reward[:, None] + continuation
+        demo = self.demonstration
+        log_policy = boltzmann_log_policy(q_values, self.problem.eta)
+        log_likelihood = jnp.sum(demo.weights * log_policy[demo.states, demo.actions])
+        log_prior = jnp.sum(self.problem.prior.log_prob(reward[self.free]))
+        return -(log_prior + log_likelihood)
+
+    def potential_and_grad(self, particle: Particle):
+        """``(U, dU/dV [F])`` at ``particle``, the determinant included in ``U``."""
+        smooth, grad = jax.value_and_grad(self.smooth_potential)(particle.values, particle.policy)
+        return (smooth - particle.log_det if self.with_jacobian else smooth), grad
+
+    def jacobian(self, policy):
+        """``[F, F]`` ``(I - gamma P_pi)_ff``."""
+        one_hot = jax.nn.one_hot(policy, self.num_actions, dtype=self.base.dtype)
+        transitions = self.mdp.policy_transitions(one_hot)
+        matrix = jnp.eye(self.num_states, dtype=self.base.dtype) - self.mdp.discount * transitions
+        return matrix[jnp.ix_(self.free, self.free)]
+
+    def particle(self, values, policy=None) -> Particle:
+        """The particle at ``values`` in the region of ``policy`` (default: greedy)."""
+        policy = self.greedy_policy(values) if policy is None else policy
+        matrix = self.jacobian(policy)
+        return Particle(
+            values,
+            policy.astype(jnp.int32),
+            jnp.linalg.slogdet(matrix)[1],
+            jnp.linalg.inv(matrix),
+            jnp.zeros(NUM_COUNTERS, values.dtype),
+        )
+
+    def inside(self, values) -> jax.Array:
+        """Whether ``r(values)`` is inside the box prior (``True`` without one)."""
+        if self.box is None:
+            return jnp.array(True)
+        reward = self.reward(values, self.greedy_policy(values))[self.free]
+        low, high = self.box
+        return jnp.all((reward > low) & (reward < high))
+
+    # -- the planes --------------------------------------------------------------------
+    def row(self, action, state):
+        """``[S]`` ``P_action(state, .)`` as a dense row."""
+        mdp = self.mdp
+        if not mdp.is_sparse:
+            return mdp.probs[action, state]
+        indices = mdp.indices[0 if mdp.shared_successors else action, state]
+        return jnp.zeros(self.num_states, mdp.probs.dtype).at[indices].add(mdp.probs[action, state])
+
+    def _distinct_rows(self):
+        """``[S, A, A]`` whether ``P_a(x, .)`` and ``P_b(x, .)`` differ.
+
+        Actions with equal rows (a move into a wall and staying put) share one
+        region: no boundary, no jump. Compared through two fixed test vectors (two
+        different rows agree on both only on a set of measure zero).
+        """
+        ramp = jnp.arange(self.num_states, dtype=self.base.dtype)
+        rows = [self.mdp.expected_next(jnp.sin(k * ramp + 0.5)) for k in (1.234, 2.345)]
+        gaps = [jnp.abs(e[:, :, None] - e[:, None, :]) for e in rows]
+        return ((gaps[0] > 1e-9) | (gaps[1] > 1e-9)) & self.is_free[:, None, None]
+
+
+def crossing_times(gap, slope, allowed):
+    """``[...]`` drift times at which ``gap + t slope`` reaches 0 from below (``inf``: never).
+
+    ``gap <= 0`` up to rounding; a slightly positive gap (a plane just crossed by
+    rounding) with a positive slope is crossed at once (time 0), so no crossing is
+    missed and a reversed trajectory meets the plane it left at time 0.
+    """
+    toward = allowed & (slope > 0)
+    safe = jnp.where(toward, slope, 1.0)
+    return jnp.where(toward, jnp.maximum(-gap / safe, 0.0), jnp.inf)
+
+
+def wall_times(reward, rate, low, high):
+    """``[F]`` drift times at which ``reward + t rate`` leaves ``[low, high]`` (``inf``: never)."""
+    up = rate > 0
+    down = rate < 0
+    safe = jnp.where(up | down, rate, 1.0)
+    time = jnp.where(up, (high - reward) / safe, jnp.where(down, (low - reward) / safe, jnp.inf))
+    return jnp.maximum(time, 0.0)
+
+
+def refract(momentum, normal, inverse_mass, delta_potential):
+    """``(momentum', crossed)`` at a plane with gradient ``normal``, potential jump ``Delta U``.
+
+    Crosses when the normal kinetic energy exceeds ``Delta U`` (then loses exactly
+    ``Delta U``), else reflects; ``Delta U = inf`` (a wall) always reflects.
+    """
+    mass_normal = _apply(inverse_mass, normal)
+    normal_speed = jnp.dot(normal, _apply(inverse_mass, momentum))  # c . M^-1 p
+    norm = jnp.dot(normal, mass_normal)  # c . M^-1 c
+    normal_kinetic = 0.5 * normal_speed**2 / norm
+    crossed = normal_kinetic > delta_potential
+    ratio = jnp.where(crossed, delta_potential / jnp.where(crossed, normal_kinetic, 1.0), 0.0)
+    alpha = jnp.where(crossed, jnp.sqrt(jnp.maximum(1.0 - ratio, 0.0)), -1.0)
+    return momentum + (alpha - 1.0) * (normal_speed / norm) * normal, crossed
+
+
+def _apply(inverse_mass, vector):
+    return inverse_mass @ vector if inverse_mass.ndim == 2 else inverse_mass * vector
+
+
+def refractive_drift(
+    target: PiecewiseTarget, particle: Particle, momentum, inverse_mass, duration, max_events
+):
+    """Move ``particle`` for ``duration`` at velocity ``M^-1 momentum``, meeting every plane.
+
+    Returns ``(particle, momentum)``. Events are met in time order, in a
+    ``while_loop`` of at most ``max_events`` per drift; a drift cut short by the cap
+    finishes in a straight line (inexact) and counts in ``counts[3]``.
+    """
+    num_states, num_actions = target.num_states, target.num_actions
+    free_index = np.zeros(num_states, np.int32)
+    free_index[target.free] = np.arange(len(target.free))
+    free_index = jnp.asarray(free_index)
+    dtype = particle.values.dtype
+
+    def times(particle, velocity):
+        full = target.full(particle.values)
+        continuation = target.continuation(full)
+        rate = target.continuation(target.embed(velocity))
+        policy = particle.policy[:, None]
+        own = jnp.take_along_axis(continuation, policy, -1)
+        own_rate = jnp.take_along_axis(rate, policy, -1)
+        allowed = jnp.take_along_axis(target.distinct, policy[:, :, None], 1)[:, 0, :]
+        policy_times = crossing_times(continuation - own, rate - own_rate, allowed).reshape(-1)
+        if target.box is None:
+            return policy_times
+        reward = (full - own[:, 0])[target.free]
+        reward_rate = velocity - own_rate[target.free, 0]
+        return jnp.concatenate([policy_times, wall_times(reward, reward_rate, *target.box)])
+
+    def at_boundary(particle, momentum, index):
+        state, action = index // num_actions, index % num_actions
+        here = particle.policy[state]
+        column = free_index[state]
+        normal = target.mdp.discount * (target.row(action, state) - target.row(here, state))
+        normal = normal[target.free]
+        inverse_column = particle.inverse[:, column]
+        ratio = 1.0 - jnp.dot(normal, inverse_column)  # det A' / det A > 0
+        jump = -jnp.log(ratio) if target.with_jacobian else jnp.zeros_like(ratio)
+        momentum, crossed = refract(momentum, normal, inverse_mass, jump)
+        inverse = particle.inverse + jnp.outer(inverse_column, normal @ particle.inverse) / ratio
+        moved = Particle(
+            particle.values,
+            particle.policy.at[state].set(action.astype(particle.policy.dtype)),
+            particle.log_det + jnp.log(ratio),
+            inverse,
+            particle.counts.at[0].add(1.0),
+        )
+        stayed = particle._replace(counts=particle.counts.at[1].add(1.0))
+        particle = jax.tree.map(lambda a, b: jnp.where(crossed, a, b), moved, stayed)
+        return particle, momentum
+
+    def at_wall(particle, momentum, index):
+        wall = index - num_states * num_actions
+        state = jnp.asarray(target.free)[wall]
+        here = particle.policy[state]
+        normal = -target.mdp.discount * target.row(here, state)[target.free]
+        normal = normal.at[wall].add(1.0)  # the row of I - gamma P_pi: r's gradient
+        momentum, _ = refract(momentum, normal, inverse_mass, jnp.inf)
+        return particle._replace(counts=particle.counts.at[2].add(1.0)), momentum
+
+    def keep_going(carry):
+        _, _, remaining, events = carry
+        return (remaining > 0) & (events < max_events)
+
+    def step(carry):
+        particle, momentum, remaining, events = carry
+        velocity = _apply(inverse_mass, momentum)
+        candidates = times(particle, velocity)
+        index = jnp.argmin(candidates)
+        first = candidates[index]
+        hit = first < remaining
+        moved = jnp.where(hit, first, remaining)
+        particle = particle._replace(values=particle.values + moved * velocity)
+        if target.box is None:
+            handled = at_boundary(particle, momentum, index)
+        else:
+            handled = lax.cond(
+                index < num_states * num_actions,
+                at_boundary,
+                at_wall,
+                particle,
+                momentum,
+                index,
+            )
+        particle, momentum = jax.tree.map(
+            lambda a, b: jnp.where(hit, a, b), handled, (particle, momentum)
+        )
+        return particle, momentum, jnp.where(hit, remaining - moved, 0.0), events + 1
+
+    start = (particle, momentum, jnp.asarray(duration, dtype), jnp.array(0, jnp.int32))
+    particle, momentum, remaining, _ = lax.while_loop(keep_going, step, start)
+    capped = remaining > 0
+    velocity = _apply(inverse_mass, momentum)
+    particle = particle._replace(
+        values=particle.values + remaining * velocity,
+        counts=particle.counts.at[3].add(capped.astype(dtype)),
+    )
+    return particle, momentum
+
+
+def refractive_leapfrog(target: PiecewiseTarget, max_events: int):
+    """A NumPyro ``verlet_update(step_size, inverse_mass, state)`` with refraction.
+
+    ``state`` is ``(particle, momentum, potential_energy, grad)``, the
+    ``IntegratorState`` of NumPyro's tree builder. A negative ``step_size`` (the
+    tree growing backwards) drifts with the momentum reversed, which refraction
+    and reflection commute with.
+    """
+    from numpyro.infer.hmc_util import IntegratorState
+
+    def update(step_size, inverse_mass, state):
+        particle, momentum, _, grad = state
+        momentum = momentum - 0.5 * step_size * grad
+        sign = jnp.sign(step_size)
+        particle, momentum = refractive_drift(
+            target, particle, sign * momentum, inverse_mass, jnp.abs(step_size), max_events
+        )
+        momentum = sign * momentum
+        potential, grad = target.potential_and_grad(particle)
+        momentum = momentum - 0.5 * step_size * grad
+        return IntegratorState(particle, momentum, potential, grad)
+
+    return update
