@@ -60,7 +60,18 @@ from pathlib import Path
 
 import numpy as np
 
-from inference import MAP, MH, NUTS, Dense, Diagonal, Laplace, PolicyWalk, Rewards, Values
+from inference import (
+    MAP,
+    MH,
+    NUTS,
+    Dense,
+    Diagonal,
+    Laplace,
+    PolicyWalk,
+    RefractiveNUTS,
+    Rewards,
+    Values,
+)
 
 PLANNING_COLUMNS = (
     "forward_s",
@@ -72,6 +83,16 @@ PLANNING_COLUMNS = (
     "sweeps_warm",
 )
 """What :func:`planning_speed` measures; it depends on the size only."""
+CROSSING_COLUMNS = (
+    "leapfrog_steps",
+    "refractions",
+    "reflections",
+    "wall_reflections",
+    "capped_drifts",
+)
+"""Per trajectory (means over the draws): leapfrog steps, and the plane events of the
+refractive kernel (policy boundaries crossed, reflected from; box walls; drifts cut
+short by the event cap, which should be 0). Empty for kernels without them."""
 COLUMNS = [
     "task",
     "states",
@@ -88,6 +109,7 @@ COLUMNS = [
     "s_per_ess",
     "max_rhat",
     "peak_memory_mb",
+    *CROSSING_COLUMNS,
     *PLANNING_COLUMNS,
 ]
 TABLE_COLUMNS = [
@@ -119,6 +141,7 @@ KERNELS = {
     "nuts-values": (NUTS(), Values()),
     "mh-values": (MH(), Values()),
     "nuts-values-nojac": (NUTS(), Values(posterior="valuewalk")),
+    "exact-values": (RefractiveNUTS(), Values()),
     "mh-values-nojac": (MH(), Values(posterior="valuewalk")),
 }
 """The benchmark's kernels by name: the objects that :func:`inference.fit` runs."""
@@ -433,7 +456,14 @@ def sample_speed(
         diagnostics = post.diagnostics(warn=False)
         mcse = np.asarray(az.mcse(az.from_dict({"posterior": {"x": draws}}), method="mean")["x"])
     flat = draws.reshape((-1,) + draws.shape[2:])
+    stats = {"num_steps": "leapfrog_steps"} | {name: name for name in CROSSING_COLUMNS[1:]}
+    crossings = {
+        column: float(np.mean(post.stats[name]))
+        for name, column in stats.items()
+        if name in post.stats
+    }
     return {
+        **crossings,
         "wall_s": wall,
         "min_ess": diagnostics.min_ess_bulk,
         "s_per_ess": wall / diagnostics.min_ess_bulk,

@@ -1,0 +1,270 @@
+"""Refractive NUTS in value space samples the stated posterior exactly.
+
+The integrator is checked against its defining properties (a reversible,
+volume-preserving map whose determinant jumps match a fresh factorisation, energy
+exactly conserved at each refraction); the sampler against exact grid posteriors on
+3 states (Normal and uniform-box priors) and against NUTS on rewards on ValueWalk's
+task.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import numpyro.distributions as dist
+import pytest
+from conftest import THREE_STATE_TRANSITIONS, mean_and_mcse, random_mdp_arrays
+from numpyro.infer.hmc_util import IntegratorState
+
+from inference import NUTS, RefractiveNUTS, Rewards, Values, fit
+from inference.refraction import PiecewiseTarget, crossing_times, refract, refractive_leapfrog
+from models import MDP, BIRLProblem, Demonstration, PartialStateReward, StateActionReward
+from models.planning import value_iteration
+from models.priors import uniform_box
+
+Z = 4.0
+
+
+def test_refract_pays_the_jump_from_the_normal_kinetic_energy(rng):
+    momentum = jnp.asarray(rng.normal(size=4))
+    normal = jnp.asarray(rng.normal(size=4))
+    inverse_mass = jnp.asarray(rng.uniform(0.5, 2.0, 4))
+
+    def kinetic(p):
+        return 0.5 * jnp.sum(inverse_mass * p**2)
+
+    def normal_speed(p):
+        return jnp.dot(normal, inverse_mass * p)
+
+    small = 0.25 * normal_speed(momentum) ** 2 / jnp.dot(normal, inverse_mass * normal)
+    crossed, through = refract(momentum, normal, inverse_mass, small)
+    assert through
+    np.testing.assert_allclose(kinetic(crossed), kinetic(momentum) - small, rtol=1e-12)
+    assert normal_speed(crossed) * normal_speed(momentum) > 0  # still moving across
+    reflected, through = refract(momentum, normal, inverse_mass, 10 * small)
+    assert not through
+    np.testing.assert_allclose(kinetic(reflected), kinetic(momentum), rtol=1e-12)
+    np.testing.assert_allclose(normal_speed(reflected), -normal_speed(momentum), rtol=1e-12)
+    # the component M-orthogonal to the normal is unchanged either way
+    for out in (crossed, reflected):
+        change = out - momentum
+        np.testing.assert_allclose(change / normal, (change / normal)[0], rtol=1e-9)
+    wall, through = refract(momentum, normal, inverse_mass, jnp.inf)
+    assert not through
+    np.testing.assert_allclose(wall, reflected, rtol=1e-12)
+    times = crossing_times(
+        jnp.array([-1.0, -1.0, 1e-12, -1.0]), jnp.array([2.0, -1.0, 1.0, 0.0]), True
+    )
+    np.testing.assert_array_equal(times, [0.5, np.inf, 0.0, np.inf])
+
+
+@pytest.mark.slow  # about 10 s each: the Jacobian of a while loop inside a vmap compiles slowly
+@pytest.mark.parametrize("box", [False, True])
+def test_refractive_leapfrog_is_reversible_volume_preserving_and_tracks_the_determinant(box):
+    rng = np.random.default_rng(3)
+    mdp = MDP(random_mdp_arrays(rng, 4, 3), 0.9)
+    demo = Demonstration(mdp, rng.integers(0, 4, 10), rng.integers(0, 3, 10)).padded(16)
+    prior = uniform_box(-1.0, 1.0) if box else dist.Normal(0.0, 1.0)
+    target = PiecewiseTarget(BIRLProblem(mdp, prior, eta=1.0), demo)
+    update = refractive_leapfrog(target, 1000)
+    inverse_mass = jnp.asarray(rng.uniform(0.3, 3.0, 4))
+    start = value_iteration(mdp, jnp.asarray(rng.uniform(-0.5, 0.5, 4))).values
+
+    def steps(point, step_size):
+        particle = target.particle(point[:4])  # the greedy region at the point
+        state = IntegratorState(particle, point[4:], *target.potential_and_grad(particle))
+        state = jax.lax.fori_loop(0, 3, lambda _, s: update(step_size, inverse_mass, s), state)
+        return jnp.concatenate([state.z.values, state.r]), state.z
+
+    @jax.jit
+    @jax.vmap
+    def check(point):
+        end, particle = steps(point, 0.3)
+        volume = jnp.linalg.det(jax.jacfwd(lambda x: steps(x, 0.3)[0])(point))
+        back, _ = steps(end, -0.3)  # backwards in time from the end
+        fresh = target.particle(particle.values, particle.policy)
+        return particle, fresh, volume, back
+
+    points = jnp.concatenate(
+        [jnp.tile(start, (4, 1)), 3.0 * jnp.asarray(rng.normal(size=(4, 4)))], 1
+    )
+    particle, fresh, volume, back = check(points)
+    events = particle.counts[:, :3].sum()
+    np.testing.assert_array_equal(particle.counts[:, 3], 0)
+    np.testing.assert_allclose(volume, 1.0, atol=1e-9)
+    np.testing.assert_allclose(particle.log_det, fresh.log_det, atol=1e-10)
+    np.testing.assert_allclose(particle.inverse, fresh.inverse, atol=1e-10)
+    greedy = jax.vmap(target.greedy_policy)(particle.values)
+    np.testing.assert_array_equal(particle.policy, greedy)
+    np.testing.assert_allclose(back, points, atol=1e-10)
+    if box:
+        reward = jax.vmap(target.reward)(particle.values, particle.policy)
+        assert np.all(np.abs(reward) <= 1.0 + 1e-9)
+    assert events > 4  # boundaries (and walls) were met
+
+
+def expected_maximum_of_normals(count: int) -> float:
+    """``E max`` of ``count`` independent standard normals (by quadrature)."""
+    from scipy import integrate, stats
+
+    def integrand(x):
+        return x * count * stats.norm.pdf(x) * stats.norm.cdf(x) ** (count - 1)
+
+    return integrate.quad(integrand, -10.0, 10.0)[0]
+
+
+def _problem():
+    mdp = MDP(THREE_STATE_TRANSITIONS, 0.9)
+    return mdp, Demonstration(mdp, [0, 1, 1, 2], [1, 1, 1, 0])
+
+
+def test_refractive_nuts_rejects_what_it_cannot_sample():
+    mdp, demo = _problem()
+    kernel = RefractiveNUTS()
+    normal = dist.Normal(0.0, 1.0)
+    with pytest.raises(ValueError, match="hard .max. Bellman backup"):
+        fit(
+            mdp,
+            demo,
+            normal,
+            planning={"backup_kind": "soft"},
+            kernel=kernel,
+            parameterisation=Values(),
+        )
+    with pytest.raises(ValueError, match="state reward"):
+        fit(
+            mdp,
+            demo,
+            normal,
+            reward_model=StateActionReward(3, 2),
+            kernel=kernel,
+            parameterisation=Values(),
+        )
+    with pytest.raises(
+        ValueError, match="RefractiveNUTS samples the reward only: give a fixed eta"
+    ):
+        fit(
+            mdp,
+            demo,
+            normal,
+            eta_prior=dist.Gamma(2.0, 1.0),
+            kernel=kernel,
+            parameterisation=Values(),
+        )
+    with pytest.raises(ValueError, match="unbounded support .* or a box"):
+        fit(mdp, demo, dist.Exponential(1.0), kernel=kernel, parameterisation=Values())
+    with pytest.raises(ValueError, match="RefractiveNUTS samples Values, not Rewards"):
+        fit(mdp, demo, normal, kernel=kernel)
+    with pytest.raises(ValueError, match="absorbing"):
+        fit(
+            mdp,
+            demo,
+            normal,
+            reward_model=PartialStateReward(3, {0: 0.0}),
+            kernel=kernel,
+            parameterisation=Values(),
+        )
+    with pytest.raises(ValueError, match="max_events"):
+        RefractiveNUTS(max_events=0)
+
+
+def _grid_moments(problem, demo, low, high, points=60):
+    """Reward-space posterior mean and sd by a midpoint grid over ``[low, high]^3``."""
+    axis = low + (np.arange(points) + 0.5) * (high - low) / points
+    mesh = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3)
+    log_joint = jax.jit(jax.vmap(lambda r: problem.log_joint({"reward": r}, demo)))
+    logp = np.concatenate([np.asarray(log_joint(jnp.asarray(c))) for c in np.array_split(mesh, 8)])
+    weights = np.exp(logp - logp.max())
+    weights /= weights.sum()
+    mean = weights @ mesh
+    return mean, np.sqrt(weights @ mesh**2 - mean**2)
+
+
+def _assert_matches_grid(post, mean, sd):
+    assert post.diagnostics().max_rhat < 1.01
+    assert np.all(post.stats["capped_drifts"] == 0)
+    assert np.mean(post.stats["refractions"]) > 0.1  # boundaries were crossed
+    estimate, mcse = mean_and_mcse(post.samples["reward"])
+    # 2e-3: the grid's quadrature error
+    assert np.all(np.abs(estimate - mean) <= Z * mcse + 2e-3), (estimate, mean, mcse)
+    draws = post.samples["reward"].reshape(-1, 3)
+    np.testing.assert_allclose(draws.std(0), sd, rtol=0.05)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("prior", ["normal", "box"])
+def test_refractive_nuts_matches_the_exact_posterior(prior):
+    """3 states: the stated posterior's grid moments, Normal(0, 1) or a uniform box."""
+    mdp, demo = _problem()
+    if prior == "normal":
+        problem, bounds = BIRLProblem(mdp, dist.Normal(0.0, 1.0), eta=1.0), (-5.0, 5.0)
+    else:
+        problem, bounds = BIRLProblem(mdp, uniform_box(-1.0, 1.0), eta=3.0), (-1.0, 1.0)
+    mean, sd = _grid_moments(problem, demo, *bounds)
+    post = fit(
+        problem,
+        demo,
+        kernel=RefractiveNUTS(),
+        parameterisation=Values(),
+        num_warmup=500,
+        num_samples=4000,
+        seed=0,
+    )
+    _assert_matches_grid(post, mean, sd)
+    if prior == "box":
+        assert np.all(np.abs(post.samples["reward"]) < 1.0)
+        assert np.mean(post.stats["wall_reflections"]) > 0.1
+
+
+@pytest.mark.slow
+def test_value_space_nuts_is_exact_for_the_soft_backup():
+    """Soft backup: the Jacobian is smooth, so plain value-space NUTS is exact (grid)."""
+    mdp, demo = _problem()
+    planning = {"backup_kind": "soft", "soft_temperature": 0.5}
+    problem = BIRLProblem(mdp, dist.Normal(0.0, 1.0), eta=1.0, planning=planning)
+    mean, sd = _grid_moments(problem, demo, -5.0, 5.0)
+    post = fit(problem, demo, parameterisation=Values(), num_warmup=500, num_samples=4000, seed=1)
+    assert post.diagnostics().max_rhat < 1.01
+    estimate, mcse = mean_and_mcse(post.samples["reward"])
+    assert np.all(np.abs(estimate - mean) <= Z * mcse + 2e-3), (estimate, mean, mcse)
+    np.testing.assert_allclose(post.samples["reward"].reshape(-1, 3).std(0), sd, rtol=0.05)
+
+
+@pytest.mark.slow
+def test_refractive_nuts_agrees_with_nuts_on_rewards_on_the_valuewalk_task():
+    """10 states (9 cells and the absorbing state): means within the expected maximum
+    of 9 standard normals plus 1 in combined MCSE, sds within 10%."""
+    from experiments.benchmark import valuewalk_task
+
+    mdp, demo, options = valuewalk_task(3, seed=0)
+    sizes = {"num_warmup": 300, "num_samples": 1500, "seed": 0}
+    exact = fit(mdp, demo, kernel=RefractiveNUTS(), parameterisation=Values(), **options, **sizes)
+    reference = fit(mdp, demo, kernel=NUTS(), parameterisation=Rewards(), **options, **sizes)
+    assert exact.diagnostics().max_rhat < 1.01
+    assert reference.diagnostics().max_rhat < 1.01
+    mean_a, mcse_a = mean_and_mcse(exact.samples["theta"])
+    mean_b, mcse_b = mean_and_mcse(reference.samples["theta"])
+    z = np.abs(mean_a - mean_b) / np.hypot(mcse_a, mcse_b)
+    assert z.max() <= expected_maximum_of_normals(z.size) + 1.0, z
+    sd_a = exact.samples["theta"].reshape(-1, 9).std(0)
+    sd_b = reference.samples["theta"].reshape(-1, 9).std(0)
+    np.testing.assert_allclose(sd_a, sd_b, rtol=0.1)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("box", [False, True])
+def test_a_second_refractive_fit_does_not_trace(box):
+    """Other values of all the data (transitions, prior, eta, pairs): one program."""
+    from inference import trace_counts
+
+    sizes = {"num_warmup": 20, "num_samples": 10, "num_chains": 1}
+    kernel = {"kernel": RefractiveNUTS(), "parameterisation": Values()}
+    mdp, demo = _problem()
+    prior = uniform_box(-1.0, 1.0) if box else dist.Normal(0.0, 1.0)
+    fit(mdp, demo, prior, seed=0, **kernel, **sizes)
+    before = trace_counts()
+    other = MDP(0.5 * THREE_STATE_TRANSITIONS + 0.5 * THREE_STATE_TRANSITIONS[:, :, ::-1], 0.8)
+    demo = Demonstration(other, [0, 2, 1, 2, 0], [1, 0, 1, 0, 0])
+    prior = uniform_box(-2.0, 3.0) if box else dist.Normal(0.5, 2.0)
+    post = fit(other, demo, prior, eta=2.5, seed=1, **kernel, **sizes)
+    np.asarray(post.samples["reward"])
+    assert trace_counts() == before
