@@ -110,6 +110,7 @@ RefractiveState = namedtuple(
         "reflections",
         "wall_reflections",
         "capped_drifts",
+        "step_size",
         "adapt_state",
         "rng_key",
     ],
@@ -126,6 +127,7 @@ RefractiveState.__doc__ = """State of :class:`RefractiveNUTSKernel`.
    the whole trajectory (both ends of the tree).
  - **wall_reflections** - reflections at the box prior's walls over the trajectory.
  - **capped_drifts** - drifts cut short by ``max_events`` (inexact; should be 0).
+ - **step_size** - the step size of this transition.
  - **adapt_state** - NumPyro ``HMCAdaptState``.
  - **rng_key** - PRNG key.
 """
@@ -213,6 +215,7 @@ class RefractiveNUTSKernel(MCMCKernel):
             zero,
             zero,
             zero,
+            jnp.asarray(self._step_size, values.dtype),
             wa_state,
             rng_key,
         )
@@ -260,6 +263,7 @@ class RefractiveNUTSKernel(MCMCKernel):
             counts[1],
             counts[2],
             counts[3],
+            state.adapt_state.step_size,
             adapt,
             rng_key,
         )

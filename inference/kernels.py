@@ -145,6 +145,7 @@ class RefractiveNUTS(MCMCKernelSpec):
         "reflections",
         "wall_reflections",
         "capped_drifts",
+        "step_size",
     )
 
     def __post_init__(self):

@@ -116,9 +116,8 @@ def _program(plan: Plan, problem, demonstration, key, init_theta) -> Draws:
         samples, stats = _map_chains(chain, plan, keys, starts)
         laplace = None
     elif isinstance(plan.kernel, RefractiveNUTS):
-        samples, stats, laplace = _refractive_chains(
-            plan, model, args, key_laplace, keys, init_theta
-        )
+        draws = _refractive_chains(plan, model, args, key_laplace, keys, init_theta)
+        return draws
     else:
         if plan.start:
             strategy = init_to_value(values=plan.parameterisation.start(problem, init_theta))
@@ -145,11 +144,13 @@ def _program(plan: Plan, problem, demonstration, key, init_theta) -> Draws:
     return Draws(samples, stats, pointwise, laplace)
 
 
-def _refractive_chains(plan: Plan, model, args, key_laplace, keys, init_theta):
-    """``(samples, stats, laplace)`` of :class:`RefractiveNUTS` chains (value space).
+def _refractive_chains(plan: Plan, model, args, key_laplace, keys, init_theta) -> Draws:
+    """The :class:`Draws` of :class:`RefractiveNUTS` chains (value space).
 
     NumPyro's model is used for the Laplace metric (its smooth part: the Hessian of
     the piecewise-constant determinant is zero) and to add the deterministic sites.
+    Each chain scores its own draws: chains of this kernel can differ in run time by
+    minutes, longer than XLA's CPU collectives wait for a device that gathers them.
     """
     from inference.exact_values import box_start, refractive_starts
     from inference.refraction import PiecewiseTarget
@@ -174,12 +175,14 @@ def _refractive_chains(plan: Plan, model, args, key_laplace, keys, init_theta):
     kernel = plan.kernel.mcmc_kernel(target=target, metric=plan.metric, **options)
 
     def chain(key, start):
-        return _run_chain(
+        samples, stats = _run_chain(
             kernel, plan, key, start, (), lambda values: postprocess({"values": values})
         )
+        pointwise = log_likelihood(model, samples, *args, batch_ndims=1)["actions"]
+        return samples, stats, pointwise
 
-    samples, stats = _map_chains(chain, plan, keys, starts)
-    return samples, stats, laplace
+    samples, stats, pointwise = _map_chains(chain, plan, keys, starts)
+    return Draws(samples, stats, pointwise, laplace)
 
 
 _compiled = jax.jit(_program, static_argnums=0)
