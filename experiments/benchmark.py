@@ -738,3 +738,46 @@ OPTIONS = {
     "start": "start",
     "fits": "fits",
 }
+
+
+def jacobian_side_by_side(size: int = 12, *, seed: int = 0, warmup: int = 300, samples: int = 1000):
+    """The stated posterior next to ValueWalk's on ValueWalk's task of side ``size``.
+
+    The stated one by :class:`~inference.RefractiveNUTS` (Jacobian included, exact),
+    ValueWalk's by value-space NUTS without the Jacobian; both with ``eta = 1`` and
+    the ``N(0, 10^2)`` prior of :func:`valuewalk_task`, 2 chains each.
+
+    Returns:
+        ``{"stated_mean", "stated_sd", "valuewalk_mean", "valuewalk_sd",
+        "standardised_difference"}`` as ``[size, size]`` grids of the cells' rewards
+        (the difference of the means over the stated sd), ``"wasserstein"``: the
+        2-Wasserstein distance between the two posteriors' diagonal Gaussian
+        approximations, and ``"max_rhat"``: the worse R-hat of each fit.
+    """
+    from inference import fit
+
+    mdp, demo, options = valuewalk_task(size, seed)
+    sizes = {"num_warmup": warmup, "num_samples": samples, "seed": seed}
+    fits = {
+        "stated": fit(
+            mdp, demo, kernel=RefractiveNUTS(), parameterisation=Values(), **options, **sizes
+        ),
+        "valuewalk": fit(
+            mdp, demo, parameterisation=Values(posterior="valuewalk"), **options, **sizes
+        ),
+    }
+    out, moments = {}, {}
+    for name, post in fits.items():
+        draws = np.asarray(post.samples["theta"]).reshape(-1, size * size)
+        moments[name] = (draws.mean(0), draws.std(0))
+        out[f"{name}_mean"] = moments[name][0].reshape(size, size)
+        out[f"{name}_sd"] = moments[name][1].reshape(size, size)
+    (mean_a, sd_a), (mean_b, sd_b) = moments["stated"], moments["valuewalk"]
+    out["standardised_difference"] = ((mean_b - mean_a) / sd_a).reshape(size, size)
+    out["wasserstein"] = float(np.sqrt(np.sum((mean_a - mean_b) ** 2 + (sd_a - sd_b) ** 2)))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        out["max_rhat"] = {
+            name: post.diagnostics(warn=False).max_rhat for name, post in fits.items()
+        }
+    return out

@@ -110,9 +110,11 @@ class Values(Parameterisation):
     """Sample the optimal values ``V`` (:mod:`models.value_space`).
 
     Args:
-        posterior: ``"stated"`` (with the Jacobian; exact, but its jumps stall NUTS
-            beyond a few dozen states) or ``"valuewalk"`` (without it; fast, but the
-            implied prior on ``r`` is not the stated one).
+        posterior: ``"stated"`` (with the Jacobian; exact, but for the hard backup
+            its jumps stall plain NUTS beyond a few dozen states:
+            :class:`~inference.kernels.RefractiveNUTS` samples it exactly, box priors
+            included) or ``"valuewalk"`` (without it; fast, but the implied prior on
+            ``r`` is not the stated one).
     """
 
     posterior: str = "stated"
