@@ -15,7 +15,7 @@ import pytest
 from conftest import THREE_STATE_TRANSITIONS, mean_and_mcse, random_mdp_arrays
 from numpyro.infer.hmc_util import IntegratorState
 
-from inference import NUTS, RefractiveNUTS, Rewards, Values, fit
+from inference import NUTS, Laplace, RefractiveNUTS, Rewards, Values, fit
 from inference.refraction import PiecewiseTarget, crossing_times, refract, refractive_leapfrog
 from models import MDP, BIRLProblem, Demonstration, PartialStateReward, StateActionReward
 from models.planning import value_iteration
@@ -237,7 +237,15 @@ def test_refractive_nuts_agrees_with_nuts_on_rewards_on_the_valuewalk_task():
 
     mdp, demo, options = valuewalk_task(3, seed=0)
     sizes = {"num_warmup": 300, "num_samples": 1500, "seed": 0}
-    exact = fit(mdp, demo, kernel=RefractiveNUTS(), parameterisation=Values(), **options, **sizes)
+    exact = fit(
+        mdp,
+        demo,
+        kernel=RefractiveNUTS(),
+        parameterisation=Values(),
+        metric=Laplace(),  # the task's value-space metric (experiments.benchmark)
+        **options,
+        **sizes,
+    )
     reference = fit(mdp, demo, kernel=NUTS(), parameterisation=Rewards(), **options, **sizes)
     assert exact.diagnostics().max_rhat < 1.01
     assert reference.diagnostics().max_rhat < 1.01
