@@ -316,13 +316,17 @@ def refractive_drift(
         return particle._replace(counts=particle.counts.at[2].add(1.0)), momentum
 
     def keep_going(carry):
-        _, _, remaining, events = carry
+        _, _, remaining, events, _ = carry
         return (remaining > 0) & (events < max_events)
 
     def step(carry):
-        particle, momentum, remaining, events = carry
+        particle, momentum, remaining, events, last = carry
         velocity = _apply(inverse_mass, momentum)
+        # A straight line meets a plane once: the plane of the last event is not met
+        # again before another event. Excluding it keeps a grazing reflection, whose
+        # reversed normal speed may round to the old sign, from repeating forever.
         candidates = times(particle, velocity)
+        candidates = jnp.where(jnp.arange(candidates.shape[0]) == last, jnp.inf, candidates)
         index = jnp.argmin(candidates)
         first = candidates[index]
         hit = first < remaining
@@ -342,10 +346,18 @@ def refractive_drift(
         particle, momentum = jax.tree.map(
             lambda a, b: jnp.where(hit, a, b), handled, (particle, momentum)
         )
-        return particle, momentum, jnp.where(hit, remaining - moved, 0.0), events + 1
+        remaining = jnp.where(hit, remaining - moved, 0.0)
+        return (
+            particle,
+            momentum,
+            remaining,
+            events + 1,
+            jnp.where(hit, index, last).astype(last.dtype),
+        )
 
-    start = (particle, momentum, jnp.asarray(duration, dtype), jnp.array(0, jnp.int32))
-    particle, momentum, remaining, _ = lax.while_loop(keep_going, step, start)
+    none = jnp.array(-1, jnp.int32)
+    start = (particle, momentum, jnp.asarray(duration, dtype), jnp.array(0, jnp.int32), none)
+    particle, momentum, remaining, _, _ = lax.while_loop(keep_going, step, start)
     capped = remaining > 0
     velocity = _apply(inverse_mass, momentum)
     particle = particle._replace(
