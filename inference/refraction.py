@@ -294,17 +294,21 @@ def refractive_drift(
         ratio = 1.0 - jnp.dot(normal, inverse_column)  # det A' / det A > 0
         jump = -jnp.log(ratio) if target.with_jacobian else jnp.zeros_like(ratio)
         momentum, crossed = refract(momentum, normal, inverse_mass, jump)
-        inverse = particle.inverse + jnp.outer(inverse_column, normal @ particle.inverse) / ratio
-        moved = Particle(
-            particle.values,
-            particle.policy.at[state].set(action.astype(particle.policy.dtype)),
-            particle.log_det + jnp.log(ratio),
-            inverse,
-            particle.counts.at[0].add(1.0),
-        )
-        stayed = particle._replace(counts=particle.counts.at[1].add(1.0))
-        particle = jax.tree.map(lambda a, b: jnp.where(crossed, a, b), moved, stayed)
-        return particle, momentum
+
+        def cross(particle):  # Sherman-Morrison: O(F^2), only when crossing
+            update = jnp.outer(inverse_column, normal @ particle.inverse) / ratio
+            return Particle(
+                particle.values,
+                particle.policy.at[state].set(action.astype(particle.policy.dtype)),
+                particle.log_det + jnp.log(ratio),
+                particle.inverse + update,
+                particle.counts.at[0].add(1.0),
+            )
+
+        def stay(particle):
+            return particle._replace(counts=particle.counts.at[1].add(1.0))
+
+        return lax.cond(crossed, cross, stay, particle), momentum
 
     def at_wall(particle, momentum, index):
         wall = index - num_states * num_actions
@@ -332,20 +336,18 @@ def refractive_drift(
         hit = first < remaining
         moved = jnp.where(hit, first, remaining)
         particle = particle._replace(values=particle.values + moved * velocity)
-        if target.box is None:
-            handled = at_boundary(particle, momentum, index)
-        else:
-            handled = lax.cond(
-                index < num_states * num_actions,
-                at_boundary,
-                at_wall,
-                particle,
-                momentum,
-                index,
-            )
-        particle, momentum = jax.tree.map(
-            lambda a, b: jnp.where(hit, a, b), handled, (particle, momentum)
-        )
+
+        def handle(particle, momentum, index):
+            if target.box is None:
+                return at_boundary(particle, momentum, index)
+            is_boundary = index < num_states * num_actions
+            return lax.cond(is_boundary, at_boundary, at_wall, particle, momentum, index)
+
+        def carry_on(particle, momentum, index):
+            return particle, momentum
+
+        # cond, not where: the last piece of every drift meets no plane
+        particle, momentum = lax.cond(hit, handle, carry_on, particle, momentum, index)
         remaining = jnp.where(hit, remaining - moved, 0.0)
         return (
             particle,
