@@ -125,7 +125,8 @@ class RefractiveNUTS(MCMCKernelSpec):
         step_size: initial step size (adapted during warm-up).
         max_events: boundary and wall events allowed in one drift; a drift that
             reaches it finishes unrefracted, and is counted in the ``capped_drifts``
-            statistic (it should stay 0).
+            statistic (it should stay 0; in float32 on the 144-state goal task 6 of
+            about 270,000 drifts reached it, at corners of a wall and a boundary).
     """
 
     target_accept_prob: float = 0.8
