@@ -25,7 +25,7 @@ from jax import lax
 from numpyro.infer import init_to_uniform, init_to_value, log_likelihood
 from numpyro.infer.util import initialize_model
 
-from inference.kernels import MCMCKernelSpec, PolicyWalk
+from inference.kernels import MCMCKernelSpec, PolicyWalk, RefractiveNUTS
 from inference.metric import Metric, zeros_like_sites
 from inference.parameterisation import Parameterisation
 from inference.programs import count_trace
@@ -115,6 +115,9 @@ def _program(plan: Plan, problem, demonstration, key, init_theta) -> Draws:
 
         samples, stats = _map_chains(chain, plan, keys, starts)
         laplace = None
+    elif isinstance(plan.kernel, RefractiveNUTS):
+        draws = _refractive_chains(plan, model, args, key_laplace, keys, init_theta)
+        return draws
     else:
         if plan.start:
             strategy = init_to_value(values=plan.parameterisation.start(problem, init_theta))
@@ -138,6 +141,47 @@ def _program(plan: Plan, problem, demonstration, key, init_theta) -> Draws:
         chain = partial(_run_chain, kernel, plan, model_args=(), postprocess=postprocess)
         samples, stats = _map_chains(chain, plan, keys, starts)
     pointwise = log_likelihood(model, samples, *args, batch_ndims=2)["actions"]
+    return Draws(samples, stats, pointwise, laplace)
+
+
+def _refractive_chains(plan: Plan, model, args, key_laplace, keys, init_theta) -> Draws:
+    """The :class:`Draws` of :class:`RefractiveNUTS` chains (value space).
+
+    NumPyro's model is used for the Laplace metric (its smooth part: the Hessian of
+    the piecewise-constant determinant is zero) and to add the deterministic sites.
+    Each chain scores its own draws: chains of this kernel can differ in run time by
+    minutes, longer than XLA's CPU collectives wait for a device that gathers them.
+    """
+    from inference.exact_values import box_start, refractive_starts
+    from inference.refraction import PiecewiseTarget
+
+    problem = args[0]
+    target = PiecewiseTarget(*args, jacobian=plan.parameterisation.posterior == "stated")
+    info, potential_fn, postprocess, _ = initialize_model(
+        key_laplace, model, model_args=args, init_strategy=init_to_uniform
+    )
+    if plan.start:
+        start = box_start(problem, target, init_theta)
+        starts = jnp.broadcast_to(start, (plan.num_chains,) + start.shape)
+    else:
+        starts = refractive_starts(problem, target, keys)
+    options, laplace = {}, None
+    if plan.metric.sets_starts:
+        options, laplace_starts, laplace = plan.metric.prepare(
+            potential_fn, zeros_like_sites(info.z), key_laplace, plan.num_chains
+        )
+        if target.box is None:  # a box's Laplace draws may fall outside it
+            starts = laplace_starts["values"]
+    kernel = plan.kernel.mcmc_kernel(target=target, metric=plan.metric, **options)
+
+    def chain(key, start):
+        samples, stats = _run_chain(
+            kernel, plan, key, start, (), lambda values: postprocess({"values": values})
+        )
+        pointwise = log_likelihood(model, samples, *args, batch_ndims=1)["actions"]
+        return samples, stats, pointwise
+
+    samples, stats, pointwise = _map_chains(chain, plan, keys, starts)
     return Draws(samples, stats, pointwise, laplace)
 
 
