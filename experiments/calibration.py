@@ -57,7 +57,7 @@ from typing import NamedTuple
 import numpy as np
 
 from experiments.files import atomic_write_text, markdown_table, write_csv
-from inference import MH, NUTS, PolicyWalk, Rewards, Values
+from inference import MH, NUTS, PolicyWalk, RefractiveNUTS, Rewards, Values
 from models.checks import check_count, check_seed
 
 __all__ = [
@@ -82,8 +82,8 @@ SAMPLERS = {
     "nuts": (NUTS(), Rewards()),
     "mh": (MH(), Rewards()),
     "policywalk": (PolicyWalk(step_size=POLICYWALK_STEP), Rewards()),
+    "exact-values": (RefractiveNUTS(), Values()),
     "valuewalk": (NUTS(), Values(posterior="valuewalk")),
-    # the exact value-space sampler: "name": (Kernel(), Values()),
 }
 #: draws per fit relative to ``num_samples`` (and ``num_warmup``): the random walks and
 #: ValueWalk's NUTS mix more slowly than NUTS on the rewards, so that they make more
