@@ -113,7 +113,7 @@ def _program(plan: Plan, problem, demonstration, key, init_theta) -> Draws:
         def chain(key, start):
             return _run_chain(kernel, plan, key, {problem.param_site: start}, args, lambda z: z)
 
-        samples, stats = _map_chains(chain, plan, keys, starts)
+        samples, stats, pointwise = _map_chains(_scored(chain, model, args), plan, keys, starts)
         laplace = None
     elif isinstance(plan.kernel, RefractiveNUTS):
         draws = _refractive_chains(plan, model, args, key_laplace, keys, init_theta)
@@ -139,9 +139,25 @@ def _program(plan: Plan, problem, demonstration, key, init_theta) -> Draws:
             starts = jax.vmap(initial)(keys)
         kernel = plan.kernel.mcmc_kernel(potential_fn=potential_fn, metric=plan.metric, **options)
         chain = partial(_run_chain, kernel, plan, model_args=(), postprocess=postprocess)
-        samples, stats = _map_chains(chain, plan, keys, starts)
-    pointwise = log_likelihood(model, samples, *args, batch_ndims=2)["actions"]
+        samples, stats, pointwise = _map_chains(_scored(chain, model, args), plan, keys, starts)
     return Draws(samples, stats, pointwise, laplace)
+
+
+def _scored(chain, model, args):
+    """``chain`` that also returns its draws' pointwise log-likelihood ``[draws, n]``.
+
+    Each chain scores its own draws, inside its device's block: scoring them after
+    the parallel chains would gather them first, and XLA's CPU collectives abort a
+    program whose devices arrive at a gather more than 40 s apart (chains of a hard
+    posterior differ in run time by minutes).
+    """
+
+    def scored(key, start):
+        samples, stats = chain(key, start)
+        pointwise = log_likelihood(model, samples, *args, batch_ndims=1)["actions"]
+        return samples, stats, pointwise
+
+    return scored
 
 
 def _refractive_chains(plan: Plan, model, args, key_laplace, keys, init_theta) -> Draws:
@@ -149,8 +165,6 @@ def _refractive_chains(plan: Plan, model, args, key_laplace, keys, init_theta) -
 
     NumPyro's model is used for the Laplace metric (its smooth part: the Hessian of
     the piecewise-constant determinant is zero) and to add the deterministic sites.
-    Each chain scores its own draws: chains of this kernel can differ in run time by
-    minutes, longer than XLA's CPU collectives wait for a device that gathers them.
     """
     from inference.exact_values import box_start, refractive_starts
     from inference.refraction import PiecewiseTarget
@@ -175,13 +189,11 @@ def _refractive_chains(plan: Plan, model, args, key_laplace, keys, init_theta) -
     kernel = plan.kernel.mcmc_kernel(target=target, metric=plan.metric, **options)
 
     def chain(key, start):
-        samples, stats = _run_chain(
+        return _run_chain(
             kernel, plan, key, start, (), lambda values: postprocess({"values": values})
         )
-        pointwise = log_likelihood(model, samples, *args, batch_ndims=1)["actions"]
-        return samples, stats, pointwise
 
-    samples, stats, pointwise = _map_chains(chain, plan, keys, starts)
+    samples, stats, pointwise = _map_chains(_scored(chain, model, args), plan, keys, starts)
     return Draws(samples, stats, pointwise, laplace)
 
 

@@ -107,3 +107,29 @@ def test_bad_chain_method(task):
         fit(mdp, demo, chain_method="parallel", num_warmup=0, num_samples=1, num_chains=64)
     with pytest.raises(ValueError, match="runs with NUTS, not MH"):
         fit(mdp, demo, kernel=MH(), chain_method="vectorized", **FROZEN)
+
+
+@pytest.mark.parametrize("kernel", [MH(), PolicyWalk()], ids=["mh", "policywalk"])
+@pytest.mark.slow  # compiles two programs: seconds
+def test_parallel_chains_meet_in_no_gather_after_sampling(task, kernel):
+    # XLA's CPU collectives abort a program whose devices reach a collective more than
+    # 40 s apart, and parallel chains of a hard posterior finish minutes apart: each
+    # chain scores its own draws, so nothing gathers them inside the program
+    import re
+
+    import jax
+    import jax.numpy as jnp
+
+    from inference import Diagonal
+    from inference.policywalk import lattice_origin
+    from inference.sampling import Plan, _compiled
+    from models import BIRLProblem
+
+    mdp, demo = task
+    problem = BIRLProblem(mdp, dist.Uniform(-1.0, 1.0), eta=2.0)
+    policywalk = isinstance(kernel, PolicyWalk)
+    plan = Plan(kernel, Rewards(), Diagonal(), 5, 5, 2, "parallel", policywalk)
+    start = lattice_origin(problem, kernel.step_size) if policywalk else jnp.zeros(3)
+    lowered = _compiled.lower(plan, problem, demo.padded(8), jax.random.key(0), start)
+    collectives = set(re.findall(r"(all-gather|all-to-all)\(", lowered.compile().as_text()))
+    assert collectives == set()
