@@ -61,21 +61,25 @@ class Draws(NamedTuple):
 
 
 def _run_chain(kernel, plan: Plan, key, z_init, model_args, postprocess):
-    """Warm up and sample one chain; ``(samples, stats)`` of ``num_samples`` draws."""
+    """Warm up and sample one chain; ``(samples, stats)`` of ``num_samples`` draws.
+
+    One loop over the warm-up and the draws (the kernel adapts while its state's
+    ``i`` is below ``num_warmup``), so the kernel's transition appears once in the
+    compiled program: a second copy, for a separate warm-up loop, doubled the
+    compilation time of the large kernels.
+    """
     state = kernel.init(key, plan.num_warmup, z_init, model_args, {})
 
-    def warm(_, state):
-        return kernel.sample(state, model_args, {})
-
-    state = lax.fori_loop(0, plan.num_warmup, warm, state)
-
-    def draw(state, _):
+    def transition(state, _):
         state = kernel.sample(state, model_args, {})
         fields = {name: getattr(state, name) for name in plan.kernel.extra_fields}
-        return state, (postprocess(getattr(state, kernel.sample_field)), fields)
+        return state, (getattr(state, kernel.sample_field), fields)
 
-    _, (samples, stats) = lax.scan(draw, state, None, length=plan.num_samples)
-    return samples, stats
+    length = plan.num_warmup + plan.num_samples
+    _, (draws, stats) = lax.scan(transition, state, None, length=length)
+    kept = jax.tree.map(lambda x: x[plan.num_warmup :], (draws, stats))
+    # deterministic sites of the kept draws only, one draw at a time (as in the loop)
+    return lax.map(postprocess, kept[0]), kept[1]
 
 
 def _map_chains(chain, plan: Plan, keys, starts):
