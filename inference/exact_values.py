@@ -1,15 +1,18 @@
 """NUTS in value space with refraction: the stated posterior, exactly, at value-space speed.
 
-:class:`RefractiveNUTSKernel` is NumPyro's NUTS (its multinomial tree builder
-``build_tree``, its dual-averaging step size and windowed mass-matrix adaptation)
-with the leapfrog step replaced by :func:`inference.refraction.refractive_leapfrog`:
+:class:`RefractiveNUTSKernel` is multinomial NUTS (the trajectory of
+:func:`inference.nuts_tree.build_trajectory`, NumPyro's dual-averaging step size and
+windowed mass-matrix adaptation) with the leapfrog step replaced by
+:func:`inference.refraction.refractive_leapfrog`:
 the potential includes ``-log det(I - gamma P_pi)``, which jumps at the greedy-policy
 boundaries, and a box prior's walls, both met exactly along each drift. The tree
 builder needs only a reversible, volume-preserving integrator and the energy at each
 leaf, which refraction conserves.
 
-The particle (values, region, ``A^-1``, ``log det``) is NumPyro's ``z``; the momentum
-is over the free values. Its inverse and determinant are computed afresh at the start
+The particle (values, region, ``A^-1``, ``log det``) is the trajectory's position; the
+momentum is over the free values. Only the trajectory's two ends hold a whole
+particle (the proposal keeps its values and region), so the ``[F, F]`` inverse is not
+copied at every leaf. Its inverse and determinant are computed afresh at the start
 of every transition, so rounding in the rank-one updates does not accumulate.
 """
 
@@ -22,15 +25,11 @@ import jax.numpy as jnp
 from jax import random
 from numpyro.distributions import constraints
 from numpyro.infer.hmc import momentum_generator
-from numpyro.infer.hmc_util import (
-    IntegratorState,
-    build_tree,
-    euclidean_kinetic_energy,
-    warmup_adapter,
-)
+from numpyro.infer.hmc_util import IntegratorState, warmup_adapter
 from numpyro.infer.mcmc import MCMCKernel
 
 from inference.metropolis import running_mean
+from inference.nuts_tree import build_trajectory
 from inference.refraction import PiecewiseTarget, refractive_leapfrog
 from models.planning import value_iteration
 from models.priors import box_bounds
@@ -99,7 +98,7 @@ RefractiveState = namedtuple(
     [
         "i",
         "values",
-        "particle",
+        "policy",
         "potential_energy",
         "grad",
         "accept_prob",
@@ -119,7 +118,8 @@ RefractiveState.__doc__ = """State of :class:`RefractiveNUTSKernel`.
 
  - **i** - iteration, warm-up included.
  - **values** - ``[F]`` the free states' values (the draw).
- - **particle** - the :class:`~inference.refraction.Particle` at ``values``.
+ - **policy** - ``[S]`` the region of ``values`` (its greedy policy, as the
+   trajectory carried it: at a boundary ``argmax`` could pick either side).
  - **potential_energy** - ``-log p(V | H)``, the determinant included.
  - **grad** - ``[F]`` its gradient inside the particle's region.
  - **accept_prob**, **mean_accept_prob**, **diverging**, **num_steps** - as NumPyro's NUTS.
@@ -204,7 +204,7 @@ class RefractiveNUTSKernel(MCMCKernel):
         return RefractiveState(
             zero_int,
             values,
-            particle,
+            particle.policy,
             potential,
             grad,
             zero,
@@ -224,22 +224,25 @@ class RefractiveNUTSKernel(MCMCKernel):
         rng_key, key_momentum, key_tree = random.split(state.rng_key, 3)
         adapt = state.adapt_state
         # a fresh factorisation of the region's Jacobian at every transition
-        particle = self.target.particle(state.values, state.particle.policy)
+        particle = self.target.particle(state.values, state.policy)
         potential, grad = self.target.potential_and_grad(particle)
         momentum = momentum_generator(state.values, adapt.mass_matrix_sqrt, key_momentum)
-        tree = build_tree(
+        tree = build_trajectory(
             self._update,
-            euclidean_kinetic_energy,
-            IntegratorState(particle, momentum, potential, grad),
+            lambda particle: (particle.values, particle.policy),
+            particle,
+            momentum,
+            potential,
+            grad,
             adapt.inverse_mass_matrix,
             adapt.step_size,
             key_tree,
             max_tree_depth=self._max_tree_depth,
         )
         accept_prob = tree.sum_accept_probs / tree.num_proposals
-        proposal = tree.z_proposal
+        values, policy = tree.proposal
         counts = tree.z_left.counts + tree.z_right.counts
-        new = IntegratorState(proposal.values, None, tree.z_proposal_pe, tree.z_proposal_grad)
+        new = IntegratorState(values, None, tree.proposal_pe, tree.proposal_grad)
         adapt = jax.lax.cond(
             state.i < self._num_warmup,
             lambda s: self._wa_update(state.i, accept_prob, new, s),
@@ -251,14 +254,14 @@ class RefractiveNUTSKernel(MCMCKernel):
         )
         return RefractiveState(
             state.i + 1,
-            proposal.values,
-            proposal._replace(counts=jnp.zeros_like(proposal.counts)),
-            tree.z_proposal_pe,
-            tree.z_proposal_grad,
+            values,
+            policy,
+            tree.proposal_pe,
+            tree.proposal_grad,
             accept_prob,
             mean_accept_prob,
             tree.diverging,
-            tree.num_proposals,
+            tree.num_proposals.astype(state.num_steps.dtype),
             counts[0],
             counts[1],
             counts[2],

@@ -58,6 +58,23 @@ def mean_and_mcse(draws):
     return draws.reshape((-1,) + draws.shape[2:]).mean(0), mcse
 
 
+def sd_and_mcse(draws):
+    """Posterior sd and its Monte Carlo standard error (ArviZ, from the tail ESS).
+
+    Args:
+        draws: ``[chains, draws, ...]``.
+
+    Returns:
+        ``(sd [...], mcse [...])``.
+    """
+    import arviz as az
+
+    draws = np.asarray(draws)
+    idata = az.from_dict({"posterior": {"x": draws}})
+    mcse = np.asarray(az.mcse(idata, method="sd")["x"])
+    return draws.reshape((-1,) + draws.shape[2:]).std(0), mcse
+
+
 def three_state_exact_posterior():
     """A 3-state, 2-action MDP with 4 pairs, prior ``N(0, 1)``, ``eta = 1``.
 

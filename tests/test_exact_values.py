@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import numpyro.distributions as dist
 import pytest
-from conftest import THREE_STATE_TRANSITIONS, mean_and_mcse, random_mdp_arrays
+from conftest import THREE_STATE_TRANSITIONS, mean_and_mcse, random_mdp_arrays, sd_and_mcse
 from numpyro.infer.hmc_util import IntegratorState
 
 from inference import NUTS, Laplace, RefractiveNUTS, Rewards, Values, fit
@@ -186,8 +186,8 @@ def _assert_matches_grid(post, mean, sd):
     estimate, mcse = mean_and_mcse(post.samples["reward"])
     # 2e-3: the grid's quadrature error
     assert np.all(np.abs(estimate - mean) <= Z * mcse + 2e-3), (estimate, mean, mcse)
-    draws = post.samples["reward"].reshape(-1, 3)
-    np.testing.assert_allclose(draws.std(0), sd, rtol=0.05)
+    spread, spread_mcse = sd_and_mcse(post.samples["reward"])
+    assert np.all(np.abs(spread - sd) <= Z * spread_mcse + 2e-3), (spread, sd, spread_mcse)
 
 
 @pytest.mark.slow
