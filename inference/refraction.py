@@ -262,27 +262,36 @@ def refractive_drift(
     Returns ``(particle, momentum)``. Events are met in time order, in a
     ``while_loop`` of at most ``max_events`` per drift; a drift cut short by the cap
     finishes in a straight line (inexact) and counts in ``counts[3]``.
+
+    Every plane is an affine function of the values, so along the drift the loop
+    carries the continuations ``gamma P_a V`` and their rates ``gamma P_a v``
+    ``[S, A]`` and moves them on linearly: an event costs one Bellman sweep (of the
+    new velocity), and the next event is known before the loop decides to go on.
     """
     num_states, num_actions = target.num_states, target.num_actions
+    free = jnp.asarray(target.free)
     free_index = np.zeros(num_states, np.int32)
     free_index[target.free] = np.arange(len(target.free))
     free_index = jnp.asarray(free_index)
     dtype = particle.values.dtype
 
-    def times(particle, velocity):
-        full = target.full(particle.values)
-        continuation = target.continuation(full)
-        rate = target.continuation(target.embed(velocity))
+    def first_event(particle, velocity, continuation, rate, last):
+        """``(index, time)`` of the first plane met (the one of the last event excluded)."""
         policy = particle.policy[:, None]
         own = jnp.take_along_axis(continuation, policy, -1)
         own_rate = jnp.take_along_axis(rate, policy, -1)
         allowed = jnp.take_along_axis(target.distinct, policy[:, :, None], 1)[:, 0, :]
-        policy_times = crossing_times(continuation - own, rate - own_rate, allowed).reshape(-1)
-        if target.box is None:
-            return policy_times
-        reward = (full - own[:, 0])[target.free]
-        reward_rate = velocity - own_rate[target.free, 0]
-        return jnp.concatenate([policy_times, wall_times(reward, reward_rate, *target.box)])
+        times = crossing_times(continuation - own, rate - own_rate, allowed).reshape(-1)
+        if target.box is not None:
+            reward = particle.values - own[free, 0]
+            reward_rate = velocity - own_rate[free, 0]
+            times = jnp.concatenate([times, wall_times(reward, reward_rate, *target.box)])
+        # A straight line meets a plane once: the plane of the last event is not met
+        # again before another event. Excluding it keeps a grazing reflection, whose
+        # reversed normal speed may round to the old sign, from repeating forever.
+        times = jnp.where(jnp.arange(times.shape[0]) == last, jnp.inf, times)
+        index = jnp.argmin(times).astype(jnp.int32)
+        return index, times[index]
 
     def at_boundary(particle, momentum, index):
         state, action = index // num_actions, index % num_actions
@@ -312,56 +321,62 @@ def refractive_drift(
 
     def at_wall(particle, momentum, index):
         wall = index - num_states * num_actions
-        state = jnp.asarray(target.free)[wall]
+        state = free[wall]
         here = particle.policy[state]
         normal = -target.mdp.discount * target.row(here, state)[target.free]
         normal = normal.at[wall].add(1.0)  # the row of I - gamma P_pi: r's gradient
         momentum, _ = refract(momentum, normal, inverse_mass, jnp.inf)
         return particle._replace(counts=particle.counts.at[2].add(1.0)), momentum
 
+    def handle(particle, momentum, index):
+        if target.box is None:
+            return at_boundary(particle, momentum, index)
+        is_boundary = index < num_states * num_actions
+        return lax.cond(is_boundary, at_boundary, at_wall, particle, momentum, index)
+
     def keep_going(carry):
-        _, _, remaining, events, _ = carry
-        return (remaining > 0) & (events < max_events)
+        _, _, _, _, _, remaining, events, _, time = carry
+        return (time < remaining) & (events < max_events)
 
     def step(carry):
-        particle, momentum, remaining, events, last = carry
+        particle, momentum, velocity, continuation, rate, remaining, events, index, time = carry
+        particle = particle._replace(values=particle.values + time * velocity)
+        continuation = continuation + time * rate
+        particle, momentum = handle(particle, momentum, index)
         velocity = _apply(inverse_mass, momentum)
-        # A straight line meets a plane once: the plane of the last event is not met
-        # again before another event. Excluding it keeps a grazing reflection, whose
-        # reversed normal speed may round to the old sign, from repeating forever.
-        candidates = times(particle, velocity)
-        candidates = jnp.where(jnp.arange(candidates.shape[0]) == last, jnp.inf, candidates)
-        index = jnp.argmin(candidates)
-        first = candidates[index]
-        hit = first < remaining
-        moved = jnp.where(hit, first, remaining)
-        particle = particle._replace(values=particle.values + moved * velocity)
-
-        def handle(particle, momentum, index):
-            if target.box is None:
-                return at_boundary(particle, momentum, index)
-            is_boundary = index < num_states * num_actions
-            return lax.cond(is_boundary, at_boundary, at_wall, particle, momentum, index)
-
-        def carry_on(particle, momentum, index):
-            return particle, momentum
-
-        # cond, not where: the last piece of every drift meets no plane
-        particle, momentum = lax.cond(hit, handle, carry_on, particle, momentum, index)
-        remaining = jnp.where(hit, remaining - moved, 0.0)
+        rate = target.continuation(target.embed(velocity))
+        following, wait = first_event(particle, velocity, continuation, rate, index)
         return (
             particle,
             momentum,
-            remaining,
+            velocity,
+            continuation,
+            rate,
+            remaining - time,
             events + 1,
-            jnp.where(hit, index, last).astype(last.dtype),
+            following,
+            wait,
         )
 
-    none = jnp.array(-1, jnp.int32)
-    start = (particle, momentum, jnp.asarray(duration, dtype), jnp.array(0, jnp.int32), none)
-    particle, momentum, remaining, _, _ = lax.while_loop(keep_going, step, start)
-    capped = remaining > 0
     velocity = _apply(inverse_mass, momentum)
+    continuation = target.continuation(target.full(particle.values))
+    rate = target.continuation(target.embed(velocity))
+    index, time = first_event(particle, velocity, continuation, rate, jnp.array(-1, jnp.int32))
+    start = (
+        particle,
+        momentum,
+        velocity,
+        continuation,
+        rate,
+        jnp.asarray(duration, dtype),
+        jnp.array(0, jnp.int32),
+        index,
+        time,
+    )
+    particle, momentum, velocity, _, _, remaining, _, _, time = lax.while_loop(
+        keep_going, step, start
+    )
+    capped = time < remaining  # the loop stopped at the cap with an event still due
     particle = particle._replace(
         values=particle.values + remaining * velocity,
         counts=particle.counts.at[3].add(capped.astype(dtype)),
