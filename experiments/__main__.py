@@ -238,6 +238,7 @@ def _recognition_errors(run: Run) -> dict:
 def _benchmark_size(size: int) -> Callable[[Run], dict]:
     def compute(run: Run) -> dict:
         from experiments import benchmark
+        from experiments.files import write_csv
 
         options = {k: v for k, v in run.sizes["benchmark"].items() if k not in ("sizes", "fits")}
         methods = options.pop("methods", None)
@@ -252,6 +253,10 @@ def _benchmark_size(size: int) -> Callable[[Run], dict]:
             quiet=True,  # its own table and lines; the command says when a piece is done
             **options,
         )
+        # each kernel's posterior against a reference on the same target (needs the
+        # draws' moments, which the rows' CSV does not keep: written per size here)
+        write_csv(stage / "agreement.csv", benchmark.agreement(rows), benchmark.AGREEMENT_COLUMNS)
+        os.replace(stage / "agreement.csv", run.out / f"benchmark/sizes/{size}-agreement.csv")
         # the staged CSV is complete now; one rename puts it in place
         os.replace(stage / "benchmark.csv", run.out / f"benchmark/sizes/{size}.csv")
         shutil.rmtree(stage, ignore_errors=True)
@@ -264,12 +269,18 @@ def _benchmark_table(run: Run) -> dict:
     from experiments import benchmark, plots
     from experiments.files import atomic_write_text, markdown_table, read_csv, write_csv
 
-    rows = []
+    rows, agreeing = [], []
     for size in run.sizes["benchmark"]["sizes"]:
         rows += read_csv(run.out / f"benchmark/sizes/{size}.csv")
+        agreeing += read_csv(run.out / f"benchmark/sizes/{size}-agreement.csv")
     write_csv(run.out / "benchmark/benchmark.csv", rows, benchmark.COLUMNS)
     atomic_write_text(
         run.out / "benchmark/benchmark.md", markdown_table(rows, benchmark.TABLE_COLUMNS) + "\n"
+    )
+    write_csv(run.out / "benchmark/agreement.csv", agreeing, benchmark.AGREEMENT_COLUMNS)
+    atomic_write_text(
+        run.out / "benchmark/agreement.md",
+        (markdown_table(agreeing, benchmark.AGREEMENT_COLUMNS) if agreeing else "") + "\n",
     )
     plots.save_figure(plots.benchmark_figure(rows), run.out / "benchmark/benchmark.png")
     return {"rows": len(rows)}
@@ -439,12 +450,23 @@ def pieces(sizes: dict) -> list[Piece]:
     for size in bm["sizes"]:
         size_names.append(f"benchmark/size-{size}")
         out.append(
-            Piece(size_names[-1], (f"benchmark/sizes/{size}.csv",), _benchmark_size(size), bm_run)
+            Piece(
+                size_names[-1],
+                (f"benchmark/sizes/{size}.csv", f"benchmark/sizes/{size}-agreement.csv"),
+                _benchmark_size(size),
+                bm_run,
+            )
         )
     out.append(
         Piece(
             "benchmark/table",
-            ("benchmark/benchmark.csv", "benchmark/benchmark.md", "benchmark/benchmark.png"),
+            (
+                "benchmark/benchmark.csv",
+                "benchmark/benchmark.md",
+                "benchmark/benchmark.png",
+                "benchmark/agreement.csv",
+                "benchmark/agreement.md",
+            ),
             _benchmark_table,
             {**bm_run, "sizes": list(bm["sizes"])},
             after=tuple(size_names),

@@ -229,7 +229,20 @@ def _benchmark(out: Path, manifest: dict) -> list[str]:
         "",
         (out / "benchmark/benchmark.md").read_text().strip(),
         "",
-        "Data: [benchmark.csv](benchmark/benchmark.csv). " + _settings(manifest, "benchmark/table"),
+    ]
+    agreement = (out / "benchmark/agreement.md").read_text().strip()
+    if agreement:
+        lines += [
+            "Each kernel's posterior mean (largest difference over the rewards, in units of "
+            "the combined Monte Carlo standard error) and sd against the converged kernel "
+            "with the largest ESS that samples the same posterior:",
+            "",
+            agreement,
+            "",
+        ]
+    lines += [
+        "Data: [benchmark.csv](benchmark/benchmark.csv), [agreement.csv](benchmark/agreement.csv). "
+        + _settings(manifest, "benchmark/table"),
         "",
     ]
     return lines

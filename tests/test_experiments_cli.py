@@ -184,6 +184,11 @@ def test_all_resumes_after_one_experiment_and_writes_everything(tmp_path, tiny):
     weights = az.from_netcdf(out / "fit-weights/fit_weights_posterior.nc")
     assert weights["posterior"]["lambda"].shape == (2, 60, 3)
 
+    # the benchmark's agreement table comes through the pieces too (one kernel here:
+    # no pairs, only the header)
+    agreement = (out / "benchmark/agreement.csv").read_text()
+    assert agreement.startswith("task,states,posterior,kernel,reference,max_z_mean")
+
     report = (out / "report.md").read_text()
     for image in (
         "light-box/light_box.png",
