@@ -87,9 +87,10 @@ def test_gradient_matches_finite_differences(backup_kind, adjoint, sparse):
     reward = rng.normal(size=6)
     weights = rng.normal(size=(6, 3))
 
+    @jax.jit  # one compiled program for the gradient's 12 finite-difference evaluations
     def f(r):
         q = value_iteration(mdp, r, backup_kind=backup_kind, adjoint=adjoint).q_values
-        return float(jnp.sum(weights * q)) if not isinstance(r, jax.Array) else jnp.sum(weights * q)
+        return jnp.sum(weights * q)
 
     if backup_kind == "hard":
         # finite differences are only meaningful away from ties in the max
