@@ -230,12 +230,13 @@ def test_value_space_nuts_is_exact_for_the_soft_backup():
 
 
 @pytest.mark.slow
-def test_refractive_nuts_agrees_with_nuts_on_rewards_on_the_valuewalk_task():
-    """10 states (9 cells and the absorbing state): means within the expected maximum
-    of 9 standard normals plus 1 in combined MCSE, sds within 10%."""
+@pytest.mark.parametrize("side", [3, 6])
+def test_refractive_nuts_agrees_with_nuts_on_rewards_on_the_valuewalk_task(side):
+    """10 and 37 states (the cells and the absorbing state): means and sds within the
+    expected maximum of that many standard normals plus 1 in combined MCSE."""
     from experiments.benchmark import valuewalk_task
 
-    mdp, demo, options = valuewalk_task(3, seed=0)
+    mdp, demo, options = valuewalk_task(side, seed=0)
     sizes = {"num_warmup": 300, "num_samples": 1500, "seed": 0}
     exact = fit(
         mdp,
@@ -253,9 +254,13 @@ def test_refractive_nuts_agrees_with_nuts_on_rewards_on_the_valuewalk_task():
     mean_b, mcse_b = mean_and_mcse(reference.samples["theta"])
     z = np.abs(mean_a - mean_b) / np.hypot(mcse_a, mcse_b)
     assert z.max() <= expected_maximum_of_normals(z.size) + 1.0, z
-    sd_a = exact.samples["theta"].reshape(-1, 9).std(0)
-    sd_b = reference.samples["theta"].reshape(-1, 9).std(0)
-    np.testing.assert_allclose(sd_a, sd_b, rtol=0.1)
+    # the sds in their combined Monte Carlo standard errors too: at the reference's ESS
+    # (a few hundred) a fixed 10% is two or three standard errors of one sd, and there
+    # are up to 36 of them
+    sd_a, sd_mcse_a = sd_and_mcse(exact.samples["theta"])
+    sd_b, sd_mcse_b = sd_and_mcse(reference.samples["theta"])
+    z_sd = np.abs(sd_a - sd_b) / np.hypot(sd_mcse_a, sd_mcse_b)
+    assert z_sd.max() <= expected_maximum_of_normals(z_sd.size) + 1.0, z_sd
 
 
 @pytest.mark.slow
