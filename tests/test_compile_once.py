@@ -41,7 +41,14 @@ def _demo(mdp, rng, num_pairs):
     return Demonstration(mdp, rng.integers(0, 3, num_pairs), rng.integers(0, 2, num_pairs))
 
 
-@pytest.mark.parametrize("name", sorted(KERNELS))
+@pytest.mark.parametrize(
+    "name",
+    [
+        # the Laplace metric's search makes the largest program: full suite only
+        pytest.param(name, marks=pytest.mark.slow) if name == "nuts-values-laplace" else name
+        for name in sorted(KERNELS)
+    ],
+)
 def test_second_fit_does_not_trace(name):
     options, sizes = KERNELS[name]
     rng = np.random.default_rng(0)
