@@ -387,8 +387,9 @@ def refractive_drift(
 def refractive_leapfrog(target: PiecewiseTarget, max_events: int):
     """A NumPyro ``verlet_update(step_size, inverse_mass, state)`` with refraction.
 
-    ``state`` is ``(particle, momentum, potential_energy, grad)``, the
-    ``IntegratorState`` of NumPyro's tree builder. A negative ``step_size`` (the
+    ``state`` is ``(particle, momentum, potential_energy, grad)``, as
+    :func:`inference.nuts_tree.build_trajectory` (or NumPyro's tree builder) passes
+    it. A negative ``step_size`` (the
     tree growing backwards) drifts with the momentum reversed, which refraction
     and reflection commute with.
     """

@@ -103,6 +103,7 @@ def _p_head(rows, panel, teacher, lam):
     return row["p_head_fraction"]
 
 
+@pytest.mark.slow  # the Fig. 2 sweep's fits
 def test_restricted_teacher_makes_the_learner_emulate_at_a_smaller_lambda_effect(rows):
     restricted = experiment.switch_lambda(rows, "effect", "restricted")
     unrestricted = experiment.switch_lambda(rows, "effect", "unrestricted")
@@ -115,6 +116,7 @@ def test_restricted_teacher_makes_the_learner_emulate_at_a_smaller_lambda_effect
         )
 
 
+@pytest.mark.slow  # the Fig. 2 sweep's fits
 def test_large_lambda_goal_imitates_clearly_more_after_an_unrestricted_teacher(rows):
     gaps = []
     for lam in (0.7, 0.8, 0.9, 1.0):
@@ -126,6 +128,7 @@ def test_large_lambda_goal_imitates_clearly_more_after_an_unrestricted_teacher(r
     assert np.mean(gaps) > 0.25, gaps
 
 
+@pytest.mark.slow  # the Fig. 2 sweep's fits
 def test_pure_sources_behave_as_their_utility_says(rows):
     for teacher in experiment.TEACHERS:
         # only Q_E (the hand is the more reliable way to get the light on): hand
@@ -139,6 +142,7 @@ def test_pure_sources_behave_as_their_utility_says(rows):
         assert abs(left - right) < 4 * np.sqrt(0.25 / RUNS) * np.sqrt(2)
 
 
+@pytest.mark.slow  # the Fig. 2 sweep's fits
 def test_rows_are_complete_and_consistent(rows):
     assert len(rows) == 2 * SMALL.num_lambdas * 2
     for row in rows:

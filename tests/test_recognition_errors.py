@@ -129,6 +129,7 @@ def test_outputs(small_run):
         assert 4 * 15 * mean / 100 == pytest.approx(round(4 * 15 * mean / 100), abs=1e-9)
 
 
+@pytest.mark.slow  # a run of the experiment
 def test_error_free_demonstrations_give_the_optimal_policy(small_run):
     with open(small_run / "recognition_errors.csv", newline="") as handle:
         rows = list(csv.DictReader(handle))
