@@ -41,6 +41,16 @@ def random_mdp_arrays(rng, num_states: int, num_actions: int, sparsity: float = 
     return probs
 
 
+def _estimate_and_mcse(draws, method: str, estimate):
+    """``(estimate over the pooled draws [...], its ArviZ MCSE [...])`` for ``method``."""
+    import arviz as az
+
+    draws = np.asarray(draws)
+    idata = az.from_dict({"posterior": {"x": draws}})
+    mcse = np.asarray(az.mcse(idata, method=method)["x"])
+    return estimate(draws.reshape((-1,) + draws.shape[2:])), mcse
+
+
 def mean_and_mcse(draws):
     """Posterior mean and its Monte Carlo standard error (ArviZ, from the ESS).
 
@@ -50,12 +60,7 @@ def mean_and_mcse(draws):
     Returns:
         ``(mean [...], mcse [...])``.
     """
-    import arviz as az
-
-    draws = np.asarray(draws)
-    idata = az.from_dict({"posterior": {"x": draws}})
-    mcse = np.asarray(az.mcse(idata, method="mean")["x"])
-    return draws.reshape((-1,) + draws.shape[2:]).mean(0), mcse
+    return _estimate_and_mcse(draws, "mean", lambda flat: flat.mean(0))
 
 
 def sd_and_mcse(draws):
@@ -67,12 +72,7 @@ def sd_and_mcse(draws):
     Returns:
         ``(sd [...], mcse [...])``.
     """
-    import arviz as az
-
-    draws = np.asarray(draws)
-    idata = az.from_dict({"posterior": {"x": draws}})
-    mcse = np.asarray(az.mcse(idata, method="sd")["x"])
-    return draws.reshape((-1,) + draws.shape[2:]).std(0), mcse
+    return _estimate_and_mcse(draws, "sd", lambda flat: flat.std(0))
 
 
 def three_state_exact_posterior():
