@@ -145,7 +145,12 @@ KERNELS = {
     "mh-values-nojac": (MH(), Values(posterior="valuewalk")),
 }
 """The benchmark's kernels by name: the objects that :func:`inference.fit` runs."""
-METRICS = {"diagonal": Diagonal(), "dense": Dense(), "laplace": Laplace()}
+METRICS = {
+    "diagonal": Diagonal(),
+    "dense": Dense(),
+    "laplace": Laplace(),
+    "laplace-adapted": Laplace(adapt=True),
+}
 TASK_DEFAULTS = {
     "goal": {
         "warmup": 500,
@@ -165,7 +170,16 @@ TASK_DEFAULTS = {
         # At 1025 states the Laplace trees hit the depth cap (step size 0.004) and the
         # adapted diagonal metric is 2x cheaper per effective sample, hence the
         # size limit. On rewards the Laplace metric mixed worse than the diagonal one.
-        "mass_matrix": {"values": "laplace", "reward": "diagonal", "laplace_max_params": 512},
+        # the exact kernel: the Laplace metric reshaped by the warm-up's draws (the
+        # determinant's jumps make the stated posterior unlike the Laplace Gaussian);
+        # measured at 145 states: trees 270-310 instead of 320-370 leaves, min ESS
+        # 1.4-1.6x higher (README)
+        "mass_matrix": {
+            "values": "laplace",
+            "reward": "diagonal",
+            "exact-values": "laplace-adapted",
+            "laplace_max_params": 512,
+        },
     },
 }
 WARM_START_STEP = 0.1
@@ -356,7 +370,8 @@ def kernel_mass_matrix(kernel: str, mass_matrix, num_params: int) -> str:
     """The name of the metric a kernel runs with (``"none"`` for MAP and PolicyWalk).
 
     ``mass_matrix`` is one metric, asked for (a kernel that does not take it is an
-    error), or a task's default, ``{parameterisation: metric}`` with an optional
+    error), or a task's default, ``{parameterisation: metric}`` (a kernel's name as
+    a key overrides its parameterisation's) with an optional
     ``"laplace_max_params"``: the default applies where the kernel takes it and the
     problem has at most that many parameters (a dense Hessian), else the diagonal
     metric.
@@ -369,13 +384,15 @@ def kernel_mass_matrix(kernel: str, mass_matrix, num_params: int) -> str:
     if isinstance(mass_matrix, dict):
         limit = mass_matrix.get("laplace_max_params", MAX_DIMENSION)
         name = mass_matrix["values" if isinstance(parameterisation, Values) else "reward"]
-        takes = isinstance(METRICS[name], sampler.metrics)
-        if not takes or (name == "laplace" and num_params > min(limit, MAX_DIMENSION)):
+        name = mass_matrix.get(kernel, name)
+        takes = sampler.takes_metric(METRICS[name])
+        large = num_params > min(limit, MAX_DIMENSION)
+        if not takes or (name.startswith("laplace") and large):
             name = "diagonal"
         return name
-    if not isinstance(METRICS[mass_matrix], sampler.metrics):
+    if not sampler.takes_metric(METRICS[mass_matrix]):
         raise ValueError(f"{kernel} does not take the {mass_matrix} metric")
-    if mass_matrix == "laplace" and num_params > MAX_DIMENSION:
+    if mass_matrix.startswith("laplace") and num_params > MAX_DIMENSION:
         raise ValueError(
             f"the laplace metric needs a dense Hessian: at most {MAX_DIMENSION} parameters, "
             f"{kernel} has {num_params} here"
@@ -389,7 +406,7 @@ def kernel_start(kernel: str, mass_matrix: str, start: str) -> str:
     with that metric, ``"none"`` for the MAP search and PolicyWalk (its own start)."""
     if not KERNELS[kernel][0].metrics:
         return "none"
-    return "laplace" if mass_matrix == "laplace" else start
+    return "laplace" if mass_matrix.startswith("laplace") else start
 
 
 def sample_speed(

@@ -21,6 +21,11 @@ SAMPLE_STATS = {  # NumPyro's state fields under ArviZ's names
     "accept_prob": "acceptance_rate",
     "num_steps": "n_steps",
     "diverging": "diverging",
+    # RefractiveNUTS's events per trajectory (no ArviZ name)
+    "refractions": "refractions",
+    "reflections": "reflections",
+    "wall_reflections": "wall_reflections",
+    "capped_drifts": "capped_drifts",
 }
 
 

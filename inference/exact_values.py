@@ -14,6 +14,11 @@ momentum is over the free values. Only the trajectory's two ends hold a whole
 particle (the proposal keeps its values and region), so the ``[F, F]`` inverse is not
 copied at every leaf. Its inverse and determinant are computed afresh at the start
 of every transition, so rounding in the rank-one updates does not accumulate.
+
+With ``shrinkage_adaptation`` the dense metric given (the Laplace one) is replaced,
+once, by the covariance of the warm-up's middle draws shrunk toward it
+(:mod:`inference.shrinkage`): the Laplace metric describes the smooth part of the
+posterior only, and the determinant's jumps reshape it.
 """
 
 from __future__ import annotations
@@ -25,12 +30,13 @@ import jax.numpy as jnp
 from jax import random
 from numpyro.distributions import constraints
 from numpyro.infer.hmc import momentum_generator
-from numpyro.infer.hmc_util import IntegratorState, warmup_adapter
+from numpyro.infer.hmc_util import IntegratorState, dual_averaging, warmup_adapter
 from numpyro.infer.mcmc import MCMCKernel
 
 from inference.metropolis import running_mean
 from inference.nuts_tree import build_trajectory
 from inference.refraction import PiecewiseTarget, refractive_leapfrog
+from inference.shrinkage import dense_factors, shrinkage_window, shrunk_covariance
 from models.planning import value_iteration
 from models.priors import box_bounds
 from models.value_space import check_state_reward
@@ -111,6 +117,7 @@ RefractiveState = namedtuple(
         "capped_drifts",
         "step_size",
         "adapt_state",
+        "window_draws",
         "rng_key",
     ],
 )
@@ -129,6 +136,8 @@ RefractiveState.__doc__ = """State of :class:`RefractiveNUTSKernel`.
  - **capped_drifts** - drifts cut short by ``max_events`` (inexact; should be 0).
  - **step_size** - the step size of this transition.
  - **adapt_state** - NumPyro ``HMCAdaptState``.
+ - **window_draws** - ``[K, F]`` the shrinkage window's draws (``K = 0`` without
+   ``shrinkage_adaptation``).
  - **rng_key** - PRNG key.
 """
 
@@ -144,7 +153,11 @@ class RefractiveNUTSKernel(MCMCKernel):
         max_events: plane events allowed in one drift.
         dense_mass: adapt a dense instead of a diagonal mass matrix.
         inverse_mass_matrix: a fixed initial inverse mass matrix (``[F]`` or ``[F, F]``).
-        adapt_mass_matrix: adapt the mass matrix over the warm-up.
+        adapt_mass_matrix: adapt the mass matrix over the warm-up (NumPyro's windows).
+        shrinkage_adaptation: replace the given dense ``inverse_mass_matrix`` by the
+            covariance of the draws of the warm-up's
+            :func:`~inference.shrinkage.shrinkage_window`, shrunk toward it; the
+            step size is adapted afresh afterwards.
     """
 
     sample_field = "values"
@@ -159,7 +172,13 @@ class RefractiveNUTSKernel(MCMCKernel):
         dense_mass: bool = False,
         inverse_mass_matrix=None,
         adapt_mass_matrix: bool = True,
+        shrinkage_adaptation: bool = False,
     ):
+        if shrinkage_adaptation and (adapt_mass_matrix or inverse_mass_matrix is None):
+            raise ValueError(
+                "shrinkage_adaptation shrinks toward a given dense inverse_mass_matrix, "
+                "with adapt_mass_matrix=False"
+            )
         self.target = target
         self._step_size = step_size
         self._target_accept_prob = target_accept_prob
@@ -167,6 +186,8 @@ class RefractiveNUTSKernel(MCMCKernel):
         self._dense_mass = dense_mass
         self._inverse_mass_matrix = inverse_mass_matrix
         self._adapt_mass_matrix = adapt_mass_matrix
+        self._shrinkage_adaptation = shrinkage_adaptation
+        self._window = (0, 0)
         self._update = refractive_leapfrog(target, max_events)
         self._num_warmup = 0
         self._wa_update = None
@@ -182,6 +203,8 @@ class RefractiveNUTSKernel(MCMCKernel):
     def init(self, rng_key, num_warmup, init_params, model_args, model_kwargs):
         self._num_warmup = num_warmup
         values = init_params["values"] if isinstance(init_params, dict) else init_params
+        if self._shrinkage_adaptation:
+            self._window = shrinkage_window(num_warmup)
         rng_key, key_wa = random.split(rng_key)
         wa_init, self._wa_update = warmup_adapter(
             num_warmup,
@@ -217,6 +240,7 @@ class RefractiveNUTSKernel(MCMCKernel):
             zero,
             jnp.asarray(self._step_size, values.dtype),
             wa_state,
+            jnp.zeros((self._window[1] - self._window[0],) + values.shape, values.dtype),
             rng_key,
         )
 
@@ -249,6 +273,9 @@ class RefractiveNUTSKernel(MCMCKernel):
             lambda s: s,
             adapt,
         )
+        window_draws = state.window_draws
+        if window_draws.shape[0]:
+            window_draws, adapt = self._shrink(state.i, values, window_draws, adapt)
         mean_accept_prob = running_mean(
             state.mean_accept_prob, accept_prob, state.i, self._num_warmup
         )
@@ -268,8 +295,30 @@ class RefractiveNUTSKernel(MCMCKernel):
             counts[3],
             state.adapt_state.step_size,
             adapt,
+            window_draws,
             rng_key,
         )
+
+    def _shrink(self, i, values, window_draws, adapt):
+        """Keep draw ``i`` if in the window; at its last, the shrunk metric and a new step size."""
+        start, end = self._window
+        inside = (i >= start) & (i < end)
+        kept = window_draws.at[jnp.clip(i - start, 0, end - start - 1)].set(values)
+        window_draws = jnp.where(inside, kept, window_draws)
+
+        def replace(adapt):
+            inverse_mass = shrunk_covariance(window_draws, adapt.inverse_mass_matrix)
+            sqrt, sqrt_inv = dense_factors(inverse_mass)
+            # NumPyro's window end: dual averaging restarted at 10x the step size
+            ss_state = dual_averaging()[0](jnp.log(10.0) + jnp.log(adapt.step_size))
+            return adapt._replace(
+                inverse_mass_matrix=inverse_mass,
+                mass_matrix_sqrt=sqrt,
+                mass_matrix_sqrt_inv=sqrt_inv,
+                ss_state=ss_state,
+            )
+
+        return window_draws, jax.lax.cond(i == end - 1, replace, lambda a: a, adapt)
 
     def __getstate__(self):
         state = self.__dict__.copy()

@@ -31,6 +31,7 @@ from inference.policywalk import lattice_origin
 from inference.posterior import MAPFit, Posterior
 from inference.programs import count_trace
 from inference.sampling import Plan, sample_chains
+from inference.shrinkage import MIN_WINDOW, shrinkage_window
 from models.birl import BIRLProblem
 from models.checks import check_count, check_seed
 from models.demonstration import Demonstration, bucket_length
@@ -171,8 +172,9 @@ def fit(
             ``MAP`` from :mod:`inference.kernels`, each with its own options.
         parameterisation: :class:`~inference.parameterisation.Rewards` (default) or
             ``Values``, each with ``posterior="stated"`` or ``"valuewalk"``.
-        metric: :class:`~inference.metric.Diagonal` (default), ``Dense`` or, for NUTS,
-            ``Laplace`` (MCMC kernels other than PolicyWalk).
+        metric: :class:`~inference.metric.Diagonal` (default), ``Dense`` or, for NUTS
+            and RefractiveNUTS, ``Laplace`` (MCMC kernels other than PolicyWalk);
+            ``Laplace(adapt=True)`` for RefractiveNUTS.
         num_warmup, num_samples, num_chains: MCMC sizes per chain (default 500, 1000, 2).
         chain_method: ``"parallel"`` (a device per chain), ``"sequential"``, or
             ``"vectorized"`` (NUTS chains in lockstep on one device); default parallel
@@ -220,12 +222,22 @@ def fit(
         raise ValueError(f"{type(metric).__name__}() is not a metric of {type(kernel).__name__}")
     if not kernel.metrics and metric != Diagonal():
         raise ValueError(f"{type(kernel).__name__} takes no metric")
+    if kernel.metrics and not kernel.takes_metric(metric):  # Laplace(adapt=True)
+        raise ValueError(
+            f"Laplace(adapt=True) applies to RefractiveNUTS, not {type(kernel).__name__}: "
+            "use Laplace() or Dense()"
+        )
     num_warmup = check_count("num_warmup", 500 if num_warmup is None else num_warmup, 0)
     num_samples = check_count("num_samples", 1000 if num_samples is None else num_samples)
     num_chains = check_count("num_chains", 2 if num_chains is None else num_chains)
     if chain_method == "vectorized" and not kernel.vectorized:
         raise ValueError(f"chain_method='vectorized' runs with NUTS, not {type(kernel).__name__}")
     chain_method = resolve_chain_method(num_chains, chain_method)
+    if isinstance(metric, Laplace) and metric.adapt and shrinkage_window(num_warmup) == (0, 0):
+        raise ValueError(
+            f"Laplace(adapt=True) needs a warm-up window of {MIN_WINDOW} draws or more: "
+            f"num_warmup={num_warmup} is too short"
+        )
     if init_theta is not None:
         if not kernel.takes_start or metric.sets_starts:
             raise ValueError(

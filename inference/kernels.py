@@ -66,6 +66,14 @@ class MCMCKernelSpec(Kernel):
     vectorized: bool = False
     #: whether it takes a start (``init_theta``)
     takes_start: bool = True
+    #: whether it adapts a Laplace metric to the draws (``Laplace(adapt=True)``)
+    adapts_laplace: bool = False
+
+    def takes_metric(self, metric: Metric) -> bool:
+        """Whether ``metric`` is one this kernel runs with."""
+        if isinstance(metric, Laplace) and metric.adapt and not self.adapts_laplace:
+            return False
+        return isinstance(metric, self.metrics)
 
     def mcmc_kernel(self, model=None, potential_fn=None, *, metric: Metric | None = None, **kw):
         raise NotImplementedError
@@ -135,6 +143,7 @@ class RefractiveNUTS(MCMCKernelSpec):
     max_events: int = 1000
     parameterisations = (Values,)
     metrics = (Diagonal, Dense, Laplace)
+    adapts_laplace = True
     latent_eta = False
     vectorized = True
     extra_fields = (

@@ -5,7 +5,9 @@
   ``init_theta`` given to :func:`inference.fit`.
 * :class:`Laplace` fixes the metric at the inverse Hessian of the potential at its
   mode (:mod:`inference.laplace`) and starts chains at independent draws from that
-  Gaussian; the warm-up adapts only the step size. NUTS only.
+  Gaussian; the warm-up adapts only the step size. NUTS and RefractiveNUTS.
+  ``Laplace(adapt=True)`` (RefractiveNUTS): the warm-up's middle draws then replace
+  it by their covariance shrunk toward it (:mod:`inference.shrinkage`).
 
 A metric is a frozen dataclass (part of a compiled program's identity).
 """
@@ -57,10 +59,17 @@ class Laplace(Metric):
     Args:
         adam_steps: Adam steps toward the mode before the quasi-Newton polish.
         max_iterations: iterations of the quasi-Newton polish.
+        adapt: (RefractiveNUTS only) once, at the end of the warm-up's
+            :func:`~inference.shrinkage.shrinkage_window`, replace the Laplace metric
+            by the covariance of the window's draws shrunk toward it (Ledoit-Wolf),
+            then adapt the step size afresh. For posteriors the Laplace Gaussian
+            describes badly, such as the stated value-space posterior, whose
+            determinant jumps at the policy boundaries.
     """
 
     adam_steps: int = 500
     max_iterations: int = 1000
+    adapt: bool = False
     sets_starts = True
 
     def prepare(self, potential_fn, z_start: dict, key, num_chains: int):
@@ -83,6 +92,8 @@ class Laplace(Metric):
             "inverse_mass_matrix": laplace.inverse_mass_matrix,
             "adapt_mass_matrix": False,
         }
+        if self.adapt:
+            options["shrinkage_adaptation"] = True
         return options, starts, laplace
 
 

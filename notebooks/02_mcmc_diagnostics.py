@@ -9,13 +9,18 @@
 # ---
 
 # %% [markdown]
-# # 2. MCMC diagnostics: NUTS, Metropolis–Hastings and PolicyWalk side by side
+# # 2. MCMC diagnostics: NUTS, Metropolis–Hastings, PolicyWalk and RefractiveNUTS side by side
 #
 # The same posterior — the reward of a 3 × 3 gridworld after 30 demonstrated pairs —
-# sampled three ways:
+# sampled four ways:
 #
 # * **NUTS**: gradient-based (the gradient of value iteration comes from the implicit
 #   function theorem at the Bellman fixed point);
+# * **RefractiveNUTS**: NUTS on the optimal values `V` instead of the rewards (no value
+#   iteration inside the likelihood), exact: the change of variables' determinant
+#   jumps where the greedy policy changes and the box prior has walls, and each
+#   leapfrog drift meets these planes exactly, crossing (refraction) or bouncing
+#   (reflection);
 # * **MH**: adaptive random-walk Metropolis–Hastings;
 # * **PolicyWalk** (Ramachandran & Amir 2007): a random walk on a lattice of rewards,
 #   the sampler the paper's BIRL builds on.
@@ -40,7 +45,7 @@ import numpy as np
 import pandas as pd
 
 from experiments import plots
-from inference import MH, NUTS, PolicyWalk, fit
+from inference import MH, NUTS, PolicyWalk, RefractiveNUTS, Rewards, Values, fit
 from models.planning import value_iteration
 from models.priors import uniform_box
 from models.worlds.gridworld import goal_reward, gridworld, sample_demonstration
@@ -63,13 +68,19 @@ labels = list(mdp.state_labels)
 print(f"{len(demo)} pairs; states (row, col): {labels}")
 
 # %% [markdown]
-# ## Three samplers, one posterior
+# ## Four samplers, one posterior
 #
 # Each runs two chains of the same length after the same warm-up, from the same seed.
 
 # %%
 posteriors, seconds = {}, {}
-for method, kernel in {"nuts": NUTS(), "mh": MH(), "policywalk": PolicyWalk()}.items():
+samplers = {
+    "nuts": (NUTS(), Rewards()),
+    "mh": (MH(), Rewards()),
+    "policywalk": (PolicyWalk(), Rewards()),
+    "refractive": (RefractiveNUTS(), Values()),
+}
+for method, (kernel, space) in samplers.items():
     start = time.perf_counter()
     posteriors[method] = fit(
         mdp,
@@ -77,6 +88,7 @@ for method, kernel in {"nuts": NUTS(), "mh": MH(), "policywalk": PolicyWalk()}.i
         uniform_box(-1.0, 1.0),
         eta=ETA,
         kernel=kernel,
+        parameterisation=space,
         num_warmup=NUM_WARMUP,
         num_samples=NUM_SAMPLES,
         num_chains=2,
@@ -104,6 +116,22 @@ for method, post in posteriors.items():
 pd.DataFrame(rows).set_index("method")
 
 # %% [markdown]
+# RefractiveNUTS also counts, per trajectory, the policy boundaries it crossed and
+# those it bounced off (too little momentum across the plane to pay the determinant's
+# jump), the box walls it bounced off, and drifts cut short by its cap on events
+# (inexact; these should be 0).
+
+# %%
+stats = posteriors["refractive"].idata["sample_stats"]
+pd.Series(
+    {
+        name: float(np.asarray(stats[name]).mean())
+        for name in ("refractions", "reflections", "wall_reflections", "capped_drifts")
+    },
+    name="mean per trajectory",
+).round(2)
+
+# %% [markdown]
 # Seconds include compilation. With equal numbers of draws the random walks are
 # cheaper per draw but their draws are strongly autocorrelated: the ESS — how many
 # independent draws the chain is worth — is what to compare.
@@ -123,10 +151,10 @@ az.summary(posteriors["nuts"].idata, var_names=["reward"])
 
 # %%
 fig, ax = plt.subplots(figsize=(8, 3.4))
-width = 0.27
+width = 0.2
 for k, (method, post) in enumerate(posteriors.items()):
     ess = np.asarray(az.ess(post.idata["posterior"].to_dataset()["reward"], method="bulk"))
-    ax.bar(np.arange(N * N) + (k - 1) * width, ess, width, label=method)
+    ax.bar(np.arange(N * N) + (k - 1.5) * width, ess, width, label=method)
 ax.axhline(200, color="grey", ls="--", lw=0.8, label="100 per chain")
 ax.set_yscale("log")
 ax.set_xticks(np.arange(N * N), labels)
@@ -178,7 +206,7 @@ if diverging.any():
 # %% [markdown]
 # ## Do they agree?
 #
-# All three target the same posterior, so their posterior means agree up to Monte-Carlo
+# All four target the same posterior, so their posterior means agree up to Monte-Carlo
 # error: about sd / √ESS, small for NUTS and large for a random walk whose ESS is a
 # handful (run without `SOCIALLEARNING_QUICK` for longer chains).
 

@@ -71,6 +71,12 @@ def test_metric_per_kernel_and_size():
         kernel_mass_matrix("nuts-values-nojac", "laplace", 10_000)
     with pytest.raises(ValueError, match="mh-values does not take the laplace metric"):
         kernel_mass_matrix("mh-values", "laplace", 10)
+    # the exact kernel's own default, which NUTS cannot run
+    assert kernel_mass_matrix("exact-values", default, 144) == "laplace-adapted"
+    assert kernel_mass_matrix("exact-values", default, 1024) == "diagonal"
+    assert kernel_mass_matrix("nuts-values", default, 144) == "laplace"
+    with pytest.raises(ValueError, match="nuts-values does not take the laplace-adapted"):
+        kernel_mass_matrix("nuts-values", "laplace-adapted", 10)
 
 
 @pytest.mark.slow

@@ -191,11 +191,13 @@ def _assert_matches_grid(post, mean, sd):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("prior", ["normal", "box"])
+@pytest.mark.parametrize("prior", ["normal", "box", "normal-adapted-laplace"])
 def test_refractive_nuts_matches_the_exact_posterior(prior):
-    """3 states: the stated posterior's grid moments, Normal(0, 1) or a uniform box."""
+    """3 states: the stated posterior's grid moments, Normal(0, 1) or a uniform box;
+    the Normal also with the shrinkage metric (adapted during the warm-up only)."""
     mdp, demo = _problem()
-    if prior == "normal":
+    metric = {"metric": Laplace(adapt=True)} if prior == "normal-adapted-laplace" else {}
+    if prior.startswith("normal"):
         problem, bounds = BIRLProblem(mdp, dist.Normal(0.0, 1.0), eta=1.0), (-5.0, 5.0)
     else:
         problem, bounds = BIRLProblem(mdp, uniform_box(-1.0, 1.0), eta=3.0), (-1.0, 1.0)
@@ -208,8 +210,11 @@ def test_refractive_nuts_matches_the_exact_posterior(prior):
         num_warmup=500,
         num_samples=4000,
         seed=0,
+        **metric,
     )
     _assert_matches_grid(post, mean, sd)
+    recorded = post.idata["sample_stats"]
+    np.testing.assert_array_equal(recorded["refractions"], post.stats["refractions"])
     if prior == "box":
         assert np.all(np.abs(post.samples["reward"]) < 1.0)
         assert np.mean(post.stats["wall_reflections"]) > 0.1
@@ -230,10 +235,11 @@ def test_value_space_nuts_is_exact_for_the_soft_backup():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("side", [3, 6])
-def test_refractive_nuts_agrees_with_nuts_on_rewards_on_the_valuewalk_task(side):
+@pytest.mark.parametrize("side, adapt", [(3, False), (6, True)])
+def test_refractive_nuts_agrees_with_nuts_on_rewards_on_the_valuewalk_task(side, adapt):
     """10 and 37 states (the cells and the absorbing state): means and sds within the
-    expected maximum of that many standard normals plus 1 in combined MCSE."""
+    expected maximum of that many standard normals plus 1 in combined MCSE; at 37 with
+    the benchmark's metric for the exact kernel, the Laplace one adapted to the draws."""
     from experiments.benchmark import valuewalk_task
 
     mdp, demo, options = valuewalk_task(side, seed=0)
@@ -243,7 +249,7 @@ def test_refractive_nuts_agrees_with_nuts_on_rewards_on_the_valuewalk_task(side)
         demo,
         kernel=RefractiveNUTS(),
         parameterisation=Values(),
-        metric=Laplace(),  # the task's value-space metric (experiments.benchmark)
+        metric=Laplace(adapt=adapt),  # as experiments.benchmark runs it
         **options,
         **sizes,
     )

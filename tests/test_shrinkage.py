@@ -1,0 +1,103 @@
+"""The shrinkage metric: Ledoit-Wolf toward a reference, against a direct computation."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from numpyro.infer.hmc_util import _initialize_mass_matrix
+
+from inference import NUTS, Laplace, RefractiveNUTS, Values, fit
+from inference.shrinkage import (
+    MIN_WINDOW,
+    dense_factors,
+    ledoit_wolf_to_identity,
+    shrinkage_window,
+    shrunk_covariance,
+)
+
+
+def _ledoit_wolf_loop(y):
+    """The estimator term by term: a sum over draws of outer products."""
+    n, size = y.shape
+    centred = y - y.mean(0)
+    sample = centred.T @ centred / n
+    spread = sum(np.sum((np.outer(c, c) - sample) ** 2) for c in centred) / n**2
+    intensity = min(1.0, spread / np.sum((sample - np.eye(size)) ** 2))
+    return (1 - intensity) * sample + intensity * np.eye(size), intensity
+
+
+@pytest.mark.parametrize("n", [8, 40, 400])
+def test_ledoit_wolf_matches_the_sum_over_draws(rng, n):
+    y = rng.normal(size=(n, 6)) * rng.uniform(0.3, 3.0, 6)
+    covariance, intensity = ledoit_wolf_to_identity(jnp.asarray(y))
+    expected, expected_intensity = _ledoit_wolf_loop(y)
+    np.testing.assert_allclose(intensity, expected_intensity, rtol=1e-10)
+    np.testing.assert_allclose(covariance, expected, rtol=1e-10, atol=1e-12)
+
+
+def test_shrinkage_follows_the_draws_where_they_inform_and_the_reference_where_not(rng):
+    size = 5
+    # many draws of a covariance far from the reference: little shrinkage
+    truth = np.diag([4.0, 0.25, 1.0, 9.0, 1.0])
+    draws = rng.multivariate_normal(np.zeros(size), truth, 4000)
+    reference = np.eye(size)
+    _, intensity = ledoit_wolf_to_identity(jnp.asarray(draws))
+    assert intensity < 0.05
+    estimate = np.asarray(shrunk_covariance(jnp.asarray(draws), jnp.asarray(reference)))
+    np.testing.assert_allclose(np.diag(estimate), np.diag(truth), rtol=0.1)
+    # draws of the reference itself, few: nearly all shrinkage, the reference comes back
+    other = np.array([[2.0, 0.6, 0, 0, 0], [0.6, 1.0, 0, 0, 0]] + [[0] * 5] * 3) + np.diag(
+        [0, 0, 1.0, 3.0, 0.5]
+    )
+    draws = rng.multivariate_normal(np.zeros(size), other, 12)
+    chol = np.linalg.cholesky(other)
+    whitened = np.linalg.solve(chol, draws.T).T
+    _, intensity = ledoit_wolf_to_identity(jnp.asarray(whitened))
+    estimate = np.asarray(shrunk_covariance(jnp.asarray(draws), jnp.asarray(other)))
+    expected = chol @ _ledoit_wolf_loop(whitened)[0] @ chol.T
+    np.testing.assert_allclose(estimate, expected, rtol=1e-9, atol=1e-12)
+    assert intensity > 0.5
+    np.testing.assert_allclose(estimate, estimate.T)
+    assert np.all(np.linalg.eigvalsh(estimate) > 0)
+
+
+def test_dense_factors_are_numpyros(rng):
+    a = rng.normal(size=(5, 5))
+    inverse_mass = jnp.asarray(a @ a.T + np.eye(5))
+    _, sqrt, sqrt_inv = _initialize_mass_matrix(jnp.zeros(5), inverse_mass, True)
+    ours = dense_factors(inverse_mass)
+    np.testing.assert_allclose(ours[0], sqrt, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(ours[1], sqrt_inv, rtol=1e-10, atol=1e-12)
+    # momenta p = sqrt z have covariance M = inverse_mass^-1
+    np.testing.assert_allclose(ours[0] @ ours[0].T, np.linalg.inv(inverse_mass), rtol=1e-8)
+
+
+def test_the_window_lies_inside_the_warm_up():
+    assert shrinkage_window(100) == (15, 80)
+    assert shrinkage_window(14) == (0, 0)
+    start, end = shrinkage_window(15)
+    assert end - start == MIN_WINDOW
+    for num_warmup in range(15, 400, 7):
+        start, end = shrinkage_window(num_warmup)
+        assert 0 < start and end - start >= MIN_WINDOW and end < num_warmup
+
+
+def test_laplace_adapt_is_refused_where_it_does_not_apply():
+    import numpyro.distributions as dist
+    from conftest import THREE_STATE_TRANSITIONS
+
+    from models import MDP, BIRLProblem, Demonstration
+
+    mdp = MDP(THREE_STATE_TRANSITIONS, 0.9)
+    demo = Demonstration(mdp, [0, 1, 1, 2], [1, 1, 1, 0])
+    mdp = BIRLProblem(mdp, dist.Normal(0.0, 1.0), eta=1.0)
+    with pytest.raises(ValueError, match="applies to RefractiveNUTS, not NUTS"):
+        fit(mdp, demo, kernel=NUTS(), parameterisation=Values(), metric=Laplace(adapt=True))
+    with pytest.raises(ValueError, match="num_warmup=14 is too short"):
+        fit(
+            mdp,
+            demo,
+            kernel=RefractiveNUTS(),
+            parameterisation=Values(),
+            metric=Laplace(adapt=True),
+            num_warmup=14,
+        )
