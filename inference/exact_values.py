@@ -133,7 +133,8 @@ RefractiveState.__doc__ = """State of :class:`RefractiveNUTSKernel`.
  - **refractions**, **reflections** - policy boundaries crossed / reflected from over
    the whole trajectory (both ends of the tree).
  - **wall_reflections** - reflections at the box prior's walls over the trajectory.
- - **capped_drifts** - drifts cut short by ``max_events`` (inexact; should be 0).
+ - **capped_drifts** - drifts cut short by ``max_events`` (each a divergence: its leaf
+   has no weight and the trajectory ends there).
  - **step_size** - the step size of this transition.
  - **adapt_state** - NumPyro ``HMCAdaptState``.
  - **window_draws** - ``[K, F]`` the shrinkage window's draws (``K = 0`` without

@@ -132,9 +132,10 @@ class RefractiveNUTS(MCMCKernelSpec):
         max_tree_depth: the largest tree is ``2**max_tree_depth`` leapfrog steps.
         step_size: initial step size (adapted during warm-up).
         max_events: boundary and wall events allowed in one drift; a drift that
-            reaches it finishes unrefracted, and is counted in the ``capped_drifts``
-            statistic (it should stay 0; in float32 on the 144-state goal task 6 of
-            about 270,000 drifts reached it, at corners of a wall and a boundary).
+            reaches it did not follow the dynamics, so its leaf is a divergence (no
+            weight; the trajectory ends there), counted in ``capped_drifts`` and
+            ``diverging`` (in float32 about 1 drift in 100,000 reaches it, at
+            near-coincident planes).
     """
 
     target_accept_prob: float = 0.8

@@ -397,6 +397,7 @@ def refractive_leapfrog(target: PiecewiseTarget, max_events: int):
 
     def update(step_size, inverse_mass, state):
         particle, momentum, _, grad = state
+        capped_before = particle.counts[3]
         momentum = momentum - 0.5 * step_size * grad
         sign = jnp.sign(step_size)
         particle, momentum = refractive_drift(
@@ -405,6 +406,10 @@ def refractive_leapfrog(target: PiecewiseTarget, max_events: int):
         momentum = sign * momentum
         potential, grad = target.potential_and_grad(particle)
         momentum = momentum - 0.5 * step_size * grad
+        # a drift cut short by the cap did not follow the dynamics: an infinite energy
+        # makes its leaf a divergence, with no weight, and ends the trajectory there
+        capped = particle.counts[3] > capped_before
+        potential = jnp.where(capped, jnp.inf, potential)
         return IntegratorState(particle, momentum, potential, grad)
 
     return update

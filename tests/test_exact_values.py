@@ -287,3 +287,29 @@ def test_a_second_refractive_fit_does_not_trace(box):
     post = fit(other, demo, prior, eta=2.5, seed=1, **kernel, **sizes)
     np.asarray(post.samples["reward"])
     assert trace_counts() == before
+
+
+def test_a_capped_drift_is_a_divergence_with_no_weight():
+    """``max_events=1``: most drifts meet more planes; each capped drift ends its
+    trajectory as a divergence, and no draw comes from a cut drift."""
+    mdp, demo = _problem()
+    problem = BIRLProblem(mdp, dist.Normal(0.0, 1.0), eta=1.0)
+    post = fit(
+        problem,
+        demo,
+        kernel=RefractiveNUTS(max_events=1),
+        parameterisation=Values(),
+        num_warmup=30,
+        num_samples=60,
+        num_chains=1,
+        seed=0,
+    )
+    capped = post.stats["capped_drifts"] > 0
+    assert capped.any()
+    assert np.all(post.stats["diverging"][capped])
+    assert np.all(np.isfinite(post.stats["potential_energy"]))
+    # every draw's potential is that of its values, in the region they lie in
+    target = PiecewiseTarget(problem, demo.padded(16))
+    values = jnp.asarray(post.samples["values"][0][:, np.asarray(target.free)])
+    fresh = jax.vmap(lambda v: target.potential_and_grad(target.particle(v))[0])(values)
+    np.testing.assert_allclose(post.stats["potential_energy"][0], fresh, rtol=1e-5, atol=1e-5)
