@@ -172,8 +172,8 @@ TASK_DEFAULTS = {
         # size limit. On rewards the Laplace metric mixed worse than the diagonal one.
         # the exact kernel: the Laplace metric reshaped by the warm-up's draws (the
         # determinant's jumps make the stated posterior unlike the Laplace Gaussian);
-        # measured at 145 states: trees 270-310 instead of 320-370 leaves, min ESS
-        # 1.4-1.6x higher (README)
+        # measured at 145 states: min ESS 547 instead of 302 at about the same tree
+        # length (311 and 323 leaves); no gain at 37 states (README)
         "mass_matrix": {
             "values": "laplace",
             "reward": "diagonal",
@@ -387,12 +387,12 @@ def kernel_mass_matrix(kernel: str, mass_matrix, num_params: int) -> str:
         name = mass_matrix.get(kernel, name)
         takes = sampler.takes_metric(METRICS[name])
         large = num_params > min(limit, MAX_DIMENSION)
-        if not takes or (name.startswith("laplace") and large):
+        if not takes or (isinstance(METRICS[name], Laplace) and large):
             name = "diagonal"
         return name
     if not sampler.takes_metric(METRICS[mass_matrix]):
         raise ValueError(f"{kernel} does not take the {mass_matrix} metric")
-    if mass_matrix.startswith("laplace") and num_params > MAX_DIMENSION:
+    if isinstance(METRICS[mass_matrix], Laplace) and num_params > MAX_DIMENSION:
         raise ValueError(
             f"the laplace metric needs a dense Hessian: at most {MAX_DIMENSION} parameters, "
             f"{kernel} has {num_params} here"
@@ -406,7 +406,8 @@ def kernel_start(kernel: str, mass_matrix: str, start: str) -> str:
     with that metric, ``"none"`` for the MAP search and PolicyWalk (its own start)."""
     if not KERNELS[kernel][0].metrics:
         return "none"
-    return "laplace" if mass_matrix.startswith("laplace") else start
+    laplace = isinstance(METRICS.get(mass_matrix), Laplace)
+    return "laplace" if laplace else start
 
 
 def sample_speed(

@@ -175,7 +175,8 @@ class RefractiveNUTSKernel(MCMCKernel):
         adapt_mass_matrix: bool = True,
         shrinkage_adaptation: bool = False,
     ):
-        if shrinkage_adaptation and (adapt_mass_matrix or inverse_mass_matrix is None):
+        given_dense = dense_mass and inverse_mass_matrix is not None
+        if shrinkage_adaptation and (adapt_mass_matrix or not given_dense):
             raise ValueError(
                 "shrinkage_adaptation shrinks toward a given dense inverse_mass_matrix, "
                 "with adapt_mass_matrix=False"

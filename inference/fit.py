@@ -218,15 +218,15 @@ def fit(
     metric = Diagonal() if metric is None else metric
     if not isinstance(metric, Metric):
         raise ValueError(f"metric must be Diagonal(), Dense() or Laplace(), got {metric!r}")
-    if kernel.metrics and not isinstance(metric, kernel.metrics):
+    if kernel.metrics and not kernel.takes_metric(metric):
+        if isinstance(metric, kernel.metrics):  # Laplace(adapt=True)
+            raise ValueError(
+                f"Laplace(adapt=True) applies to RefractiveNUTS, not {type(kernel).__name__}: "
+                "use Laplace() or Dense()"
+            )
         raise ValueError(f"{type(metric).__name__}() is not a metric of {type(kernel).__name__}")
     if not kernel.metrics and metric != Diagonal():
         raise ValueError(f"{type(kernel).__name__} takes no metric")
-    if kernel.metrics and not kernel.takes_metric(metric):  # Laplace(adapt=True)
-        raise ValueError(
-            f"Laplace(adapt=True) applies to RefractiveNUTS, not {type(kernel).__name__}: "
-            "use Laplace() or Dense()"
-        )
     num_warmup = check_count("num_warmup", 500 if num_warmup is None else num_warmup, 0)
     num_samples = check_count("num_samples", 1000 if num_samples is None else num_samples)
     num_chains = check_count("num_chains", 2 if num_chains is None else num_chains)

@@ -46,9 +46,9 @@ def ledoit_wolf_to_identity(whitened):
     sample = centred.T @ centred / n
     # sum_i ||y_i y_i^T - C||_F^2 = sum_i ||y_i||^4 - n ||C||_F^2 (centred y_i)
     spread = (jnp.sum(jnp.sum(centred**2, axis=1) ** 2) - n * jnp.sum(sample**2)) / n**2
-    distance = jnp.sum((sample - jnp.eye(sample.shape[0], dtype=sample.dtype)) ** 2)
-    intensity = jnp.clip(spread / jnp.maximum(distance, jnp.finfo(sample.dtype).tiny), 0.0, 1.0)
     identity = jnp.eye(sample.shape[0], dtype=sample.dtype)
+    distance = jnp.sum((sample - identity) ** 2)
+    intensity = jnp.clip(spread / jnp.maximum(distance, jnp.finfo(sample.dtype).tiny), 0.0, 1.0)
     return (1.0 - intensity) * sample + intensity * identity, intensity
 
 

@@ -101,3 +101,25 @@ def test_laplace_adapt_is_refused_where_it_does_not_apply():
             metric=Laplace(adapt=True),
             num_warmup=14,
         )
+
+
+def test_the_kernel_shrinks_only_toward_a_given_dense_fixed_metric():
+    import numpyro.distributions as dist
+    from conftest import THREE_STATE_TRANSITIONS
+
+    from inference.exact_values import RefractiveNUTSKernel
+    from inference.refraction import PiecewiseTarget
+    from models import MDP, BIRLProblem, Demonstration
+
+    mdp = MDP(THREE_STATE_TRANSITIONS, 0.9)
+    demo = Demonstration(mdp, [0, 1, 1, 2], [1, 1, 1, 0]).padded(16)
+    target = PiecewiseTarget(BIRLProblem(mdp, dist.Normal(0.0, 1.0), eta=1.0), demo)
+    fixed = {"adapt_mass_matrix": False, "shrinkage_adaptation": True}
+    for options in (
+        {"dense_mass": True, **fixed},  # nothing to shrink toward
+        {"dense_mass": False, "inverse_mass_matrix": jnp.ones(3), **fixed},  # diagonal
+        {"dense_mass": True, "inverse_mass_matrix": jnp.eye(3), "shrinkage_adaptation": True},
+    ):
+        with pytest.raises(ValueError, match="shrinks toward a given dense inverse_mass_matrix"):
+            RefractiveNUTSKernel(target, **options)
+    RefractiveNUTSKernel(target, dense_mass=True, inverse_mass_matrix=jnp.eye(3), **fixed)
