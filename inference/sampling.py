@@ -25,6 +25,7 @@ from jax import lax
 from numpyro.infer import init_to_uniform, init_to_value, log_likelihood
 from numpyro.infer.util import initialize_model
 
+from inference.cores import single_threaded_blas
 from inference.kernels import MCMCKernelSpec, PolicyWalk, RefractiveNUTS
 from inference.metric import Metric, zeros_like_sites
 from inference.parameterisation import Parameterisation
@@ -220,8 +221,9 @@ def sample_chains(plan: Plan, problem, demonstration, key, init_theta=None) -> D
     """
     if init_theta is None:
         init_theta = jnp.zeros(problem.reward_model.param_shape)
-    draws = _compiled(plan, problem, demonstration, key, init_theta)
-    return jax.tree.map(np.asarray, draws)
+    with single_threaded_blas():  # inside: the draws are materialised before leaving
+        draws = _compiled(plan, problem, demonstration, key, init_theta)
+        return jax.tree.map(np.asarray, draws)
 
 
 def _batch_program(plan: Plan, problem, demonstrations, keys, init_theta) -> Draws:
@@ -256,5 +258,6 @@ def sample_chains_batch(plan: Plan, problem, demonstrations, keys, init_theta=No
         raise ValueError("a batch of fits runs its chains 'sequential' or 'vectorized'")
     if init_theta is None:
         init_theta = jnp.zeros(problem.reward_model.param_shape)
-    draws = _compiled_batch(plan, problem, demonstrations, keys, init_theta)
-    return jax.tree.map(np.asarray, draws)
+    with single_threaded_blas():
+        draws = _compiled_batch(plan, problem, demonstrations, keys, init_theta)
+        return jax.tree.map(np.asarray, draws)
