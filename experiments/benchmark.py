@@ -172,8 +172,8 @@ TASK_DEFAULTS = {
         # size limit. On rewards the Laplace metric mixed worse than the diagonal one.
         # the exact kernel: the Laplace metric reshaped by the warm-up's draws (the
         # determinant's jumps make the stated posterior unlike the Laplace Gaussian);
-        # measured at 145 states: min ESS 547 instead of 302 at about the same tree
-        # length (311 and 323 leaves); no gain at 37 states (README)
+        # measured at 145 states: min ESS 547 instead of 292 at about the same tree
+        # length (311 and 318 leaves); no gain at 37 states (README)
         "mass_matrix": {
             "values": "laplace",
             "reward": "diagonal",

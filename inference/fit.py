@@ -22,7 +22,7 @@ import numpy as np
 import numpyro.distributions as dist
 
 from inference.distributed import run_batched
-from inference.kernels import MAP, NUTS, Kernel, MCMCKernelSpec, PolicyWalk
+from inference.kernels import MAP, NUTS, Kernel, MCMCKernelSpec, PolicyWalk, RefractiveNUTS
 from inference.laplace import MAX_DIMENSION
 from inference.map_estimate import find_map, find_value_space_map
 from inference.metric import Diagonal, Laplace, Metric
@@ -38,7 +38,15 @@ from models.demonstration import Demonstration, bucket_length
 from models.mdp import MDP
 from models.rewards import RewardModel
 
-__all__ = ["fit", "fit_batch", "BatchMAP", "make_problem", "resolve_chain_method", "CHAIN_METHODS"]
+__all__ = [
+    "fit",
+    "fit_batch",
+    "default_route",
+    "BatchMAP",
+    "make_problem",
+    "resolve_chain_method",
+    "CHAIN_METHODS",
+]
 
 CHAIN_METHODS = ("parallel", "sequential", "vectorized")
 
@@ -86,6 +94,51 @@ def make_problem(
         reward_model=reward_model,
         planning=planning,
     )
+
+
+#: the fewest free values for which :func:`default_route` picks RefractiveNUTS: on a
+#: 3-state MDP NUTS on the rewards is faster (its program compiles in half the time and
+#: both mix well), on the 10-state ValueWalk task (9 free values) 2.3x slower per
+#: effective sample; sizes between were not measured
+MIN_REFRACTIVE_VALUES = 8
+
+_DEFAULT_HINT = (
+    " (RefractiveNUTS() is fit's default for this problem: pass kernel=NUTS() for NUTS "
+    "on the rewards)"
+)
+
+
+def _is_normal(prior: dist.Distribution) -> bool:
+    base = prior
+    while isinstance(base, (dist.Independent, dist.ExpandedDistribution)):
+        base = base.base_dist
+    return type(base) is dist.Normal
+
+
+def default_route(problem: BIRLProblem) -> tuple[Kernel, Parameterisation]:
+    """``(kernel, parameterisation)`` that :func:`fit` uses when neither is given.
+
+    The exact value-space sampler, ``RefractiveNUTS()`` in ``Values()``, where it applies
+    and was measured faster per effective sample than NUTS on the rewards: a state
+    reward (or fixed absorbing states), the hard backup, a fixed ``eta``, a Normal prior
+    and from :data:`MIN_REFRACTIVE_VALUES` to :data:`~inference.laplace.MAX_DIMENSION`
+    free values (where its Laplace metric applies). Everywhere else ``NUTS()`` on the
+    rewards. Both sample the stated posterior.
+    """
+    from inference.exact_values import check_refractive
+    from models.value_space import value_space_free_states
+
+    try:
+        check_refractive(problem)
+    except ValueError:
+        return NUTS(), Rewards()
+    free = value_space_free_states(problem)
+    size = problem.mdp.num_states if free is None else len(free)
+    if problem.latent_eta or not _is_normal(problem.prior):
+        return NUTS(), Rewards()
+    if not MIN_REFRACTIVE_VALUES <= size <= MAX_DIMENSION:
+        return NUTS(), Rewards()
+    return RefractiveNUTS(), Values()
 
 
 def _check_combination(kernel: Kernel, parameterisation: Parameterisation, problem) -> None:
@@ -168,13 +221,19 @@ def fit(
         reward_model: parameterisation of the reward (default: a state reward).
         planning: options of :func:`models.planning.value_iteration`, e.g.
             ``{"backup_kind": "soft", "soft_temperature": 0.5}``.
-        kernel: :class:`~inference.kernels.NUTS` (default), ``MH``, ``PolicyWalk`` or
-            ``MAP`` from :mod:`inference.kernels`, each with its own options.
-        parameterisation: :class:`~inference.parameterisation.Rewards` (default) or
-            ``Values``, each with ``posterior="stated"`` or ``"valuewalk"``.
+        kernel: :class:`~inference.kernels.NUTS`, ``RefractiveNUTS``, ``MH``,
+            ``PolicyWalk`` or ``MAP`` from :mod:`inference.kernels`, each with its own
+            options. With neither ``kernel`` nor ``parameterisation`` given, the
+            problem's :func:`default_route`: ``RefractiveNUTS()`` in ``Values()`` for a
+            Normal prior on a state reward (hard backup, fixed ``eta``, 8 to 512 free
+            values), else ``NUTS()`` on ``Rewards()``.
+        parameterisation: :class:`~inference.parameterisation.Rewards` (default with a
+            given kernel) or ``Values``, each with ``posterior="stated"`` or
+            ``"valuewalk"``.
         metric: :class:`~inference.metric.Diagonal` (default), ``Dense`` or, for NUTS
             and RefractiveNUTS, ``Laplace`` (MCMC kernels other than PolicyWalk);
-            ``Laplace(adapt=True)`` for RefractiveNUTS.
+            ``Laplace(adapt=True)`` for RefractiveNUTS (the default on the default
+            route, or ``Laplace()`` for a warm-up too short for its window).
         num_warmup, num_samples, num_chains: MCMC sizes per chain (default 500, 1000, 2).
         chain_method: ``"parallel"`` (a device per chain), ``"sequential"``, or
             ``"vectorized"`` (NUTS chains in lockstep on one device); default parallel
@@ -187,11 +246,15 @@ def fit(
         a :class:`~inference.posterior.Posterior`, or a
         :class:`~inference.posterior.MAPFit` for ``kernel=MAP()``.
     """
-    kernel = NUTS() if kernel is None else kernel
-    parameterisation = Rewards() if parameterisation is None else parameterisation
     problem = make_problem(
         mdp, prior, eta=eta, eta_prior=eta_prior, reward_model=reward_model, planning=planning
     )
+    # the default route is chosen by the problem only, never by the other options
+    defaulted = kernel is None and parameterisation is None
+    if defaulted:
+        kernel, parameterisation = default_route(problem)
+    kernel = NUTS() if kernel is None else kernel
+    parameterisation = Rewards() if parameterisation is None else parameterisation
     demonstration = problem.check_demonstration(demonstration)
     _check_combination(kernel, parameterisation, problem)
     seed = check_seed(seed)
@@ -215,6 +278,10 @@ def fit(
         )
 
     assert isinstance(kernel, MCMCKernelSpec)
+    num_warmup = check_count("num_warmup", 500 if num_warmup is None else num_warmup, 0)
+    if metric is None and defaulted and isinstance(kernel, RefractiveNUTS):
+        # the Laplace metric adapted to the stated posterior where the warm-up has room
+        metric = Laplace(adapt=shrinkage_window(num_warmup) != (0, 0))
     metric = Diagonal() if metric is None else metric
     if not isinstance(metric, Metric):
         raise ValueError(f"metric must be Diagonal(), Dense() or Laplace(), got {metric!r}")
@@ -227,7 +294,6 @@ def fit(
         raise ValueError(f"{type(metric).__name__}() is not a metric of {type(kernel).__name__}")
     if not kernel.metrics and metric != Diagonal():
         raise ValueError(f"{type(kernel).__name__} takes no metric")
-    num_warmup = check_count("num_warmup", 500 if num_warmup is None else num_warmup, 0)
     num_samples = check_count("num_samples", 1000 if num_samples is None else num_samples)
     num_chains = check_count("num_chains", 2 if num_chains is None else num_chains)
     if chain_method == "vectorized" and not kernel.vectorized:
@@ -240,9 +306,10 @@ def fit(
         )
     if init_theta is not None:
         if not kernel.takes_start or metric.sets_starts:
+            hint = _DEFAULT_HINT if defaulted and isinstance(kernel, RefractiveNUTS) else ""
             raise ValueError(
                 "init_theta applies to NUTS and MH without the Laplace metric, which "
-                "starts from its own draws"
+                f"starts from its own draws{hint}"
             )
         init_theta = _check_init_theta(problem, init_theta)
     if isinstance(kernel, PolicyWalk):

@@ -11,6 +11,7 @@ from inference import (
     NUTS,
     Laplace,
     PolicyWalk,
+    RefractiveNUTS,
     Values,
     fit,
     fit_batch,
@@ -34,6 +35,11 @@ KERNELS = {
         {"kernel": NUTS(), "parameterisation": Values(posterior="valuewalk"), "metric": Laplace()},
         SIZES,
     ),
+    # fit's default for a Normal prior on a state reward
+    "refractive-laplace-adapted": (
+        {"kernel": RefractiveNUTS(), "parameterisation": Values(), "metric": Laplace(adapt=True)},
+        SIZES,
+    ),
 }
 
 
@@ -44,8 +50,8 @@ def _demo(mdp, rng, num_pairs):
 @pytest.mark.parametrize(
     "name",
     [
-        # the Laplace metric's search makes the largest program: full suite only
-        pytest.param(name, marks=pytest.mark.slow) if name == "nuts-values-laplace" else name
+        # the Laplace metric's search makes the largest programs: full suite only
+        pytest.param(name, marks=pytest.mark.slow) if "laplace" in name else name
         for name in sorted(KERNELS)
     ],
 )

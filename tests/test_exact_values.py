@@ -235,24 +235,19 @@ def test_value_space_nuts_is_exact_for_the_soft_backup():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("side, adapt", [(3, False), (6, True)])
-def test_refractive_nuts_agrees_with_nuts_on_rewards_on_the_valuewalk_task(side, adapt):
+@pytest.mark.parametrize("side, default", [(3, False), (6, True)])
+def test_refractive_nuts_agrees_with_nuts_on_rewards_on_the_valuewalk_task(side, default):
     """10 and 37 states (the cells and the absorbing state): means and sds within the
-    expected maximum of that many standard normals plus 1 in combined MCSE; at 37 with
-    the benchmark's metric for the exact kernel, the Laplace one adapted to the draws."""
+    expected maximum of that many standard normals plus 1 in combined MCSE; at 37 by
+    fit's default route (the benchmark's: the Laplace metric adapted to the draws)."""
     from experiments.benchmark import valuewalk_task
 
     mdp, demo, options = valuewalk_task(side, seed=0)
     sizes = {"num_warmup": 300, "num_samples": 1500, "seed": 0}
-    exact = fit(
-        mdp,
-        demo,
-        kernel=RefractiveNUTS(),
-        parameterisation=Values(),
-        metric=Laplace(adapt=adapt),  # as experiments.benchmark runs it
-        **options,
-        **sizes,
-    )
+    route = {"kernel": RefractiveNUTS(), "parameterisation": Values(), "metric": Laplace()}
+    exact = fit(mdp, demo, **({} if default else route), **options, **sizes)
+    assert (exact.kernel, exact.parameterisation) == (RefractiveNUTS(), Values())
+    assert exact.metric == Laplace(adapt=default)
     reference = fit(mdp, demo, kernel=NUTS(), parameterisation=Rewards(), **options, **sizes)
     assert exact.diagnostics().max_rhat < 1.01
     assert reference.diagnostics().max_rhat < 1.01

@@ -1,0 +1,84 @@
+"""fit's default kernel: the exact value-space sampler where it applies, else NUTS on rewards."""
+
+import numpy as np
+import numpyro.distributions as dist
+import pytest
+from conftest import THREE_STATE_TRANSITIONS
+
+from inference import NUTS, Laplace, RefractiveNUTS, Rewards, Values, default_route, fit
+from models import MDP, BIRLProblem, Demonstration, PartialStateReward, StateActionReward
+from models.priors import uniform_box
+
+REFRACTIVE = (RefractiveNUTS(), Values())
+ON_REWARDS = (NUTS(), Rewards())
+
+
+def _ring(num_states=9, absorbing=False):
+    """Action 0 stays, action 1 moves on (from the last state too, unless absorbing)."""
+    stay = np.eye(num_states)
+    move = np.roll(np.eye(num_states), 1, axis=1)
+    if absorbing:
+        move[-1] = stay[-1]
+    return MDP(np.stack([stay, move]), discount=0.9)
+
+
+@pytest.mark.parametrize(
+    "options, route",
+    [
+        ({"prior": dist.Normal(0.0, 1.0)}, REFRACTIVE),
+        ({"prior": dist.Normal(0.0, 1.0).expand([9]).to_event(1)}, REFRACTIVE),
+        (
+            {"prior": dist.Normal(0.0, 1.0), "reward_model": PartialStateReward(9, {8: 0.0})},
+            REFRACTIVE,  # on the ring that ends in the absorbing state 8
+        ),
+        # the paper's box: the exact kernel is no faster there
+        ({"prior": uniform_box(-1.0, 1.0)}, ON_REWARDS),
+        ({"prior": dist.Laplace(0.0, 1.0)}, ON_REWARDS),  # not measured: stays on rewards
+        ({"prior": dist.Normal(0.0, 1.0), "eta_prior": dist.Gamma(2.0, 1.0)}, ON_REWARDS),
+        (
+            {
+                "prior": dist.Normal(0.0, 1.0),
+                "planning": {"backup_kind": "soft", "soft_temperature": 0.5},
+            },
+            ON_REWARDS,
+        ),
+        ({"prior": dist.Normal(0.0, 1.0), "reward_model": StateActionReward(9, 2)}, ON_REWARDS),
+    ],
+)
+def test_the_default_route_follows_the_problem(options, route):
+    eta = {} if "eta_prior" in options else {"eta": 1.0}
+    problem = BIRLProblem(_ring(absorbing="reward_model" in options), **options, **eta)
+    assert default_route(problem) == route
+
+
+def test_the_default_is_refractive_from_8_to_512_free_values():
+    from inference.fit import MIN_REFRACTIVE_VALUES
+    from inference.laplace import MAX_DIMENSION
+
+    def route(mdp):
+        return default_route(BIRLProblem(mdp, dist.Normal(0.0, 1.0), eta=1.0))
+
+    assert route(MDP(THREE_STATE_TRANSITIONS, discount=0.9)) == ON_REWARDS
+    assert route(_ring(MIN_REFRACTIVE_VALUES - 1)) == ON_REWARDS
+    assert route(_ring(MIN_REFRACTIVE_VALUES)) == REFRACTIVE
+    assert route(_ring(MAX_DIMENSION)) == REFRACTIVE
+    assert route(_ring(MAX_DIMENSION + 1)) == ON_REWARDS
+
+
+def test_options_of_the_other_route_name_the_default():
+    mdp = _ring()
+    demo = Demonstration(mdp, [0, 1, 2], [1, 1, 0])
+    normal = dist.Normal(0.0, 1.0)
+    with pytest.raises(ValueError, match="init_theta.*RefractiveNUTS.*default.*kernel=NUTS"):
+        fit(mdp, demo, normal, init_theta=np.zeros(9))
+    # a metric given with the default route is the refractive kernel's own, checked as such
+    with pytest.raises(ValueError, match="Laplace.adapt=True. needs a warm-up window"):
+        fit(mdp, demo, normal, metric=Laplace(adapt=True), num_warmup=10)
+
+
+@pytest.mark.slow
+def test_a_short_warm_up_keeps_the_fixed_laplace_metric():
+    mdp = _ring()
+    demo = Demonstration(mdp, [0, 1, 2, 1], [1, 1, 0, 1])
+    post = fit(mdp, demo, dist.Normal(0.0, 1.0), num_warmup=10, num_samples=10, num_chains=1)
+    assert (post.kernel, post.parameterisation, post.metric) == REFRACTIVE + (Laplace(),)
