@@ -98,7 +98,7 @@ def make_problem(
 
 #: the fewest free values for which :func:`default_route` picks RefractiveNUTS: on a
 #: 3-state MDP NUTS on the rewards is faster (its program compiles in half the time and
-#: both mix well), on the 10-state ValueWalk task (9 free values) 2.3x slower per
+#: both mix well); on the 10-state ValueWalk task (9 free values) NUTS is 2.3x slower per
 #: effective sample; sizes between were not measured
 MIN_REFRACTIVE_VALUES = 8
 
