@@ -126,17 +126,15 @@ def default_route(problem: BIRLProblem) -> tuple[Kernel, Parameterisation]:
     rewards. Both sample the stated posterior.
     """
     from inference.exact_values import check_refractive
-    from models.value_space import value_space_free_states
 
     try:
         check_refractive(problem)
     except ValueError:
         return NUTS(), Rewards()
-    free = value_space_free_states(problem)
-    size = problem.mdp.num_states if free is None else len(free)
     if problem.latent_eta or not _is_normal(problem.prior):
         return NUTS(), Rewards()
-    if not MIN_REFRACTIVE_VALUES <= size <= MAX_DIMENSION:
+    # the free values, counted as fit's Laplace-metric size check counts them
+    if not MIN_REFRACTIVE_VALUES <= _num_params(problem, Values()) <= MAX_DIMENSION:
         return NUTS(), Rewards()
     return RefractiveNUTS(), Values()
 
@@ -315,7 +313,7 @@ def fit(
     if isinstance(kernel, PolicyWalk):
         init_theta = lattice_origin(problem, kernel.step_size)
     if isinstance(metric, Laplace):
-        size = sum(int(np.prod(s)) for s in _site_sizes(problem, parameterisation))
+        size = _num_params(problem, parameterisation)
         if size > MAX_DIMENSION:
             raise ValueError(
                 f"a Laplace metric needs a dense {size} x {size} Hessian; use it up to "
@@ -350,6 +348,11 @@ def _site_sizes(problem: BIRLProblem, parameterisation: Parameterisation):
     if isinstance(parameterisation, Values):
         shape = (shape[0],)
     return [shape] + ([()] if problem.latent_eta else [])
+
+
+def _num_params(problem: BIRLProblem, parameterisation: Parameterisation) -> int:
+    """How many numbers a chain samples (the reward's or values' sites, and ``eta``)."""
+    return sum(int(np.prod(s)) for s in _site_sizes(problem, parameterisation))
 
 
 class _MAPConfig(NamedTuple):
