@@ -83,6 +83,46 @@ class Particle(NamedTuple):
     """``[NUM_COUNTERS]`` events since the trajectory began (see :data:`NUM_COUNTERS`)."""
 
 
+class PlaneNormal(NamedTuple):
+    """A plane's normal ``c [F]`` over the free values, as its nonzero terms.
+
+    ``c = sum_k weights[k] e_{indices[k]}`` (repeated indices add up); ``indices`` is
+    ``None`` for a dense ``c = weights``. On a sparse MDP a policy boundary's normal
+    has the successors of one state only, so every product with an ``[F, F]`` matrix
+    reads ``K`` of its rows or columns instead of all of them.
+    """
+
+    indices: jax.Array | None
+    weights: jax.Array
+
+    def dot(self, vector):
+        """``c . vector``."""
+        if self.indices is None:
+            return jnp.dot(self.weights, vector)
+        return jnp.dot(self.weights, vector[self.indices])
+
+    def times_rows(self, matrix):
+        """``[F]`` ``c^T matrix``."""
+        if self.indices is None:
+            return self.weights @ matrix
+        return self.weights @ matrix[self.indices]
+
+    def apply(self, inverse_mass):
+        """``[F]`` ``M^-1 c`` for a dense ``[F, F]`` or diagonal ``[F]`` ``M^-1``."""
+        if self.indices is None:
+            return _apply(inverse_mass, self.weights)
+        if inverse_mass.ndim == 2:
+            return inverse_mass[:, self.indices] @ self.weights
+        terms = inverse_mass[self.indices] * self.weights
+        return jnp.zeros_like(inverse_mass).at[self.indices].add(terms)
+
+    def add_to(self, vector, scale):
+        """``vector + scale c``."""
+        if self.indices is None:
+            return vector + scale * self.weights
+        return vector.at[self.indices].add(scale * self.weights)
+
+
 class PiecewiseTarget:
     """The stated value-space posterior of a state-reward, hard-backup problem, by region.
 
@@ -111,6 +151,10 @@ class PiecewiseTarget:
         is_free = np.zeros(mdp.num_states, bool)
         is_free[self.free] = True
         self.is_free = jnp.asarray(is_free)
+        free_index = np.zeros(mdp.num_states, np.int32)
+        free_index[self.free] = np.arange(len(self.free))
+        #: ``[S]`` each free state's position among the free values (0 for fixed ones)
+        self.free_index = jnp.asarray(free_index)
         box = box_bounds(problem.prior.support)
         self.box = None
         if box is not None:
@@ -192,13 +236,33 @@ class PiecewiseTarget:
         return jnp.all((reward > low) & (reward < high))
 
     # -- the planes --------------------------------------------------------------------
-    def row(self, action, state):
-        """``[S]`` ``P_action(state, .)`` as a dense row."""
+    def _free_row(self, action, state):
+        """``P_action(state, .)`` on the free values, as :class:`PlaneNormal` terms."""
         mdp = self.mdp
         if not mdp.is_sparse:
-            return mdp.probs[action, state]
+            return PlaneNormal(None, mdp.probs[action, state][self.free])
         indices = mdp.indices[0 if mdp.shared_successors else action, state]
-        return jnp.zeros(self.num_states, mdp.probs.dtype).at[indices].add(mdp.probs[action, state])
+        weights = jnp.where(self.is_free[indices], mdp.probs[action, state], 0.0)
+        return PlaneNormal(self.free_index[indices], weights)
+
+    def boundary_normal(self, state, action, here) -> PlaneNormal:
+        """``gamma (P_action - P_here)(state, .)``: the gradient of the plane's gap."""
+        into, out = self._free_row(action, state), self._free_row(here, state)
+        discount = self.mdp.discount
+        if into.indices is None:
+            return PlaneNormal(None, discount * (into.weights - out.weights))
+        indices = jnp.concatenate([into.indices, out.indices])
+        return PlaneNormal(indices, discount * jnp.concatenate([into.weights, -out.weights]))
+
+    def wall_normal(self, wall, here) -> PlaneNormal:
+        """The gradient of ``r_x`` (row ``x = free[wall]`` of ``I - gamma P_pi``)."""
+        out = self._free_row(here, jnp.asarray(self.free)[wall])
+        discount = self.mdp.discount
+        if out.indices is None:
+            return PlaneNormal(None, (-discount * out.weights).at[wall].add(1.0))
+        indices = jnp.concatenate([wall[None], out.indices])
+        weights = jnp.concatenate([jnp.ones(1, out.weights.dtype), -discount * out.weights])
+        return PlaneNormal(indices, weights)
 
     def _distinct_rows(self):
         """``[S, A, A]`` whether ``P_a(x, .)`` and ``P_b(x, .)`` differ.
@@ -235,19 +299,32 @@ def wall_times(reward, rate, low, high):
 
 
 def refract(momentum, normal, inverse_mass, delta_potential):
-    """``(momentum', crossed)`` at a plane with gradient ``normal``, potential jump ``Delta U``.
+    """``(momentum', crossed)`` at a plane with gradient ``normal [F]``, potential jump ``Delta U``.
 
     Crosses when the normal kinetic energy exceeds ``Delta U`` (then loses exactly
     ``Delta U``), else reflects; ``Delta U = inf`` (a wall) always reflects.
     """
-    mass_normal = _apply(inverse_mass, normal)
-    normal_speed = jnp.dot(normal, _apply(inverse_mass, momentum))  # c . M^-1 p
-    norm = jnp.dot(normal, mass_normal)  # c . M^-1 c
+    velocity = _apply(inverse_mass, momentum)
+    momentum, _, crossed = _refract(
+        momentum, velocity, PlaneNormal(None, normal), inverse_mass, delta_potential
+    )
+    return momentum, crossed
+
+
+def _refract(momentum, velocity, normal: PlaneNormal, inverse_mass, delta_potential):
+    """:func:`refract` given ``velocity = M^-1 momentum``; also returns the new velocity.
+
+    The velocity changes along ``M^-1 c`` only, so it is updated, not recomputed.
+    """
+    mass_normal = normal.apply(inverse_mass)
+    normal_speed = normal.dot(velocity)  # c . M^-1 p
+    norm = normal.dot(mass_normal)  # c . M^-1 c
     normal_kinetic = 0.5 * normal_speed**2 / norm
     crossed = normal_kinetic > delta_potential
     ratio = jnp.where(crossed, delta_potential / jnp.where(crossed, normal_kinetic, 1.0), 0.0)
     alpha = jnp.where(crossed, jnp.sqrt(jnp.maximum(1.0 - ratio, 0.0)), -1.0)
-    return momentum + (alpha - 1.0) * (normal_speed / norm) * normal, crossed
+    change = (alpha - 1.0) * normal_speed / norm
+    return normal.add_to(momentum, change), velocity + change * mass_normal, crossed
 
 
 def _apply(inverse_mass, vector):
@@ -270,9 +347,6 @@ def refractive_drift(
     """
     num_states, num_actions = target.num_states, target.num_actions
     free = jnp.asarray(target.free)
-    free_index = np.zeros(num_states, np.int32)
-    free_index[target.free] = np.arange(len(target.free))
-    free_index = jnp.asarray(free_index)
     dtype = particle.values.dtype
 
     def first_event(particle, velocity, continuation, rate, last):
@@ -293,46 +367,41 @@ def refractive_drift(
         index = jnp.argmin(times).astype(jnp.int32)
         return index, times[index]
 
-    def at_boundary(particle, momentum, index):
+    def at_boundary(particle, momentum, velocity, index):
         state, action = index // num_actions, index % num_actions
         here = particle.policy[state]
-        column = free_index[state]
-        normal = target.mdp.discount * (target.row(action, state) - target.row(here, state))
-        normal = normal[target.free]
+        column = target.free_index[state]
+        normal = target.boundary_normal(state, action, here)
         inverse_column = particle.inverse[:, column]
-        ratio = 1.0 - jnp.dot(normal, inverse_column)  # det A' / det A > 0
+        ratio = 1.0 - normal.dot(inverse_column)  # det A' / det A > 0
         jump = -jnp.log(ratio) if target.with_jacobian else jnp.zeros_like(ratio)
-        momentum, crossed = refract(momentum, normal, inverse_mass, jump)
+        momentum, velocity, crossed = _refract(momentum, velocity, normal, inverse_mass, jump)
 
-        def cross(particle):  # Sherman-Morrison: O(F^2), only when crossing
-            update = jnp.outer(inverse_column, normal @ particle.inverse) / ratio
-            return Particle(
-                particle.values,
-                particle.policy.at[state].set(action.astype(particle.policy.dtype)),
-                particle.log_det + jnp.log(ratio),
-                particle.inverse + update,
-                particle.counts.at[0].add(1.0),
-            )
+        # Sherman-Morrison, O(F^2), scaled by 0 on a reflection: a ``cond`` between
+        # the two cost more than the update (it moves the [F, F] inverse)
+        scale = jnp.where(crossed, 1.0 / ratio, 0.0)
+        update = jnp.outer(scale * inverse_column, normal.times_rows(particle.inverse))
+        policy = particle.policy.at[state].set(action.astype(particle.policy.dtype))
+        particle = Particle(
+            particle.values,
+            jnp.where(crossed, policy, particle.policy),
+            particle.log_det + jnp.where(crossed, jnp.log(ratio), 0.0),
+            particle.inverse + update,
+            particle.counts.at[jnp.where(crossed, 0, 1)].add(1.0),
+        )
+        return particle, momentum, velocity
 
-        def stay(particle):
-            return particle._replace(counts=particle.counts.at[1].add(1.0))
-
-        return lax.cond(crossed, cross, stay, particle), momentum
-
-    def at_wall(particle, momentum, index):
+    def at_wall(particle, momentum, velocity, index):
         wall = index - num_states * num_actions
-        state = free[wall]
-        here = particle.policy[state]
-        normal = -target.mdp.discount * target.row(here, state)[target.free]
-        normal = normal.at[wall].add(1.0)  # the row of I - gamma P_pi: r's gradient
-        momentum, _ = refract(momentum, normal, inverse_mass, jnp.inf)
-        return particle._replace(counts=particle.counts.at[2].add(1.0)), momentum
+        normal = target.wall_normal(wall, particle.policy[free[wall]])
+        momentum, velocity, _ = _refract(momentum, velocity, normal, inverse_mass, jnp.inf)
+        return particle._replace(counts=particle.counts.at[2].add(1.0)), momentum, velocity
 
-    def handle(particle, momentum, index):
+    def handle(particle, momentum, velocity, index):
         if target.box is None:
-            return at_boundary(particle, momentum, index)
+            return at_boundary(particle, momentum, velocity, index)
         is_boundary = index < num_states * num_actions
-        return lax.cond(is_boundary, at_boundary, at_wall, particle, momentum, index)
+        return lax.cond(is_boundary, at_boundary, at_wall, particle, momentum, velocity, index)
 
     def keep_going(carry):
         _, _, _, _, _, remaining, events, _, time = carry
@@ -342,8 +411,7 @@ def refractive_drift(
         particle, momentum, velocity, continuation, rate, remaining, events, index, time = carry
         particle = particle._replace(values=particle.values + time * velocity)
         continuation = continuation + time * rate
-        particle, momentum = handle(particle, momentum, index)
-        velocity = _apply(inverse_mass, momentum)
+        particle, momentum, velocity = handle(particle, momentum, velocity, index)
         rate = target.continuation(target.embed(velocity))
         following, wait = first_event(particle, velocity, continuation, rate, index)
         return (

@@ -59,9 +59,14 @@ def test_refract_pays_the_jump_from_the_normal_kinetic_energy(rng):
 
 @pytest.mark.slow  # about 10 s each: the Jacobian of a while loop inside a vmap compiles slowly
 @pytest.mark.parametrize("box", [False, True])
-def test_refractive_leapfrog_is_reversible_volume_preserving_and_tracks_the_determinant(box):
+@pytest.mark.parametrize("storage", ["dense", "sparse"])  # a plane's normal: dense or terms
+def test_refractive_leapfrog_is_reversible_volume_preserving_and_tracks_the_determinant(
+    box, storage
+):
     rng = np.random.default_rng(3)
-    mdp = MDP(random_mdp_arrays(rng, 4, 3), 0.9)
+    # with zeros, so that the successor lists differ by action
+    mdp = MDP(random_mdp_arrays(rng, 4, 3, sparsity=0.4), 0.9, storage=storage)
+    assert mdp.is_sparse == (storage == "sparse")
     demo = Demonstration(mdp, rng.integers(0, 4, 10), rng.integers(0, 3, 10)).padded(16)
     prior = uniform_box(-1.0, 1.0) if box else dist.Normal(0.0, 1.0)
     target = PiecewiseTarget(BIRLProblem(mdp, prior, eta=1.0), demo)
