@@ -36,6 +36,7 @@ from models.birl import BIRLProblem
 from models.checks import check_count, check_seed
 from models.demonstration import Demonstration, bucket_length
 from models.mdp import MDP
+from models.priors import box_bounds
 from models.rewards import RewardModel
 
 __all__ = [
@@ -102,6 +103,13 @@ def make_problem(
 #: effective sample; sizes between were not measured
 MIN_REFRACTIVE_VALUES = 8
 
+#: the fewest free values for which :func:`default_route` picks RefractiveNUTS under a
+#: uniform box prior (with the diagonal metric: the Laplace Gaussian ignores the walls).
+#: On the goal task of ``experiments/benchmark.py`` (500 warm-up steps, 2 x 1000 draws)
+#: it took 0.032 / 0.043 / 0.029 / 0.048 s per effective sample at 36 / 64 / 100 / 144
+#: states, NUTS on the rewards 0.012 / 0.032 / 0.040 / 0.087
+MIN_REFRACTIVE_BOX_VALUES = 100
+
 _DEFAULT_HINT = (
     " (RefractiveNUTS() is fit's default for this problem: pass kernel=NUTS() for NUTS "
     "on the rewards)"
@@ -120,10 +128,12 @@ def default_route(problem: BIRLProblem) -> tuple[Kernel, Parameterisation]:
 
     The exact value-space sampler, ``RefractiveNUTS()`` in ``Values()``, where it applies
     and was measured faster per effective sample than NUTS on the rewards: a state
-    reward (or fixed absorbing states), the hard backup, a fixed ``eta``, a Normal prior
-    and from :data:`MIN_REFRACTIVE_VALUES` to :data:`~inference.laplace.MAX_DIMENSION`
-    free values (where its Laplace metric applies). Everywhere else ``NUTS()`` on the
-    rewards. Both sample the stated posterior.
+    reward (or fixed absorbing states), the hard backup, a fixed ``eta``, and a Normal
+    prior with from :data:`MIN_REFRACTIVE_VALUES` (a uniform box: from
+    :data:`MIN_REFRACTIVE_BOX_VALUES`) to :data:`~inference.laplace.MAX_DIMENSION` free
+    values (where its Laplace metric applies; beyond, each boundary crossing updates a
+    dense inverse of that size). Everywhere else ``NUTS()`` on the rewards. Both sample
+    the stated posterior.
     """
     from inference.exact_values import check_refractive
 
@@ -131,10 +141,16 @@ def default_route(problem: BIRLProblem) -> tuple[Kernel, Parameterisation]:
         check_refractive(problem)
     except ValueError:
         return NUTS(), Rewards()
-    if problem.latent_eta or not _is_normal(problem.prior):
+    if problem.latent_eta:
+        return NUTS(), Rewards()
+    if _is_normal(problem.prior):
+        fewest = MIN_REFRACTIVE_VALUES
+    elif box_bounds(problem.prior.support) is not None:
+        fewest = MIN_REFRACTIVE_BOX_VALUES
+    else:
         return NUTS(), Rewards()
     # the free values, counted as fit's Laplace-metric size check counts them
-    if not MIN_REFRACTIVE_VALUES <= _num_params(problem, Values()) <= MAX_DIMENSION:
+    if not fewest <= _num_params(problem, Values()) <= MAX_DIMENSION:
         return NUTS(), Rewards()
     return RefractiveNUTS(), Values()
 
@@ -171,8 +187,6 @@ def _check_init_theta(problem: BIRLProblem, theta) -> jax.Array:
         raise ValueError(f"init_theta must have shape {shape}, got {theta.shape}")
     if not np.all(np.isfinite(theta)):
         raise ValueError("init_theta has non-finite entries")
-    from models.priors import box_bounds
-
     box = box_bounds(problem.prior.support)
     inside = theta
     if box is not None:  # a MAP on a face of the box is allowed: it is moved inside
@@ -277,8 +291,10 @@ def fit(
 
     assert isinstance(kernel, MCMCKernelSpec)
     num_warmup = check_count("num_warmup", 500 if num_warmup is None else num_warmup, 0)
-    if metric is None and defaulted and isinstance(kernel, RefractiveNUTS):
+    box = box_bounds(problem.prior.support) is not None
+    if metric is None and defaulted and isinstance(kernel, RefractiveNUTS) and not box:
         # the Laplace metric adapted to the stated posterior where the warm-up has room
+        # (under a box the diagonal one: the Laplace Gaussian ignores the walls)
         metric = Laplace(adapt=shrinkage_window(num_warmup) != (0, 0))
     metric = Diagonal() if metric is None else metric
     if not isinstance(metric, Metric):

@@ -31,7 +31,7 @@ def _ring(num_states=9, absorbing=False):
             {"prior": dist.Normal(0.0, 1.0), "reward_model": PartialStateReward(9, {8: 0.0})},
             REFRACTIVE,  # on the ring that ends in the absorbing state 8
         ),
-        # the paper's box: the exact kernel is no faster there
+        # the paper's box on 9 values: the exact kernel is slower there
         ({"prior": uniform_box(-1.0, 1.0)}, ON_REWARDS),
         ({"prior": dist.Laplace(0.0, 1.0)}, ON_REWARDS),  # not measured: stays on rewards
         ({"prior": dist.Normal(0.0, 1.0), "eta_prior": dist.Gamma(2.0, 1.0)}, ON_REWARDS),
@@ -63,6 +63,34 @@ def test_the_default_is_refractive_from_8_to_512_free_values():
     assert route(_ring(MIN_REFRACTIVE_VALUES)) == REFRACTIVE
     assert route(_ring(MAX_DIMENSION)) == REFRACTIVE
     assert route(_ring(MAX_DIMENSION + 1)) == ON_REWARDS
+
+
+def test_under_a_box_the_default_is_refractive_from_100_to_512_free_values():
+    from inference.fit import MIN_REFRACTIVE_BOX_VALUES
+    from inference.laplace import MAX_DIMENSION
+
+    def route(mdp, prior=uniform_box(-1.0, 1.0)):
+        return default_route(BIRLProblem(mdp, prior, eta=1.0))
+
+    assert route(_ring(MIN_REFRACTIVE_BOX_VALUES - 1)) == ON_REWARDS
+    assert route(_ring(MIN_REFRACTIVE_BOX_VALUES)) == REFRACTIVE
+    assert route(_ring(MAX_DIMENSION)) == REFRACTIVE
+    assert route(_ring(MAX_DIMENSION + 1)) == ON_REWARDS
+    # the bound is the box's: a Normal prior on as many values is refractive already
+    assert route(_ring(MIN_REFRACTIVE_BOX_VALUES - 1), dist.Normal(0.0, 1.0)) == REFRACTIVE
+
+
+@pytest.mark.slow
+def test_under_a_box_the_default_metric_is_diagonal():
+    from inference import Diagonal
+    from inference.fit import MIN_REFRACTIVE_BOX_VALUES
+
+    mdp = _ring(MIN_REFRACTIVE_BOX_VALUES)
+    demo = Demonstration(mdp, [0, 1, 2, 1], [1, 1, 0, 1])
+    post = fit(mdp, demo, uniform_box(-1.0, 1.0), eta=1.0, num_warmup=20, num_samples=10)
+    assert (post.kernel, post.parameterisation, post.metric) == REFRACTIVE + (Diagonal(),)
+    reward = np.asarray(post.samples["reward"])
+    assert np.all(np.abs(reward) <= 1.0)
 
 
 def test_options_of_the_other_route_name_the_default():
