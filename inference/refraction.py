@@ -59,6 +59,13 @@ __all__ = [
     "NUM_COUNTERS",
 ]
 
+#: up to this many free values a reflection also runs the Sherman-Morrison update,
+#: scaled by 0, instead of a ``cond`` between the two: one leaf of the 145-state
+#: ValueWalk task (3.6 events) took 87 us that way against 97 us with the ``cond``;
+#: at 257 states both took 0.38 ms; at 1025 states (40% reflections) the ``cond``
+#: halved the time of an event (0.34 against 0.72 ms)
+MASKED_UPDATE_MAX_VALUES = 256
+
 #: counters a particle carries: refractions, reflections at policy boundaries,
 #: reflections at prior walls, drifts cut short by the cap on events
 NUM_COUNTERS = 4
@@ -377,19 +384,24 @@ def refractive_drift(
         jump = -jnp.log(ratio) if target.with_jacobian else jnp.zeros_like(ratio)
         momentum, velocity, crossed = _refract(momentum, velocity, normal, inverse_mass, jump)
 
-        # Sherman-Morrison, O(F^2), scaled by 0 on a reflection: a ``cond`` between
-        # the two cost more than the update (it moves the [F, F] inverse)
-        scale = jnp.where(crossed, 1.0 / ratio, 0.0)
-        update = jnp.outer(scale * inverse_column, normal.times_rows(particle.inverse))
-        policy = particle.policy.at[state].set(action.astype(particle.policy.dtype))
-        particle = Particle(
-            particle.values,
-            jnp.where(crossed, policy, particle.policy),
-            particle.log_det + jnp.where(crossed, jnp.log(ratio), 0.0),
-            particle.inverse + update,
-            particle.counts.at[jnp.where(crossed, 0, 1)].add(1.0),
-        )
-        return particle, momentum, velocity
+        def cross(particle, scale):  # Sherman-Morrison: O(F^2)
+            update = jnp.outer(scale * inverse_column, normal.times_rows(particle.inverse))
+            policy = particle.policy.at[state].set(action.astype(particle.policy.dtype))
+            return Particle(
+                particle.values,
+                jnp.where(crossed, policy, particle.policy),
+                particle.log_det + jnp.where(crossed, jnp.log(ratio), 0.0),
+                particle.inverse + update,
+                particle.counts.at[jnp.where(crossed, 0, 1)].add(1.0),
+            )
+
+        if len(target.free) <= MASKED_UPDATE_MAX_VALUES:
+            return cross(particle, jnp.where(crossed, 1.0 / ratio, 0.0)), momentum, velocity
+
+        def stay(particle, _):
+            return particle._replace(counts=particle.counts.at[1].add(1.0))
+
+        return lax.cond(crossed, cross, stay, particle, 1.0 / ratio), momentum, velocity
 
     def at_wall(particle, momentum, velocity, index):
         wall = index - num_states * num_actions

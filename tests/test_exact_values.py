@@ -60,9 +60,14 @@ def test_refract_pays_the_jump_from_the_normal_kinetic_energy(rng):
 @pytest.mark.slow  # about 10 s each: the Jacobian of a while loop inside a vmap compiles slowly
 @pytest.mark.parametrize("box", [False, True])
 @pytest.mark.parametrize("storage", ["dense", "sparse"])  # a plane's normal: dense or terms
+@pytest.mark.parametrize("masked", [True, False])  # the update at a reflection: masked or cond
 def test_refractive_leapfrog_is_reversible_volume_preserving_and_tracks_the_determinant(
-    box, storage
+    box, storage, masked, monkeypatch
 ):
+    import inference.refraction
+
+    if not masked:  # the cond that larger problems take
+        monkeypatch.setattr(inference.refraction, "MASKED_UPDATE_MAX_VALUES", 0)
     rng = np.random.default_rng(3)
     # with zeros, so that the successor lists differ by action
     mdp = MDP(random_mdp_arrays(rng, 4, 3, sparsity=0.4), 0.9, storage=storage)
