@@ -4,7 +4,9 @@ Names: ``light-box`` (Fig. 2), ``fit-weights`` (lambda fitted to infant data),
 ``table1`` (Table 1), ``recognition-errors`` (Fig. 5), ``benchmark`` (sampler
 speed), ``calibration`` (simulation-based calibration of every sampler),
 ``sensitivity`` (priors and ``eta`` compared: power-scaling, PSIS-LOO, predictive
-checks), ``active-learning`` (a learner that asks the demonstrator), or ``all``. Options:
+checks), ``active-learning`` (a learner that asks the demonstrator), ``jacobian`` (the
+stated value-space posterior next to ValueWalk's, which drops the Jacobian), or ``all``.
+Options:
 
 ``--out DIR``   where everything goes (default ``results``): one folder per experiment
                 and ``DIR/report.md``, an index of every figure and table.
@@ -67,6 +69,7 @@ EXPERIMENTS = (
     "calibration",
     "active-learning",
     "sensitivity",
+    "jacobian",
 )
 MANIFEST = ".done.json"
 
@@ -90,6 +93,7 @@ SIZES = {
         },
         "active-learning": {"runs": 50, "budget": 20, "num_draws": 64},
         "sensitivity": {"num_warmup": 500, "num_samples": 1000, "num_chains": 2},
+        "jacobian": {"size": 6, "num_warmup": 300, "num_samples": 1000},
     },
     "quick": {
         "light-box": {"num_warmup": 300, "num_samples": 500, "num_chains": 2, "runs": 200},
@@ -110,6 +114,7 @@ SIZES = {
         },
         "active-learning": {"runs": 4, "budget": 10, "num_draws": 16},
         "sensitivity": {"num_warmup": 150, "num_samples": 250, "num_chains": 2},
+        "jacobian": {"size": 3, "num_warmup": 200, "num_samples": 500},
     },
 }
 """Sizes per experiment. Quick keeps every ``lambda`` (11 per panel) and every error
@@ -351,6 +356,20 @@ def _sensitivity_world(world: str) -> Callable[[Run], dict]:
     return compute
 
 
+def _jacobian(run: Run) -> dict:
+    from experiments import jacobian
+
+    config = jacobian.JacobianConfig(**run.sizes["jacobian"], seed=run.seed)
+    result = jacobian.run(config)
+    jacobian.write(result, run.out / "jacobian")
+    return {"wasserstein": round(result.summary["wasserstein"], 4)}
+
+
+JACOBIAN_OUTPUTS = tuple(
+    f"jacobian/{name}" for name in ("cells.csv", "summary.csv", "jacobian.png")
+)
+
+
 def benchmark_settings(defaults: dict, args) -> dict:
     """The benchmark's settings: :data:`SIZES`' with the command's benchmark options.
 
@@ -440,6 +459,7 @@ def pieces(sizes: dict) -> list[Piece]:
                 sizes["sensitivity"],
             )
         )
+    out.append(Piece("jacobian/posteriors", JACOBIAN_OUTPUTS, _jacobian, sizes["jacobian"]))
     bm = sizes["benchmark"]
     if bm.get("task") == "fit-loop":
         settings = {"fits": bm.get("fits", 1000)}

@@ -38,6 +38,7 @@ __all__ = [
     "grid_heatmap",
     "policy_arrows",
     "reward_policy_figure",
+    "jacobian_figure",
     "rank_normalise",
     "trace_rank_figure",
     "lambda_sweep_bars",
@@ -239,6 +240,76 @@ def reward_policy_figure(
             policy_arrows(axes[2], true_policy, size)
     if suptitle:
         fig.suptitle(suptitle)
+    fig.tight_layout()
+    return fig
+
+
+def jacobian_figure(cells: list[dict], size: int, wasserstein: float):
+    """The stated posterior and ValueWalk's per cell: means (top), sds (bottom), differences.
+
+    Args:
+        cells: the rows of :func:`experiments.jacobian.run` (keys ``stated_mean``,
+            ``stated_sd``, ``valuewalk_mean``, ``valuewalk_sd``, ``mean_difference_sd``,
+            ``sd_ratio``), in cell order.
+        size: the grid's side ``N``.
+        wasserstein: the two posteriors' diagonal-Gaussian 2-Wasserstein distance (title).
+    """
+    plt = _pyplot()
+
+    def column(name):
+        return np.array([cell[name] for cell in cells], dtype=float)
+
+    means = np.concatenate([column("stated_mean"), column("valuewalk_mean")])
+    top_sd = float(max(column("stated_sd").max(), column("valuewalk_sd").max()))
+    bound = float(np.max(np.abs(column("mean_difference_sd"))))
+    log_ratio = np.log2(column("sd_ratio"))
+    spread = float(np.max(np.abs(log_ratio)))
+    titles = {"stated": "stated posterior", "valuewalk": "ValueWalk's (no Jacobian)"}
+    fig, axes = plt.subplots(2, 3, figsize=(14.0, 8.6))
+    for i, (name, title) in enumerate(titles.items()):
+        grid_heatmap(
+            axes[0, i],
+            column(f"{name}_mean"),
+            size,
+            vmin=float(means.min()),
+            vmax=float(means.max()),
+            label="reward, posterior mean",
+            title=f"{title}: mean",
+        )
+        grid_heatmap(
+            axes[1, i],
+            column(f"{name}_sd"),
+            size,
+            cmap="magma",
+            vmin=0.0,
+            vmax=top_sd,
+            label="reward, posterior sd",
+            title=f"{title}: sd",
+        )
+    grid_heatmap(
+        axes[0, 2],
+        column("mean_difference_sd"),
+        size,
+        cmap="RdBu_r",
+        vmin=-bound,
+        vmax=bound,
+        label="ValueWalk's mean − stated mean (stated sds)",
+        title="difference of the means",
+    )
+    grid_heatmap(
+        axes[1, 2],
+        log_ratio,
+        size,
+        cmap="PuOr_r",
+        vmin=-spread,
+        vmax=spread,
+        label="log2(ValueWalk's sd / stated sd)",
+        title="ratio of the sds",
+    )
+    fig.suptitle(
+        f"ValueWalk's task, {size * size + 1} states: the reward posterior with and without "
+        f"the Jacobian (diagonal-Gaussian W2 = {wasserstein:.2f})"
+    )
     fig.tight_layout()
     return fig
 

@@ -463,6 +463,39 @@ def _active_learning(out: Path, manifest: dict) -> list[str]:
     return lines
 
 
+def _jacobian(out: Path, manifest: dict) -> list[str]:
+    lines = ["## What dropping the Jacobian costs (value space)", ""]
+    if not _done(manifest, out, "jacobian/posteriors"):
+        return lines + [_not_run("jacobian"), ""]
+    summary = read_csv(out / "jacobian/summary.csv")[0]
+    cells = read_csv(out / "jacobian/cells.csv")
+    ratios = [c["sd_ratio"] for c in cells]
+    lines += [
+        "![The stated posterior next to ValueWalk's, per cell](jacobian/jacobian.png)",
+        "",
+        f"**Shows:** on ValueWalk's task ({summary['states']} states) the reward posterior "
+        "with the change of variables' Jacobian `det(I − γP_π)` (the posterior stated by "
+        "the prior, `RefractiveNUTS()`) and without it (ValueWalk's target, value-space "
+        "NUTS): means, sds, the difference of the means in stated sds and the sds' ratio.",
+        "",
+        "**Paper:** not in the paper (it samples rewards; ValueWalk, Bajgar et al. 2024, "
+        "samples values without the Jacobian).",
+        "",
+        f"**Here:** diagonal-Gaussian 2-Wasserstein distance {summary['wasserstein']:.2f} "
+        "(reward units); the means differ by up to "
+        f"{summary['max_abs_mean_difference_sd']:.2f} stated sds, "
+        f"{summary['max_abs_mean_difference_z']:.1f} Monte Carlo standard errors (about 3 "
+        "is what sampling noise alone reaches over a grid's cells); ValueWalk's sds are "
+        f"{min(ratios):.2f}–{max(ratios):.2f} times the stated ones. R-hat "
+        f"{summary['stated_max_rhat']:.3f} (stated) and {summary['valuewalk_max_rhat']:.3f}.",
+        "",
+        "Data: [cells.csv](jacobian/cells.csv), [summary.csv](jacobian/summary.csv). "
+        + _settings(manifest, "jacobian/posteriors"),
+        "",
+    ]
+    return lines
+
+
 SECTIONS = (
     _light_box,
     _fit_weights,
@@ -472,6 +505,7 @@ SECTIONS = (
     _calibration,
     _sensitivity,
     _active_learning,
+    _jacobian,
 )
 
 

@@ -31,6 +31,7 @@ TINY = {
     },
     "active-learning": {"runs": 2, "budget": 1, "num_draws": 4},
     "sensitivity": {"num_warmup": 40, "num_samples": 60, "num_chains": 2},
+    "jacobian": {"size": 2, "num_warmup": 20, "num_samples": 40},
 }
 
 
@@ -200,9 +201,10 @@ def test_all_resumes_after_one_experiment_and_writes_everything(tmp_path, tiny):
         "sensitivity/gridworld_ppc.png",
         "sensitivity/gridworld_loo_pit.png",
         "sensitivity/light-box_psense.png",
+        "jacobian/jacobian.png",
     ):
         assert f"]({image})" in report
-    assert report.count("**Paper:**") == 8 and "Not run yet" not in report
+    assert report.count("**Paper:**") == 9 and "Not run yet" not in report
     assert "**Here** (8 simulations per sampler" in report
     assert "| light-box | uniform | 3 | 0 |" in report  # a flat prior: no prior sensitivity
     assert "15 of 15 states for Demo 1" in report

@@ -1,0 +1,195 @@
+"""What dropping the Jacobian costs: the stated posterior next to ValueWalk's, per cell.
+
+Run as ``python -m experiments jacobian [--out DIR] [--seed S] [--quick]`` (ValueWalk's
+task of :mod:`experiments.benchmark` on a 6 x 6 grid, 37 states; 3 x 3 with ``--quick``);
+in Python ``write(run(JacobianConfig(size=3)), out_dir)``.
+
+In value space the optimal values ``V`` stand for the rewards ``r = (I - gamma P_pi) V``.
+The stated posterior (a prior on ``r``) carries the change of variables' Jacobian
+``det(I - gamma P_pi)``; ValueWalk's target drops it, which is fast but implies another
+prior on ``r``. Both are fitted to the same demonstration (the task's ``N(0, 10^2)``
+prior, ``eta = 1``, 2 chains each): the stated one by ``RefractiveNUTS()`` with
+``Laplace(adapt=True)`` (exact, :mod:`inference.exact_values`), ValueWalk's by value-space
+NUTS with ``Values(posterior="valuewalk")`` and ``Laplace()``.
+
+Outputs (``DIR/jacobian/``), written atomically by :func:`write`:
+
+- ``cells.csv``, one row per cell: ``row``, ``column``, ``stated_mean``, ``stated_sd``,
+  ``valuewalk_mean``, ``valuewalk_sd`` (reward units), ``mean_difference_sd`` (ValueWalk's
+  mean minus the stated one, in stated posterior sds), ``mean_difference_z`` (the same
+  difference over its Monte Carlo standard error, ``sqrt(mcse_a^2 + mcse_b^2)``: beyond
+  about 3 it is more than sampling noise) and ``sd_ratio`` (ValueWalk's sd over the
+  stated one);
+- ``summary.csv``: ``states``, ``wasserstein`` (reward units: the 2-Wasserstein distance
+  between the two posteriors' diagonal Gaussian approximations,
+  ``sqrt(sum (m_a - m_b)^2 + (s_a - s_b)^2)``), ``max_abs_mean_difference_sd``,
+  ``max_abs_mean_difference_z``, and per
+  posterior ``max_rhat``, ``min_ess`` (bulk) and ``seconds`` (wall time of the fit);
+- ``jacobian.png``: the means, the sds and their differences as grids.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+from experiments.files import write_csv
+from models.checks import check_count, check_seed
+
+__all__ = ["JacobianConfig", "JacobianResult", "run", "write", "CELL_COLUMNS", "SUMMARY_COLUMNS"]
+
+POSTERIORS = ("stated", "valuewalk")
+
+CELL_COLUMNS = (
+    "row",
+    "column",
+    "stated_mean",
+    "stated_sd",
+    "valuewalk_mean",
+    "valuewalk_sd",
+    "mean_difference_sd",
+    "mean_difference_z",
+    "sd_ratio",
+)
+
+SUMMARY_COLUMNS = (
+    "states",
+    "wasserstein",
+    "max_abs_mean_difference_sd",
+    "max_abs_mean_difference_z",
+    "stated_max_rhat",
+    "stated_min_ess",
+    "stated_seconds",
+    "valuewalk_max_rhat",
+    "valuewalk_min_ess",
+    "valuewalk_seconds",
+)
+
+
+@dataclass(frozen=True)
+class JacobianConfig:
+    """The settings of the comparison.
+
+    Attributes:
+        size: the grid's side ``N`` (``N^2`` cells and the absorbing state).
+        num_warmup, num_samples: per chain, for both posteriors.
+        seed: the demonstration's and the chains' seed.
+    """
+
+    size: int = 6
+    num_warmup: int = 300
+    num_samples: int = 1000
+    seed: int = 0
+
+    def __post_init__(self):
+        check_count("size", self.size, minimum=2)
+        # the adapted Laplace metric needs a warm-up window
+        check_count("num_warmup", self.num_warmup, minimum=15)
+        check_count("num_samples", self.num_samples, minimum=2)
+        check_seed(self.seed)
+
+
+class JacobianResult(NamedTuple):
+    """What :func:`run` returns."""
+
+    size: int
+    cells: list[dict]
+    """One dict per cell with the keys of :data:`CELL_COLUMNS`."""
+    summary: dict
+    """The keys of :data:`SUMMARY_COLUMNS`."""
+
+
+def wasserstein_diagonal(mean_a, sd_a, mean_b, sd_b) -> float:
+    """2-Wasserstein distance between ``N(mean_a, diag sd_a^2)`` and ``N(mean_b, diag sd_b^2)``."""
+    return float(np.sqrt(np.sum((mean_a - mean_b) ** 2 + (sd_a - sd_b) ** 2)))
+
+
+def _fits(config: JacobianConfig) -> dict:
+    from experiments.benchmark import valuewalk_task
+    from inference import NUTS, Laplace, RefractiveNUTS, Values, fit
+
+    mdp, demo, options = valuewalk_task(config.size, config.seed)
+    sizes = {"num_warmup": config.num_warmup, "num_samples": config.num_samples}
+    routes = {
+        "stated": {"kernel": RefractiveNUTS(), "metric": Laplace(adapt=True)},
+        "valuewalk": {"kernel": NUTS(), "metric": Laplace()},
+    }
+    spaces = {"stated": Values(), "valuewalk": Values(posterior="valuewalk")}
+    out = {}
+    for name in POSTERIORS:
+        began = time.perf_counter()
+        post = fit(
+            mdp,
+            demo,
+            parameterisation=spaces[name],
+            seed=config.seed,
+            **routes[name],
+            **options,
+            **sizes,
+        )
+        draws = np.asarray(post.samples["theta"])  # [chains, draws, N^2]: materialised
+        out[name] = (post, draws, time.perf_counter() - began)
+    return out
+
+
+def run(config: JacobianConfig) -> JacobianResult:
+    """Fit both posteriors and compare them cell by cell (see the module docstring)."""
+    import arviz as az
+
+    size = config.size
+    fits = _fits(config)
+    moments, mcse, summary = {}, {}, {"states": size * size + 1}
+    for name, (post, draws, seconds) in fits.items():
+        flat = draws.reshape(-1, size * size)
+        moments[name] = (flat.mean(0), flat.std(0))
+        tree = az.from_dict({"posterior": {"x": draws}})
+        mcse[name] = np.asarray(az.mcse(tree, method="mean")["x"])
+        with warnings.catch_warnings():
+            # a stuck chain has zero variance; its R-hat is reported, not warned about
+            warnings.simplefilter("ignore", RuntimeWarning)
+            diagnostics = post.diagnostics(warn=False)
+        summary |= {
+            f"{name}_max_rhat": float(diagnostics.max_rhat),
+            f"{name}_min_ess": float(diagnostics.min_ess_bulk),
+            f"{name}_seconds": float(seconds),
+        }
+    (mean_a, sd_a), (mean_b, sd_b) = moments["stated"], moments["valuewalk"]
+    difference = (mean_b - mean_a) / sd_a
+    z = (mean_b - mean_a) / np.sqrt(mcse["stated"] ** 2 + mcse["valuewalk"] ** 2)
+    summary["wasserstein"] = wasserstein_diagonal(mean_a, sd_a, mean_b, sd_b)
+    summary["max_abs_mean_difference_sd"] = float(np.max(np.abs(difference)))
+    summary["max_abs_mean_difference_z"] = float(np.max(np.abs(z)))
+    cells = [
+        {
+            "row": cell // size,
+            "column": cell % size,
+            "stated_mean": float(mean_a[cell]),
+            "stated_sd": float(sd_a[cell]),
+            "valuewalk_mean": float(mean_b[cell]),
+            "valuewalk_sd": float(sd_b[cell]),
+            "mean_difference_sd": float(difference[cell]),
+            "mean_difference_z": float(z[cell]),
+            "sd_ratio": float(sd_b[cell] / sd_a[cell]),
+        }
+        for cell in range(size * size)
+    ]
+    return JacobianResult(size, cells, summary)
+
+
+def write(result: JacobianResult, out_dir) -> list[Path]:
+    """Write ``cells.csv``, ``summary.csv`` and ``jacobian.png`` (:func:`experiments.plots.
+    jacobian_figure`) into ``out_dir``, atomically."""
+    from experiments import plots
+
+    out_dir = Path(out_dir)
+    figure = plots.jacobian_figure(result.cells, result.size, result.summary["wasserstein"])
+    return [
+        write_csv(out_dir / "cells.csv", result.cells, CELL_COLUMNS),
+        write_csv(out_dir / "summary.csv", [result.summary], SUMMARY_COLUMNS),
+        plots.save_figure(figure, out_dir / "jacobian.png", dpi=130),
+    ]
