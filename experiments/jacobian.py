@@ -87,9 +87,15 @@ class JacobianConfig:
     seed: int = 0
 
     def __post_init__(self):
+        from inference.shrinkage import shrinkage_window
+
         check_count("size", self.size, minimum=2)
-        # the adapted Laplace metric needs a warm-up window
-        check_count("num_warmup", self.num_warmup, minimum=15)
+        check_count("num_warmup", self.num_warmup)
+        if shrinkage_window(self.num_warmup) == (0, 0):
+            raise ValueError(
+                f"num_warmup={self.num_warmup} leaves the adapted Laplace metric of the "
+                "stated posterior no warm-up window: use at least 15"
+            )
         check_count("num_samples", self.num_samples, minimum=2)
         check_seed(self.seed)
 
