@@ -51,12 +51,14 @@ from models.value_space import value_space_free_states
 __all__ = [
     "Particle",
     "PiecewiseTarget",
+    "PlaneNormal",
     "crossing_times",
     "wall_times",
     "refract",
     "refractive_drift",
     "refractive_leapfrog",
     "NUM_COUNTERS",
+    "MASKED_UPDATE_MAX_VALUES",
 ]
 
 #: up to this many free values a reflection also runs the Sherman-Morrison update,
