@@ -429,10 +429,8 @@ def sample_speed(
     ``start="map"`` (see :func:`kernel_start`) first runs the MAP search in the
     kernel's parameterisation and starts the chains there; its time is included.
     Also ``moments``: the posterior mean, sd and MCSE of the mean of every inferred
-    reward, for :func:`agreement` (not a CSV column).
+    reward (:func:`draw_moments`), for :func:`agreement` (not a CSV column).
     """
-    import arviz as az
-
     from inference import fit
 
     sampler, parameterisation = kernel_objects(kernel, policywalk_step)
@@ -472,8 +470,7 @@ def sample_speed(
         # which the row reports
         warnings.simplefilter("ignore", RuntimeWarning)
         diagnostics = post.diagnostics(warn=False)
-        mcse = np.asarray(az.mcse(az.from_dict({"posterior": {"x": draws}}), method="mean")["x"])
-    flat = draws.reshape((-1,) + draws.shape[2:])
+        moments = draw_moments(draws)
     stats = {"num_steps": "leapfrog_steps"} | {name: name for name in CROSSING_COLUMNS[1:]}
     crossings = {
         column: float(np.mean(post.stats[name]))
@@ -486,8 +483,22 @@ def sample_speed(
         "min_ess": diagnostics.min_ess_bulk,
         "s_per_ess": wall / diagnostics.min_ess_bulk,
         "max_rhat": diagnostics.max_rhat,
-        "moments": {"mean": flat.mean(0), "sd": flat.std(0), "mcse": mcse},
+        "moments": moments,
     }
+
+
+def draw_moments(draws) -> dict:
+    """``{"mean", "sd", "mcse"}`` ``[...]`` of ``draws [chains, draws, ...]``.
+
+    The mean and sd of the pooled draws and ArviZ's Monte Carlo standard error of the
+    mean, for comparing two samplers' means in combined MCSE (:func:`agreement`).
+    """
+    import arviz as az
+
+    draws = np.asarray(draws)
+    flat = draws.reshape((-1,) + draws.shape[2:])
+    mcse = np.asarray(az.mcse(az.from_dict({"posterior": {"x": draws}}), method="mean")["x"])
+    return {"mean": flat.mean(0), "sd": flat.std(0), "mcse": mcse}
 
 
 def _peak_memory_mb() -> float:

@@ -145,28 +145,27 @@ def _fits(config: JacobianConfig) -> dict:
 
 def run(config: JacobianConfig) -> JacobianResult:
     """Fit both posteriors and compare them cell by cell (see the module docstring)."""
-    import arviz as az
+    from experiments.benchmark import draw_moments
 
     size = config.size
     fits = _fits(config)
-    moments, mcse, summary = {}, {}, {"states": size * size + 1}
+    moments, summary = {}, {"states": size * size + 1}
     for name, (post, draws, seconds) in fits.items():
-        flat = draws.reshape(-1, size * size)
-        moments[name] = (flat.mean(0), flat.std(0))
-        tree = az.from_dict({"posterior": {"x": draws}})
-        mcse[name] = np.asarray(az.mcse(tree, method="mean")["x"])
         with warnings.catch_warnings():
             # a stuck chain has zero variance; its R-hat is reported, not warned about
             warnings.simplefilter("ignore", RuntimeWarning)
             diagnostics = post.diagnostics(warn=False)
+            moments[name] = draw_moments(draws)
         summary |= {
             f"{name}_max_rhat": float(diagnostics.max_rhat),
             f"{name}_min_ess": float(diagnostics.min_ess_bulk),
             f"{name}_seconds": float(seconds),
         }
-    (mean_a, sd_a), (mean_b, sd_b) = moments["stated"], moments["valuewalk"]
+    stated, valuewalk = moments["stated"], moments["valuewalk"]
+    mean_a, sd_a = stated["mean"], stated["sd"]
+    mean_b, sd_b = valuewalk["mean"], valuewalk["sd"]
     difference = (mean_b - mean_a) / sd_a
-    z = (mean_b - mean_a) / np.sqrt(mcse["stated"] ** 2 + mcse["valuewalk"] ** 2)
+    z = (mean_b - mean_a) / np.hypot(stated["mcse"], valuewalk["mcse"])
     summary["wasserstein"] = wasserstein_diagonal(mean_a, sd_a, mean_b, sd_b)
     summary["max_abs_mean_difference_sd"] = float(np.max(np.abs(difference)))
     summary["max_abs_mean_difference_z"] = float(np.max(np.abs(z)))

@@ -263,9 +263,10 @@ class PiecewiseTarget:
         indices = jnp.concatenate([into.indices, out.indices])
         return PlaneNormal(indices, discount * jnp.concatenate([into.weights, -out.weights]))
 
-    def wall_normal(self, wall, here) -> PlaneNormal:
+    def wall_normal(self, wall, policy) -> PlaneNormal:
         """The gradient of ``r_x`` (row ``x = free[wall]`` of ``I - gamma P_pi``)."""
-        out = self._free_row(here, jnp.asarray(self.free)[wall])
+        state = jnp.asarray(self.free)[wall]
+        out = self._free_row(policy[state], state)
         discount = self.mdp.discount
         if out.indices is None:
             return PlaneNormal(None, (-discount * out.weights).at[wall].add(1.0))
@@ -407,7 +408,7 @@ def refractive_drift(
 
     def at_wall(particle, momentum, velocity, index):
         wall = index - num_states * num_actions
-        normal = target.wall_normal(wall, particle.policy[free[wall]])
+        normal = target.wall_normal(wall, particle.policy)
         momentum, velocity, _ = _refract(momentum, velocity, normal, inverse_mass, jnp.inf)
         return particle._replace(counts=particle.counts.at[2].add(1.0)), momentum, velocity
 
