@@ -56,6 +56,10 @@ class Dense(Metric):
 class Laplace(Metric):
     """The inverse Hessian at the mode, fixed; chains start from the Laplace Gaussian.
 
+    For :class:`~inference.kernels.RefractiveNUTS` the mode searched is that of the
+    posterior without the determinant (:func:`inference.sampling.sample_chains`): the
+    Hessian is the same, and the determinant's jumps would stop the search.
+
     Args:
         adam_steps: Adam steps toward the mode before the quasi-Newton polish.
         max_iterations: iterations of the quasi-Newton polish.

@@ -274,6 +274,30 @@ def test_refractive_nuts_agrees_with_nuts_on_rewards_on_the_valuewalk_task(side,
     assert z_sd.max() <= expected_maximum_of_normals(z_sd.size) + 1.0, z_sd
 
 
+@pytest.mark.slow  # 17 s, nearly all compiling
+def test_the_refractive_laplace_metric_is_that_of_the_posterior_without_the_determinant():
+    """Its Hessian is the stated posterior's smooth part either way, but a search with
+    the determinant's jumps stops where they wall it in (at 145 states a metric whose
+    fit to the stated draws is three times worse), so the mode is searched without
+    them: the fit's Laplace potential is the no-Jacobian posterior's at the mode."""
+    from numpyro.infer.util import potential_energy
+
+    from experiments.benchmark import valuewalk_task
+
+    mdp, demo, options = valuewalk_task(3, seed=0)
+    sizes = {"num_warmup": 10, "num_samples": 10, "num_chains": 1, "seed": 0}
+    route = {"kernel": RefractiveNUTS(), "parameterisation": Values(), "metric": Laplace()}
+    post = fit(mdp, demo, **route, **options, **sizes)
+    mode = {"values": jnp.asarray(post.laplace.mode)}
+
+    def energy(posterior):
+        model = Values(posterior=posterior).model()
+        return float(potential_energy(model, (post.problem, demo), {}, mode))
+
+    np.testing.assert_allclose(float(post.laplace.potential), energy("valuewalk"), rtol=1e-6)
+    assert abs(energy("stated") - energy("valuewalk")) > 1e-2  # the determinant is not 1
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("box", [False, True])
 def test_a_second_refractive_fit_does_not_trace(box):
