@@ -168,8 +168,8 @@ def _scored(chain, model, args):
 def _refractive_chains(plan: Plan, model, args, key_laplace, keys, init_theta) -> Draws:
     """The :class:`Draws` of :class:`RefractiveNUTS` chains (value space).
 
-    NumPyro's model is used for the Laplace metric (its smooth part: the Hessian of
-    the piecewise-constant determinant is zero) and to add the deterministic sites.
+    NumPyro's model adds the deterministic sites; the no-Jacobian model (the same
+    model for ValueWalk's posterior) gives the Laplace metric's potential.
     """
     from inference.exact_values import box_start, refractive_starts
     from inference.refraction import PiecewiseTarget
@@ -191,12 +191,14 @@ def _refractive_chains(plan: Plan, model, args, key_laplace, keys, init_theta) -
         # stops where they wall it in: at 145 states of ValueWalk's task the stated
         # posterior, whitened by that metric, has a condition number (of the square
         # root) of 37.5, against 11.9 for the metric found without them.
-        smooth = initialize_model(
-            key_laplace,
-            Values(posterior="valuewalk").model(),
-            model_args=args,
-            init_strategy=init_to_uniform,
-        )[1]
+        smooth = potential_fn
+        if plan.parameterisation.posterior == "stated":
+            smooth = initialize_model(
+                key_laplace,
+                Values(posterior="valuewalk").model(),
+                model_args=args,
+                init_strategy=init_to_uniform,
+            )[1]
         options, laplace_starts, laplace = plan.metric.prepare(
             smooth, zeros_like_sites(info.z), key_laplace, plan.num_chains
         )
