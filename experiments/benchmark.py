@@ -39,6 +39,9 @@ materialised before the clock stops). Chains run in parallel, one per CPU core;
 ``max_rhat`` the rank-normalised R-hat over them. Per size also: one forward value
 iteration and one gradient, and the bytes per second of one Bellman sweep next to
 a NumPy matrix-vector product over a matrix of the same number of rows.
+For ``exact-values`` rows, after the fit (outside its wall time and memory): the time of
+its leapfrog step and the fraction of it that the policy boundaries and box walls take
+(:mod:`experiments.plane_time`).
 
 ``python -m experiments benchmark`` runs the goal task (one piece per size; sizes
 and kernels in ``experiments.__main__.SIZES``). Every option is an argument of
@@ -60,6 +63,7 @@ from pathlib import Path
 
 import numpy as np
 
+from experiments.plane_time import PLANE_TIME_COLUMNS, plane_time
 from inference import (
     MAP,
     MH,
@@ -110,6 +114,7 @@ COLUMNS = [
     "max_rhat",
     "peak_memory_mb",
     *CROSSING_COLUMNS,
+    *PLANE_TIME_COLUMNS,
     *PLANNING_COLUMNS,
 ]
 TABLE_COLUMNS = [
@@ -429,7 +434,8 @@ def sample_speed(
     ``start="map"`` (see :func:`kernel_start`) first runs the MAP search in the
     kernel's parameterisation and starts the chains there; its time is included.
     Also ``moments``: the posterior mean, sd and MCSE of the mean of every inferred
-    reward (:func:`draw_moments`), for :func:`agreement` (not a CSV column).
+    reward (:func:`draw_moments`), for :func:`agreement`, and ``posterior``, the fit
+    (neither a CSV column).
     """
     from inference import fit
 
@@ -484,6 +490,7 @@ def sample_speed(
         "s_per_ess": wall / diagnostics.min_ess_bulk,
         "max_rhat": diagnostics.max_rhat,
         "moments": moments,
+        "posterior": post,
     }
 
 
@@ -555,6 +562,9 @@ def _measure(task: str, size: int, spec: str, settings: dict, planning: dict | N
             )
         )
     row["peak_memory_mb"] = _peak_memory_mb()
+    post = row.pop("posterior", None)
+    if post is not None and isinstance(post.kernel, RefractiveNUTS):
+        row.update(plane_time(post, seed=settings["seed"]))
     return row
 
 

@@ -18,6 +18,7 @@ from experiments.benchmark import (
     valuewalk_reward,
     valuewalk_task,
 )
+from experiments.plane_time import PLANE_TIME_COLUMNS
 from inference import NUTS, PolicyWalk, Rewards
 
 
@@ -38,18 +39,27 @@ def test_valuewalk_task_matches_its_specification():
 def test_benchmark_writes_csv(tmp_path):
     rows = run(
         [2],
-        ["nuts", "nuts-values-nojac", "nuts-values-nojac:diagonal"],
+        ["nuts", "nuts-values-nojac", "nuts-values-nojac:diagonal", "exact-values"],
         tmp_path,
         task="valuewalk",
         warmup=20,
         samples=20,
     )
-    assert len(rows) == 3
-    assert [r["mass_matrix"] for r in rows] == ["diagonal", "laplace", "diagonal"]
+    assert len(rows) == 4
+    assert [r["mass_matrix"] for r in rows] == [
+        "diagonal",
+        "laplace",
+        "diagonal",
+        "laplace-adapted",
+    ]
     with open(tmp_path / "benchmark.csv") as handle:
         written = list(csv.DictReader(handle))
     assert list(written[0]) == COLUMNS
-    assert {r["kernel"] for r in written} == {"nuts", "nuts-values-nojac"}
+    assert {r["kernel"] for r in written} == {"nuts", "nuts-values-nojac", "exact-values"}
+    # the leapfrog step's timing: the refractive row only
+    assert all(r[c] == "" for r in written[:3] for c in PLANE_TIME_COLUMNS)
+    assert float(written[3]["leaf_time_us"]) > 0
+    assert float(written[3]["plane_time_fraction"]) < 1
     with pytest.raises(ValueError, match="unknown metric"):
         run([2], ["nuts:full"], tmp_path, task="valuewalk")
     assert all(float(r["peak_memory_mb"]) > 0 and float(r["wall_s"]) > 0 for r in written)
