@@ -31,6 +31,7 @@ from inference.cores import single_threaded_blas
 from inference.kernels import RefractiveNUTS
 from inference.metric import Dense, Laplace
 from inference.refraction import PiecewiseTarget, refractive_leapfrog
+from inference.sampling import _refractive_options
 from inference.shrinkage import dense_factors
 
 __all__ = ["PLANE_TIME_COLUMNS", "plane_time", "straight_leapfrog"]
@@ -120,7 +121,8 @@ def plane_time(post, *, trajectories: int = 32, steps: int = 64, seed: int = 0) 
             def replay(particles, momenta, update=update):
                 return _replay(update, target, particles, momenta, step_size, inverse_mass, steps)
 
-            compiled = jax.jit(replay).lower(particles, momenta).compile()
+            # with the fit's own XLA options
+            compiled = jax.jit(replay).lower(particles, momenta).compile(_refractive_options())
             times = []
             while len(times) < REPEATS and sum(times) < ONE_RUN_S:
                 began = time.perf_counter()

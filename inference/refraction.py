@@ -170,6 +170,16 @@ class PiecewiseTarget:
             shape = (len(self.free),)
             self.box = tuple(jnp.broadcast_to(jnp.asarray(b, dtype), shape) for b in box)
         self.distinct = self._distinct_rows()
+        # The drift's Bellman sweeps (one per event) read the successors by state. With
+        # MDP.expected_next's [A, S, K] layout XLA transposes the probabilities at every
+        # event for a batched dot; laid out [S, A, K] once, a sweep is an elementwise
+        # product and a sum: a leaf of the 145-state ValueWalk task took 57-60 us against
+        # 68-74 us, 1025 states 3.4-3.7 ms against 3.7-4.2 ms (with YNNPACK's fusions
+        # off, below).
+        self._by_state = None
+        if mdp.is_sparse:
+            successors = mdp.indices[0] if mdp.shared_successors else mdp.indices.swapaxes(0, 1)
+            self._by_state = (successors, mdp.probs.swapaxes(0, 1))
 
     # -- maps between free values, full values and rewards -------------------------------
     def full(self, values):
@@ -182,7 +192,13 @@ class PiecewiseTarget:
 
     def continuation(self, full_values):
         """``[S, A]`` ``gamma (P_a V)(x)``."""
-        return self.mdp.discount * self.mdp.expected_next(full_values)
+        if self._by_state is None:
+            return self.mdp.discount * self.mdp.expected_next(full_values)
+        successors, probs = self._by_state  # [S, K] or [S, A, K]; [S, A, K]
+        gathered = full_values[successors]
+        if gathered.ndim == 2:
+            gathered = gathered[:, None, :]
+        return self.mdp.discount * jnp.sum(probs * gathered, axis=-1)
 
     def greedy_policy(self, values):
         """``[S]`` the greedy action of each state at ``values`` (first among ties)."""

@@ -15,6 +15,7 @@ its chain (``shard_map`` over a one-axis mesh of the local devices).
 
 from __future__ import annotations
 
+import functools
 from functools import partial
 from typing import NamedTuple
 
@@ -215,7 +216,34 @@ def _refractive_chains(plan: Plan, model, args, key_laplace, keys, init_theta) -
     return Draws(samples, stats, pointwise, laplace)
 
 
-_compiled = jax.jit(_program, static_argnums=0)
+#: XLA options of the RefractiveNUTS programs: YNNPACK's fusions off. XLA:CPU hands an
+#: elementwise product and sum of more than about 4,000 elements (the drift's Bellman
+#: sweep from 170 states) to YNNPACK, whose call costs more than the arithmetic inside
+#: the drift's event loop: at 170 states of ValueWalk's task a leaf took 0.14 ms with
+#: them and 0.09 ms without, at 1025 states 4.8 against 3.4-3.7 ms.
+REFRACTIVE_COMPILER_OPTIONS = {"xla_cpu_experimental_ynn_fusion_type": ""}
+
+
+@functools.cache
+def _refractive_options() -> dict:
+    """:data:`REFRACTIVE_COMPILER_OPTIONS` where this XLA knows them, else none."""
+    try:
+        jax.jit(jnp.sin).lower(1.0).compile(REFRACTIVE_COMPILER_OPTIONS)
+    except Exception:  # an XLA without YNNPACK: nothing to switch off
+        return {}
+    return REFRACTIVE_COMPILER_OPTIONS
+
+
+@functools.cache
+def _jitted(program, refractive: bool):
+    """``program`` jitted with its plan static (and the refractive options if asked)."""
+    options = _refractive_options() if refractive else {}
+    return jax.jit(program, static_argnums=0, compiler_options=options or None)
+
+
+def _compiled_for(program, plan: Plan):
+    """The jitted ``program`` (:func:`_program` or :func:`_batch_program`) that runs ``plan``."""
+    return _jitted(program, isinstance(plan.kernel, RefractiveNUTS))
 
 
 def sample_chains(plan: Plan, problem, demonstration, key, init_theta=None) -> Draws:
@@ -235,7 +263,7 @@ def sample_chains(plan: Plan, problem, demonstration, key, init_theta=None) -> D
     if init_theta is None:
         init_theta = jnp.zeros(problem.reward_model.param_shape)
     with single_threaded_blas():  # inside: the draws are materialised before leaving
-        draws = _compiled(plan, problem, demonstration, key, init_theta)
+        draws = _compiled_for(_program, plan)(plan, problem, demonstration, key, init_theta)
         return jax.tree.map(np.asarray, draws)
 
 
@@ -244,9 +272,6 @@ def _batch_program(plan: Plan, problem, demonstrations, keys, init_theta) -> Dra
     return jax.vmap(lambda demo, key: _program(plan, problem, demo, key, init_theta))(
         demonstrations, keys
     )
-
-
-_compiled_batch = jax.jit(_batch_program, static_argnums=0)
 
 
 def sample_chains_batch(plan: Plan, problem, demonstrations, keys, init_theta=None) -> Draws:
@@ -272,5 +297,5 @@ def sample_chains_batch(plan: Plan, problem, demonstrations, keys, init_theta=No
     if init_theta is None:
         init_theta = jnp.zeros(problem.reward_model.param_shape)
     with single_threaded_blas():
-        draws = _compiled_batch(plan, problem, demonstrations, keys, init_theta)
+        draws = _compiled_for(_batch_program, plan)(plan, problem, demonstrations, keys, init_theta)
         return jax.tree.map(np.asarray, draws)

@@ -122,7 +122,7 @@ def test_parallel_chains_meet_in_no_gather_after_sampling(task, kernel):
 
     from inference import Diagonal
     from inference.policywalk import lattice_origin
-    from inference.sampling import Plan, _compiled
+    from inference.sampling import Plan, _compiled_for, _program
     from models import BIRLProblem
 
     mdp, demo = task
@@ -130,6 +130,8 @@ def test_parallel_chains_meet_in_no_gather_after_sampling(task, kernel):
     policywalk = isinstance(kernel, PolicyWalk)
     plan = Plan(kernel, Rewards(), Diagonal(), 5, 5, 2, "parallel", policywalk)
     start = lattice_origin(problem, kernel.step_size) if policywalk else jnp.zeros(3)
-    lowered = _compiled.lower(plan, problem, demo.padded(8), jax.random.key(0), start)
+    lowered = _compiled_for(_program, plan).lower(
+        plan, problem, demo.padded(8), jax.random.key(0), start
+    )
     collectives = set(re.findall(r"(all-gather|all-to-all)\(", lowered.compile().as_text()))
     assert collectives == set()

@@ -258,7 +258,13 @@ def test_refractive_nuts_agrees_with_nuts_on_rewards_on_the_valuewalk_task(side,
     exact = fit(mdp, demo, **({} if default else route), **options, **sizes)
     assert (exact.kernel, exact.parameterisation) == (RefractiveNUTS(), Values())
     assert exact.metric == Laplace(adapt=default)
-    reference = fit(mdp, demo, kernel=NUTS(), parameterisation=Rewards(), **options, **sizes)
+    # At 10 states a longer reference: with 1500 draws its mean was off by about 2 MCSE
+    # along the direction all nine rewards share (every z of one sign, for three seeds of
+    # the exact kernel), which a rule for independent values does not allow for
+    longer = {"num_samples": 4000} if side == 3 else {}
+    reference = fit(
+        mdp, demo, kernel=NUTS(), parameterisation=Rewards(), **options, **(sizes | longer)
+    )
     assert exact.diagnostics().max_rhat < 1.01
     assert reference.diagnostics().max_rhat < 1.01
     mean_a, mcse_a = mean_and_mcse(exact.samples["theta"])
@@ -342,3 +348,47 @@ def test_a_capped_drift_is_a_divergence_with_no_weight():
     values = jnp.asarray(post.samples["values"][0][:, np.asarray(target.free)])
     fresh = jax.vmap(lambda v: target.potential_and_grad(target.particle(v))[0])(values)
     np.testing.assert_allclose(post.stats["potential_energy"][0], fresh, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("storage", ["dense", "shared", "per-action"])
+def test_the_drifts_sweep_by_state_is_the_mdps(storage):
+    """The target's ``[S, A, K]`` sweep equals ``gamma MDP.expected_next`` (every layout)."""
+    rng = np.random.default_rng(11)
+    if storage == "per-action":  # each action its own successor lists
+        successors = rng.integers(0, 6, size=(3, 6, 2))
+        mdp = MDP(successors=successors, successor_probs=np.full((3, 6, 2), 0.5), discount=0.9)
+        assert mdp.is_sparse and not mdp.shared_successors
+    else:
+        arrays = random_mdp_arrays(rng, 6, 3, sparsity=0.5)
+        mdp = MDP(arrays, 0.9, storage="dense" if storage == "dense" else "sparse")
+        assert mdp.is_sparse == (storage == "shared")
+    demo = Demonstration(mdp, [0, 1], [1, 2])
+    target = PiecewiseTarget(BIRLProblem(mdp, dist.Normal(0.0, 1.0), eta=1.0), demo)
+    values = jnp.asarray(rng.normal(size=6))
+    np.testing.assert_allclose(
+        target.continuation(values), 0.9 * mdp.expected_next(values), rtol=1e-12
+    )
+
+
+@pytest.mark.slow  # two compilations of a 170-state drift
+def test_the_refractive_programs_compile_without_ynnpack_fusions():
+    """From 170 states XLA:CPU hands the drift's sweep to YNNPACK, slower inside the
+    event loop; the refractive programs' options switch that off."""
+    from experiments.benchmark import valuewalk_task
+    from inference.fit import make_problem
+    from inference.refraction import refractive_drift
+    from inference.sampling import _refractive_options
+
+    if not _refractive_options():
+        pytest.skip("this XLA has no YNNPACK fusions")
+    mdp, demo, options = valuewalk_task(13, seed=0)
+    target = PiecewiseTarget(make_problem(mdp, **options), demo)
+    size = len(target.free)
+    values = jnp.zeros(size)
+    lowered = jax.jit(
+        lambda particle, momentum: refractive_drift(
+            target, particle, momentum, jnp.ones(size), 0.04, 1000
+        )
+    ).lower(target.particle(values), values)
+    assert "ynn_fusion" in lowered.compile().as_text()
+    assert "ynn_fusion" not in lowered.compile(_refractive_options()).as_text()
