@@ -9,7 +9,7 @@ same step with the planes left out (a straight drift inside the start's region, 
 same gradient), over the same number of steps from the same posterior draws, at the
 fit's mean step size and with the draws' covariance (or variance) as the metric::
 
-    plane_time_fraction = 1 - t_plain / t_refractive.
+    plane_time_fraction = 1 - t_straight / t_refractive.
 
 Both are timed once compiled, on one core, each the fastest of :data:`REPEATS` runs
 (fewer once the runs have taken :data:`ONE_RUN_S`: at 1024 states one run takes
@@ -31,7 +31,7 @@ from inference.cores import single_threaded_blas
 from inference.kernels import RefractiveNUTS
 from inference.metric import Dense, Laplace
 from inference.refraction import PiecewiseTarget, refractive_leapfrog
-from inference.sampling import _refractive_options
+from inference.sampling import refractive_compiler_options
 from inference.shrinkage import dense_factors
 
 __all__ = ["PLANE_TIME_COLUMNS", "plane_time", "straight_leapfrog"]
@@ -122,7 +122,9 @@ def plane_time(post, *, trajectories: int = 32, steps: int = 64, seed: int = 0) 
                 return _replay(update, target, particles, momenta, step_size, inverse_mass, steps)
 
             # with the fit's own XLA options
-            compiled = jax.jit(replay).lower(particles, momenta).compile(_refractive_options())
+            compiled = (
+                jax.jit(replay).lower(particles, momenta).compile(refractive_compiler_options())
+            )
             times = []
             while len(times) < REPEATS and sum(times) < ONE_RUN_S:
                 began = time.perf_counter()

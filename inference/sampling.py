@@ -32,7 +32,14 @@ from inference.metric import Metric, zeros_like_sites
 from inference.parameterisation import Parameterisation, Values
 from inference.programs import count_trace
 
-__all__ = ["Plan", "Draws", "sample_chains", "sample_chains_batch"]
+__all__ = [
+    "Plan",
+    "Draws",
+    "sample_chains",
+    "sample_chains_batch",
+    "REFRACTIVE_COMPILER_OPTIONS",
+    "refractive_compiler_options",
+]
 
 
 class Plan(NamedTuple):
@@ -220,12 +227,12 @@ def _refractive_chains(plan: Plan, model, args, key_laplace, keys, init_theta) -
 #: elementwise product and sum of more than about 4,000 elements (the drift's Bellman
 #: sweep from 170 states) to YNNPACK, whose call costs more than the arithmetic inside
 #: the drift's event loop: at 170 states of ValueWalk's task a leaf took 0.14 ms with
-#: them and 0.09 ms without, at 1025 states 4.8 against 3.4-3.7 ms.
+#: them and 0.09 ms without, at 1025 states 4.5-5.4 against 3.4-3.7 ms.
 REFRACTIVE_COMPILER_OPTIONS = {"xla_cpu_experimental_ynn_fusion_type": ""}
 
 
 @functools.cache
-def _refractive_options() -> dict:
+def refractive_compiler_options() -> dict:
     """:data:`REFRACTIVE_COMPILER_OPTIONS` where this XLA knows them, else none."""
     try:
         jax.jit(jnp.sin).lower(1.0).compile(REFRACTIVE_COMPILER_OPTIONS)
@@ -237,7 +244,7 @@ def _refractive_options() -> dict:
 @functools.cache
 def _jitted(program, refractive: bool):
     """``program`` jitted with its plan static (and the refractive options if asked)."""
-    options = _refractive_options() if refractive else {}
+    options = refractive_compiler_options() if refractive else {}
     return jax.jit(program, static_argnums=0, compiler_options=options or None)
 
 

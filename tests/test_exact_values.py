@@ -377,9 +377,9 @@ def test_the_refractive_programs_compile_without_ynnpack_fusions():
     from experiments.benchmark import valuewalk_task
     from inference.fit import make_problem
     from inference.refraction import refractive_drift
-    from inference.sampling import _refractive_options
+    from inference.sampling import refractive_compiler_options
 
-    if not _refractive_options():
+    if not refractive_compiler_options():
         pytest.skip("this XLA has no YNNPACK fusions")
     mdp, demo, options = valuewalk_task(13, seed=0)
     target = PiecewiseTarget(make_problem(mdp, **options), demo)
@@ -391,4 +391,4 @@ def test_the_refractive_programs_compile_without_ynnpack_fusions():
         )
     ).lower(target.particle(values), values)
     assert "ynn_fusion" in lowered.compile().as_text()
-    assert "ynn_fusion" not in lowered.compile(_refractive_options()).as_text()
+    assert "ynn_fusion" not in lowered.compile(refractive_compiler_options()).as_text()
