@@ -324,6 +324,7 @@ def test_a_second_refractive_fit_does_not_trace(box):
     assert trace_counts() == before
 
 
+@pytest.mark.slow  # a fit: about 10 s, nearly all compiling
 def test_a_capped_drift_is_a_divergence_with_no_weight():
     """``max_events=1``: most drifts meet more planes; each capped drift ends its
     trajectory as a divergence, and no draw comes from a cut drift."""

@@ -152,6 +152,7 @@ def test_rows_are_complete_and_consistent(rows):
         assert row["ci_low_fraction"] <= row["p_head_fraction"] <= row["ci_high_fraction"]
 
 
+@pytest.mark.slow  # the Fig. 2 sweep's fits (its fixture)
 def test_runs_are_reproducible_from_the_seed(reward_samples, rows):
     again = experiment.run(replace(SMALL, runs=RUNS, seed=3), reward_samples).rows
     assert again == rows

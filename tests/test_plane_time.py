@@ -24,29 +24,30 @@ def _target():
     return target, start, jnp.asarray(rng.normal(size=4))
 
 
-@pytest.mark.parametrize("step_size", [1e-4, 1.0])
-def test_the_straight_step_is_the_refractive_one_until_a_plane_is_met(step_size):
+def test_the_straight_step_is_the_refractive_one_until_a_plane_is_met():
     target, start, momentum = _target()
     inverse_mass = jnp.ones(4)
 
-    def after(update):
+    def after(update, step_size):
         particle = target.particle(start)
         state = IntegratorState(particle, momentum, *target.potential_and_grad(particle))
         state = jax.lax.fori_loop(0, 5, lambda _, s: update(step_size, inverse_mass, s), state)
         return state.z, state.r
 
-    (refracted, p_refracted), (straight, p_straight) = (
-        after(refractive_leapfrog(target, 1000)),
-        after(straight_leapfrog(target)),
-    )
-    met = float(refracted.counts[:3].sum())
-    if step_size < 1e-3:  # no plane within 5e-4 of a drift: the same step
-        assert met == 0
-        np.testing.assert_allclose(refracted.values, straight.values, rtol=1e-12)
-        np.testing.assert_allclose(p_refracted, p_straight, rtol=1e-12)
-    else:  # planes were met, and the straight step went through them
-        assert met > 0
-        assert not np.allclose(refracted.values, straight.values)
+    # both step sizes in one program per step (one compilation each)
+    sizes = jnp.array([1e-4, 1.0])
+    refracted, p_refracted = jax.jit(
+        jax.vmap(lambda h: after(refractive_leapfrog(target, 1000), h))
+    )(sizes)
+    straight, p_straight = jax.jit(jax.vmap(lambda h: after(straight_leapfrog(target), h)))(sizes)
+    met = np.asarray(refracted.counts[:, :3].sum(-1))
+    # no plane within 5e-4 of a drift: the same step
+    assert met[0] == 0
+    np.testing.assert_allclose(refracted.values[0], straight.values[0], rtol=1e-12)
+    np.testing.assert_allclose(p_refracted[0], p_straight[0], rtol=1e-12)
+    # planes were met, and the straight step went through them
+    assert met[1] > 0
+    assert not np.allclose(refracted.values[1], straight.values[1])
 
 
 @pytest.mark.slow  # a fit and two replays compile: about 20 s
