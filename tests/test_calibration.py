@@ -123,6 +123,7 @@ def test_lattice_prior_is_uniform_on_the_cell_centres():
         lattice_prior(_problem(dist.Normal(0.0, 1.0)), 0.25)
 
 
+@pytest.mark.slow  # a statistical run: frequencies of many simulated draws
 def test_simulated_actions_follow_the_boltzmann_policy():
     problem = _problem(dist.Uniform(-1.0, 1.0), eta=1.5)
     truths = {"reward": jnp.tile(jnp.array([0.9, -0.5, 0.2]), (300, 1))}

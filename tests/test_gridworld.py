@@ -20,6 +20,7 @@ def test_gridworld_transitions_follow_the_specification():
     np.testing.assert_allclose(np.asarray(absorbing.probs)[:, 9, 9], 1.0)
 
 
+@pytest.mark.slow  # a statistical run: frequencies of many simulated draws
 @pytest.mark.parametrize("sparse", [False, True])
 def test_rollout_draws_successors_with_their_probabilities(sparse):
     mdp = gridworld(3, sparse=sparse)

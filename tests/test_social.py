@@ -197,6 +197,7 @@ def test_boltzmann_policy(rng):
         s.learner_policy(q_values, rule="epsilon")
 
 
+@pytest.mark.slow  # a statistical run: frequencies of many simulated draws
 def test_simulated_choices_follow_the_policy(utilities):
     weights = np.array([[0.0, 0.0, 1.0], [0.3, 0.3, 0.4], [1.0, 0.0, 0.0]])
     choices = s.simulate_choices(
