@@ -30,7 +30,7 @@ from numpyro.infer.hmc_util import IntegratorState
 from inference.cores import single_threaded_blas
 from inference.kernels import RefractiveNUTS
 from inference.metric import Dense, Laplace
-from inference.refraction import PiecewiseTarget, refractive_leapfrog
+from inference.refraction import PiecewiseTarget, _apply, refractive_leapfrog
 from inference.sampling import refractive_compiler_options
 from inference.shrinkage import dense_factors
 
@@ -59,7 +59,7 @@ def straight_leapfrog(target: PiecewiseTarget):
     def update(step_size, inverse_mass, state):
         particle, momentum, _, grad = state
         momentum = momentum - 0.5 * step_size * grad
-        velocity = inverse_mass @ momentum if inverse_mass.ndim == 2 else inverse_mass * momentum
+        velocity = _apply(inverse_mass, momentum)
         particle = particle._replace(values=particle.values + step_size * velocity)
         potential, grad = target.potential_and_grad(particle)
         momentum = momentum - 0.5 * step_size * grad
@@ -75,6 +75,7 @@ def _replay(update, target, particles, momenta, step_size, inverse_mass, steps: 
         potential, grad = target.potential_and_grad(particle)
         state = IntegratorState(particle, momentum, potential, grad)
         state = lax.fori_loop(0, steps, lambda _, s: update(step_size, inverse_mass, s), state)
+        # the values keep the straight step's work live (its event count is always 0)
         return state.z.values, jnp.sum(state.z.counts[:3])
 
     # one trajectory after the other, as one chain runs its leaves
