@@ -31,6 +31,14 @@ The jump follows from the matrix determinant lemma: crossing into action ``a`` a
 state ``x`` changes row ``x`` of ``A = (I - gamma P_pi)_ff`` by ``-c``, so
 ``det A' / det A = 1 - c . A^-1 e_x``; the particle carries ``A^-1``, updated by
 Sherman-Morrison (``O(F^2)`` per crossing instead of a new ``O(F^3)`` factorisation).
+Above :data:`MASKED_UPDATE_MAX_VALUES` free values a drift defers these updates and adds
+them :data:`DEFERRED_UPDATES` at a time as one matrix product, reading the inverse
+through the low-rank correction in between.
+
+With a diagonal mass matrix on successor lists the search for the next plane is
+kinetic: an event changes the velocity on its normal's few values only, so only the
+planes of their predecessors (and of its own state) change slope; the drift recomputes
+those and keeps every other plane's crossing time (:func:`uses_kinetic_search`).
 """
 
 from __future__ import annotations
@@ -59,14 +67,30 @@ __all__ = [
     "refractive_leapfrog",
     "NUM_COUNTERS",
     "MASKED_UPDATE_MAX_VALUES",
+    "KINETIC_MIN_RATIO",
+    "uses_kinetic_search",
 ]
 
-#: up to this many free values a reflection also runs the Sherman-Morrison update,
-#: scaled by 0, instead of a ``cond`` between the two: one leaf of the 145-state
-#: ValueWalk task (3.6 events) took 87 us that way against 97 us with the ``cond``;
-#: at 257 states both took 0.38 ms; at 1025 states (40% reflections) the ``cond``
-#: halved the time of an event (0.34 against 0.72 ms)
+#: up to this many free values every event runs the Sherman-Morrison update at once
+#: (scaled by 0 at a reflection); above, a drift defers them (:data:`DEFERRED_UPDATES`)
 MASKED_UPDATE_MAX_VALUES = 256
+
+#: Sherman-Morrison updates a drift defers before adding them to the inverse in one
+#: matrix product (above :data:`MASKED_UPDATE_MAX_VALUES` free values). An update costs
+#: ``O(F^2)`` either way, but one at a time reads and writes the whole inverse per
+#: crossing: with the kinetic search, a leaf of ValueWalk's 1025-state task (59
+#: crossings of 75 events) took 8.1 ms updating at once (with a ``cond`` skipping the
+#: update at a reflection) and 4.1-5.9 ms deferring 16; with 8, 32 and 64 it took 4.3,
+#: 6.0 and 6.6 ms.
+DEFERRED_UPDATES = 16
+
+#: the drift's kinetic search (:func:`uses_kinetic_search`) is used where the states an
+#: event may touch, ``2 K P + 1`` (``P`` predecessors a state), are at most this fraction
+#: ``1 / KINETIC_MIN_RATIO`` of the states. On the gridworlds (51 touched) a leaf at 257
+#: states (ValueWalk's task) took 346-429 us with it against 382-540 us without, run in
+#: alternation; at 144 states (the goal task) the two were even within this machine's
+#: spread (158-185 against 128-212 us), so it starts above.
+KINETIC_MIN_RATIO = 4
 
 #: counters a particle carries: refractions, reflections at policy boundaries,
 #: reflections at prior walls, drifts cut short by the cap on events
@@ -180,6 +204,13 @@ class PiecewiseTarget:
         if mdp.is_sparse:
             successors = mdp.indices[0] if mdp.shared_successors else mdp.indices.swapaxes(0, 1)
             self._by_state = (successors, mdp.probs.swapaxes(0, 1))
+        #: ``[S, P]`` the MDP's predecessor lists where the drift's kinetic search pays
+        #: (:func:`uses_kinetic_search`), else ``None``
+        self.predecessors = None
+        if mdp.is_sparse and mdp.predecessors is not None:
+            touched = 2 * mdp.num_successors * mdp.predecessors.shape[1] + 1
+            if touched * KINETIC_MIN_RATIO <= mdp.num_states:
+                self.predecessors = mdp.predecessors
 
     # -- maps between free values, full values and rewards -------------------------------
     def full(self, values):
@@ -195,10 +226,12 @@ class PiecewiseTarget:
         if self._by_state is None:
             return self.mdp.discount * self.mdp.expected_next(full_values)
         successors, probs = self._by_state  # [S, K] or [S, A, K]; [S, A, K]
-        gathered = full_values[successors]
-        if gathered.ndim == 2:
-            gathered = gathered[:, None, :]
-        return self.mdp.discount * jnp.sum(probs * gathered, axis=-1)
+        return _backup(successors, probs, full_values, self.mdp.discount)
+
+    def continuation_rows(self, states, full_values):
+        """``[n, A]`` ``gamma (P_a V)(x)`` of the states ``states [n]`` (sparse MDPs only)."""
+        successors, probs = self._by_state
+        return _backup(successors[states], probs[states], full_values, self.mdp.discount)
 
     def greedy_policy(self, values):
         """``[S]`` the greedy action of each state at ``values`` (first among ties)."""
@@ -303,6 +336,14 @@ class PiecewiseTarget:
         return ((gaps[0] > 1e-9) | (gaps[1] > 1e-9)) & self.is_free[:, None, None]
 
 
+def _backup(successors, probs, full_values, discount):
+    """``[n, A]`` ``gamma sum_k probs[x, a, k] V[successors[x, (a,) k]]`` (by-state layout)."""
+    gathered = full_values[successors]
+    if gathered.ndim == 2:  # every action's successors shared
+        gathered = gathered[:, None, :]
+    return discount * jnp.sum(probs * gathered, axis=-1)
+
+
 def crossing_times(gap, slope, allowed):
     """``[...]`` drift times at which ``gap + t slope`` reaches 0 from below (``inf``: never).
 
@@ -357,6 +398,135 @@ def _apply(inverse_mass, vector):
     return inverse_mass @ vector if inverse_mass.ndim == 2 else inverse_mass * vector
 
 
+def uses_kinetic_search(target: PiecewiseTarget, inverse_mass) -> bool:
+    """Whether :func:`refractive_drift` searches the planes kinetically.
+
+    With a diagonal mass matrix an event changes the velocity on the plane normal's
+    few values only, so only the planes of their predecessors (and of the event's own
+    state, whose action may change) change their slope: the drift recomputes their
+    crossing times and keeps every other plane's (as times since the drift began),
+    instead of sweeping all ``S A`` planes. It pays where that set is a small part of
+    the states (:data:`KINETIC_MIN_RATIO`); a dense mass matrix moves every value.
+    """
+    return inverse_mass.ndim == 1 and target.predecessors is not None
+
+
+class _Pending(NamedTuple):
+    """Sherman-Morrison updates not yet applied: the inverse is ``inverse + left^T right``."""
+
+    left: jax.Array
+    """``[m, F]`` one update's column ``A^-1 e_x / ratio`` a row (zeros where unused)."""
+    right: jax.Array
+    """``[m, F]`` its row ``c^T A^-1``."""
+    count: jax.Array
+    """int, the rows in use."""
+
+
+def _no_pending(target: PiecewiseTarget, dtype) -> _Pending | None:
+    """An empty :class:`_Pending`, or ``None`` where the updates are applied at once."""
+    if len(target.free) <= MASKED_UPDATE_MAX_VALUES:
+        return None
+    shape = (DEFERRED_UPDATES, len(target.free))
+    return _Pending(jnp.zeros(shape, dtype), jnp.zeros(shape, dtype), jnp.array(0, jnp.int32))
+
+
+def _run_events(keep_going, step, carry):
+    """``lax.while_loop(keep_going, step, carry)``, folding ``carry[1]`` (a :class:`_Pending`).
+
+    The events run in an inner loop until the drift ends or :data:`DEFERRED_UPDATES`
+    updates wait; the outer loop then adds them to the particle's inverse in one
+    matrix product. In between an event reads the inverse and writes only the
+    ``[m, F]`` correction.
+    """
+    if carry[1] is None:
+        return lax.while_loop(keep_going, step, carry)
+
+    def inner_going(carry):
+        return keep_going(carry) & (carry[1].count < DEFERRED_UPDATES)
+
+    def fold(carry):
+        particle, pending, *rest = lax.while_loop(inner_going, step, carry)
+
+        # one product of all DEFERRED_UPDATES rows (the unused are zeros; in chunks of 8
+        # or 4 rows a 1025-state leaf took 1.1x and 1.4x as long), none after no crossing
+        def add(_, inverse):
+            return inverse + pending.left.T @ pending.right
+
+        inverse = lax.fori_loop(0, jnp.minimum(pending.count, 1), add, particle.inverse)
+        empty = _Pending(
+            jnp.zeros_like(pending.left), jnp.zeros_like(pending.right), 0 * pending.count
+        )
+        return (particle._replace(inverse=inverse), empty, *rest)
+
+    return lax.while_loop(keep_going, fold, carry)
+
+
+def _event_handler(target: PiecewiseTarget, inverse_mass):
+    """``handle(particle, pending, momentum, velocity, index)`` of the plane ``index`` just reached.
+
+    ``pending``: the :class:`_Pending` updates of the inverse (``None``: applied at
+    once). Returns ``(particle, pending, momentum, velocity, touched, state)``:
+    ``touched [2K]`` the free values whose velocity changed (the normal's terms,
+    repeated to a fixed length; ``None`` on a dense MDP) and ``state`` the plane's state.
+    """
+    num_states, num_actions = target.num_states, target.num_actions
+    free = jnp.asarray(target.free)
+
+    def at_boundary(particle, pending, momentum, velocity, index):
+        state, action = index // num_actions, index % num_actions
+        here = particle.policy[state]
+        column = target.free_index[state]
+        normal = target.boundary_normal(state, action, here)
+        inverse_column = particle.inverse[:, column]
+        if pending is not None:
+            inverse_column = inverse_column + pending.right[:, column] @ pending.left
+        ratio = 1.0 - normal.dot(inverse_column)  # det A' / det A > 0
+        jump = -jnp.log(ratio) if target.with_jacobian else jnp.zeros_like(ratio)
+        momentum, velocity, crossed = _refract(momentum, velocity, normal, inverse_mass, jump)
+        policy = particle.policy.at[state].set(action.astype(particle.policy.dtype))
+        particle = Particle(
+            particle.values,
+            jnp.where(crossed, policy, particle.policy),
+            particle.log_det + jnp.where(crossed, jnp.log(ratio), 0.0),
+            particle.inverse,
+            particle.counts.at[jnp.where(crossed, 0, 1)].add(1.0),
+        )
+        scale = jnp.where(crossed, 1.0 / ratio, 0.0)
+        if pending is None:  # Sherman-Morrison: O(F^2), scaled by 0 at a reflection
+            rows = normal.times_rows(particle.inverse)
+            inverse = particle.inverse + jnp.outer(scale * inverse_column, rows)
+            particle = particle._replace(inverse=inverse)
+        else:  # deferred: the row of inverse + left^T right, O(F m)
+            rows = normal.times_rows(particle.inverse) + normal.dot(pending.left.T) @ pending.right
+            slot = pending.count  # a reflection writes zeros there, overwritten later
+            pending = _Pending(
+                pending.left.at[slot].set(scale * inverse_column),
+                pending.right.at[slot].set(jnp.where(crossed, rows, 0.0)),
+                pending.count + crossed.astype(pending.count.dtype),
+            )
+        return particle, pending, momentum, velocity, normal.indices, state
+
+    def at_wall(particle, pending, momentum, velocity, index):
+        wall = index - num_states * num_actions
+        normal = target.wall_normal(wall, particle.policy)
+        momentum, velocity, _ = _refract(momentum, velocity, normal, inverse_mass, jnp.inf)
+        particle = particle._replace(counts=particle.counts.at[2].add(1.0))
+        touched = normal.indices
+        if touched is not None:  # [1 + K], as long as a boundary's [2K]
+            touched = jnp.concatenate([touched, jnp.full(touched.shape[0] - 2, wall)])
+        return particle, pending, momentum, velocity, touched, free[wall].astype(index.dtype)
+
+    def handle(particle, pending, momentum, velocity, index):
+        if target.box is None:
+            return at_boundary(particle, pending, momentum, velocity, index)
+        is_boundary = index < num_states * num_actions
+        return lax.cond(
+            is_boundary, at_boundary, at_wall, particle, pending, momentum, velocity, index
+        )
+
+    return handle
+
+
 def refractive_drift(
     target: PiecewiseTarget, particle: Particle, momentum, inverse_mass, duration, max_events
 ):
@@ -370,10 +540,14 @@ def refractive_drift(
     carries the continuations ``gamma P_a V`` and their rates ``gamma P_a v``
     ``[S, A]`` and moves them on linearly: an event costs one Bellman sweep (of the
     new velocity), and the next event is known before the loop decides to go on.
+    With a diagonal mass matrix on a sparse MDP the search is kinetic instead
+    (:func:`uses_kinetic_search`).
     """
-    num_states, num_actions = target.num_states, target.num_actions
+    if uses_kinetic_search(target, inverse_mass):
+        return _kinetic_drift(target, particle, momentum, inverse_mass, duration, max_events)
     free = jnp.asarray(target.free)
     dtype = particle.values.dtype
+    handle = _event_handler(target, inverse_mass)
 
     def first_event(particle, velocity, continuation, rate, last):
         """``(index, time)`` of the first plane met (the one of the last event excluded)."""
@@ -393,60 +567,23 @@ def refractive_drift(
         index = jnp.argmin(times).astype(jnp.int32)
         return index, times[index]
 
-    def at_boundary(particle, momentum, velocity, index):
-        state, action = index // num_actions, index % num_actions
-        here = particle.policy[state]
-        column = target.free_index[state]
-        normal = target.boundary_normal(state, action, here)
-        inverse_column = particle.inverse[:, column]
-        ratio = 1.0 - normal.dot(inverse_column)  # det A' / det A > 0
-        jump = -jnp.log(ratio) if target.with_jacobian else jnp.zeros_like(ratio)
-        momentum, velocity, crossed = _refract(momentum, velocity, normal, inverse_mass, jump)
-
-        def cross(particle, scale):  # Sherman-Morrison: O(F^2)
-            update = jnp.outer(scale * inverse_column, normal.times_rows(particle.inverse))
-            policy = particle.policy.at[state].set(action.astype(particle.policy.dtype))
-            return Particle(
-                particle.values,
-                jnp.where(crossed, policy, particle.policy),
-                particle.log_det + jnp.where(crossed, jnp.log(ratio), 0.0),
-                particle.inverse + update,
-                particle.counts.at[jnp.where(crossed, 0, 1)].add(1.0),
-            )
-
-        if len(target.free) <= MASKED_UPDATE_MAX_VALUES:
-            return cross(particle, jnp.where(crossed, 1.0 / ratio, 0.0)), momentum, velocity
-
-        def stay(particle, _):
-            return particle._replace(counts=particle.counts.at[1].add(1.0))
-
-        return lax.cond(crossed, cross, stay, particle, 1.0 / ratio), momentum, velocity
-
-    def at_wall(particle, momentum, velocity, index):
-        wall = index - num_states * num_actions
-        normal = target.wall_normal(wall, particle.policy)
-        momentum, velocity, _ = _refract(momentum, velocity, normal, inverse_mass, jnp.inf)
-        return particle._replace(counts=particle.counts.at[2].add(1.0)), momentum, velocity
-
-    def handle(particle, momentum, velocity, index):
-        if target.box is None:
-            return at_boundary(particle, momentum, velocity, index)
-        is_boundary = index < num_states * num_actions
-        return lax.cond(is_boundary, at_boundary, at_wall, particle, momentum, velocity, index)
-
     def keep_going(carry):
-        _, _, _, _, _, remaining, events, _, time = carry
+        *_, remaining, events, _, time = carry
         return (time < remaining) & (events < max_events)
 
     def step(carry):
-        particle, momentum, velocity, continuation, rate, remaining, events, index, time = carry
+        particle, pending, momentum, velocity, continuation, rate, *rest = carry
+        remaining, events, index, time = rest
         particle = particle._replace(values=particle.values + time * velocity)
         continuation = continuation + time * rate
-        particle, momentum, velocity = handle(particle, momentum, velocity, index)
+        particle, pending, momentum, velocity, _, _ = handle(
+            particle, pending, momentum, velocity, index
+        )
         rate = target.continuation(target.embed(velocity))
         following, wait = first_event(particle, velocity, continuation, rate, index)
         return (
             particle,
+            pending,
             momentum,
             velocity,
             continuation,
@@ -463,6 +600,7 @@ def refractive_drift(
     index, time = first_event(particle, velocity, continuation, rate, jnp.array(-1, jnp.int32))
     start = (
         particle,
+        _no_pending(target, dtype),
         momentum,
         velocity,
         continuation,
@@ -472,12 +610,95 @@ def refractive_drift(
         index,
         time,
     )
-    particle, momentum, velocity, _, _, remaining, _, _, time = lax.while_loop(
+    particle, _, momentum, velocity, _, _, remaining, _, _, time = _run_events(
         keep_going, step, start
     )
     capped = time < remaining  # the loop stopped at the cap with an event still due
     particle = particle._replace(
         values=particle.values + remaining * velocity,
+        counts=particle.counts.at[3].add(capped.astype(dtype)),
+    )
+    return particle, momentum
+
+
+def _kinetic_drift(target, particle, momentum, inverse_mass, duration, max_events):
+    """:func:`refractive_drift` recomputing only the planes an event changes.
+
+    The loop carries every plane's crossing time counted from the drift's start
+    (``inf``: not met on the present line). After an event at state ``x`` whose
+    normal has the values ``J``, the planes whose gap changed slope are those of
+    ``x`` (its action may have changed) and of the predecessors of ``J`` (their
+    backups read the velocity there); their times are recomputed from the present
+    values, and the next event is the earliest time of all.
+    """
+    num_states, num_actions = target.num_states, target.num_actions
+    num_planes = num_states * num_actions
+    free = jnp.asarray(target.free)
+    num_free = len(target.free)
+    dtype = particle.values.dtype
+    handle = _event_handler(target, inverse_mass)
+
+    def with_times(times, states, particle, velocity, now):
+        """``times`` with the planes (and walls) of ``states [n]`` due from ``now``."""
+        policy = particle.policy[states]
+        continuation = target.continuation_rows(states, target.full(particle.values))
+        rate = target.continuation_rows(states, target.embed(velocity))
+        own = jnp.take_along_axis(continuation, policy[:, None], -1)
+        own_rate = jnp.take_along_axis(rate, policy[:, None], -1)
+        allowed = target.distinct[states, policy]
+        due = now + crossing_times(continuation - own, rate - own_rate, allowed)
+        slots = states[:, None] * num_actions + jnp.arange(num_actions)
+        times = times.at[slots.reshape(-1)].set(due.reshape(-1))
+        if target.box is not None:
+            column = target.free_index[states]
+            reward = particle.values[column] - own[:, 0]
+            reward_rate = velocity[column] - own_rate[:, 0]
+            low, high = (bound[column] for bound in target.box)
+            wall_due = now + wall_times(reward, reward_rate, low, high)
+            # fixed states have no wall: their slots fall outside and are dropped
+            slot = jnp.where(target.is_free[states], num_planes + column, times.shape[0])
+            times = times.at[slot].set(wall_due, mode="drop")
+        return times
+
+    def keep_going(carry):
+        *_, events, _, due = carry
+        return (due < duration) & (events < max_events)
+
+    def step(carry):
+        particle, pending, momentum, velocity, times, now, events, index, due = carry
+        particle = particle._replace(values=particle.values + (due - now) * velocity)
+        particle, pending, momentum, velocity, touched, state = handle(
+            particle, pending, momentum, velocity, index
+        )
+        states = jnp.concatenate([target.predecessors[free[touched]].reshape(-1), state[None]])
+        times = with_times(times, states, particle, velocity, due)
+        # the plane just met is not met again on this line (see refractive_drift)
+        times = times.at[index].set(jnp.inf)
+        following = jnp.argmin(times).astype(jnp.int32)
+        following_due = times[following]
+        return (
+            particle,
+            pending,
+            momentum,
+            velocity,
+            times,
+            due,
+            events + 1,
+            following,
+            following_due,
+        )
+
+    velocity = _apply(inverse_mass, momentum)
+    size = num_planes + (num_free if target.box is not None else 0)
+    times = jnp.full(size, jnp.inf, dtype)
+    times = with_times(times, jnp.arange(num_states), particle, velocity, jnp.zeros((), dtype))
+    index = jnp.argmin(times).astype(jnp.int32)
+    start = (particle, _no_pending(target, dtype), momentum, velocity, times)
+    start += (jnp.zeros((), dtype), jnp.array(0, jnp.int32), index, times[index])
+    particle, _, momentum, velocity, _, now, _, _, due = _run_events(keep_going, step, start)
+    capped = due < duration  # the loop stopped at the cap with an event still due
+    particle = particle._replace(
+        values=particle.values + (duration - now) * velocity,
         counts=particle.counts.at[3].add(capped.astype(dtype)),
     )
     return particle, momentum

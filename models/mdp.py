@@ -192,6 +192,8 @@ class MDP:
         probs: the stored probabilities, ``[A, S, S]`` (dense) or ``[A, S, K]``.
         indices: ``[A, S, K]`` int32 successor states, ``None`` when dense.
         shared_successors: whether every action of a state lists the same successors.
+        predecessors: ``[S, P]`` int32, for the sparse form, the states from which some
+            action reaches each state (:func:`predecessor_lists`); ``None`` when dense.
         discount: ``gamma``, a scalar of ``probs``' dtype.
     """
 
@@ -273,6 +275,10 @@ class MDP:
                 indices = jnp.asarray(indices, dtype=jnp.int32)
         self.probs = jnp.asarray(probs)
         self.indices = indices
+        self.predecessors = None
+        if indices is not None:
+            lists = predecessor_lists(np.asarray(indices), np.asarray(probs))
+            self.predecessors = jnp.asarray(lists, dtype=jnp.int32)
         # every action's row of state x lists the same successors: gather them once
         self.shared_successors = shared is not None
         self.discount = jnp.asarray(_check_discount(discount), dtype=self.probs.dtype)
@@ -282,12 +288,12 @@ class MDP:
     # -- pytree protocol ---------------------------------------------------------------
     def tree_flatten(self):
         aux = (self.state_labels, self.action_labels, self.shared_successors)
-        return (self.probs, self.indices, self.discount), aux
+        return (self.probs, self.indices, self.discount, self.predecessors), aux
 
     @classmethod
     def tree_unflatten(cls, aux, children):
         mdp = object.__new__(cls)
-        mdp.probs, mdp.indices, mdp.discount = children
+        mdp.probs, mdp.indices, mdp.discount, mdp.predecessors = children
         mdp.state_labels, mdp.action_labels, mdp.shared_successors = aux
         return mdp
 
@@ -426,6 +432,30 @@ def shared_successors(successors: np.ndarray, probs: np.ndarray):
     shared_probs = np.zeros((num_actions, num_states, shared_width), dtype=probs.dtype)
     np.add.at(shared_probs, (a, x, slot), probs[a, x, k])
     return np.broadcast_to(union, (num_actions,) + union.shape).copy(), shared_probs
+
+
+def predecessor_lists(successors: np.ndarray, probs: np.ndarray) -> np.ndarray:
+    """``[S, P]`` for each state ``y``, the states ``x`` with ``P_a(x, y) > 0`` for some ``a``.
+
+    Each listed once, in increasing order, and the rows padded with ``y`` itself
+    (``P`` is the most predecessors of any state, at least 1). Why: a change of the
+    values at ``y`` changes the backups ``(P_a V)(x)`` of these states only, which lets
+    the refractive drift (:mod:`inference.refraction`) recompute those and no others.
+
+    Args:
+        successors: integer ``[A, S, K]`` successor states.
+        probs: ``[A, S, K]`` their probabilities.
+    """
+    num_states = successors.shape[1]
+    a, x, k = np.nonzero(probs > 0)
+    pairs = np.unique(successors[a, x, k].astype(np.int64) * num_states + x)
+    target, source = np.divmod(pairs, num_states)
+    counts = np.bincount(target, minlength=num_states)
+    width = max(int(counts.max(initial=0)), 1)
+    start = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    lists = np.repeat(np.arange(num_states)[:, None], width, axis=1)
+    lists[target, np.arange(len(target)) - start[target]] = source
+    return lists
 
 
 def _lookup(item, labels, count: int, what: str) -> int:

@@ -60,14 +60,18 @@ def test_refract_pays_the_jump_from_the_normal_kinetic_energy(rng):
 @pytest.mark.slow  # about 10 s each: the Jacobian of a while loop inside a vmap compiles slowly
 @pytest.mark.parametrize("box", [False, True])
 @pytest.mark.parametrize("storage", ["dense", "sparse"])  # a plane's normal: dense or terms
-@pytest.mark.parametrize("masked", [True, False])  # the update at a reflection: masked or cond
+# the inverse updated at every event (small problems), or the updates deferred and
+# folded in every 2 (larger ones), with the kinetic search on successor lists
+@pytest.mark.parametrize("deferred", [False, True])
 def test_refractive_leapfrog_is_reversible_volume_preserving_and_tracks_the_determinant(
-    box, storage, masked, monkeypatch
+    box, storage, deferred, monkeypatch
 ):
     import inference.refraction
 
-    if not masked:  # the cond that larger problems take
+    if deferred:
         monkeypatch.setattr(inference.refraction, "MASKED_UPDATE_MAX_VALUES", 0)
+        monkeypatch.setattr(inference.refraction, "DEFERRED_UPDATES", 2)
+        monkeypatch.setattr(inference.refraction, "KINETIC_MIN_RATIO", 0)
     rng = np.random.default_rng(3)
     # with zeros, so that the successor lists differ by action
     mdp = MDP(random_mdp_arrays(rng, 4, 3, sparsity=0.4), 0.9, storage=storage)
@@ -110,6 +114,56 @@ def test_refractive_leapfrog_is_reversible_volume_preserving_and_tracks_the_dete
         reward = jax.vmap(target.reward)(particle.values, particle.policy)
         assert np.all(np.abs(reward) <= 1.0 + 1e-9)
     assert events > 4  # boundaries (and walls) were met
+
+
+@pytest.mark.parametrize("box", [False, True])
+def test_the_kinetic_search_and_deferred_updates_meet_the_full_sweeps_events(box, monkeypatch):
+    """With a diagonal metric on successor lists a drift recomputes only the planes an
+    event changes, and above MASKED_UPDATE_MAX_VALUES it defers the inverse's updates:
+    the same events, the same end and the same inverse as sweeping every plane and
+    updating at once."""
+    import inference.refraction
+    from inference.refraction import refractive_drift, uses_kinetic_search
+
+    # random successor lists: a gridworld's planes coincide (V_1 = V_2 is a plane of
+    # both states), and which of two planes met at once goes first is then rounding's
+    rng = np.random.default_rng(5)
+    num_states, num_actions = 20, 3
+    successors = rng.integers(0, num_states, (num_actions, num_states, 3))
+    probs = rng.dirichlet(np.ones(3), (num_actions, num_states))
+    mdp = MDP(successors=successors, successor_probs=probs, discount=0.9)
+    demo = Demonstration(mdp, rng.integers(0, 20, 20), rng.integers(0, 3, 20)).padded(32)
+    problem = BIRLProblem(mdp, uniform_box(-1.0, 1.0) if box else dist.Normal(0.0, 1.0), eta=1.0)
+    inverse_mass = jnp.asarray(rng.uniform(0.3, 3.0, num_states))
+    start = value_iteration(mdp, jnp.asarray(rng.uniform(-0.5, 0.5, num_states))).values
+    momenta = jnp.asarray(rng.normal(size=(6, num_states))) * (1.0 if box else 3.0)
+
+    def drift(target):
+        def one(momentum):
+            return refractive_drift(
+                target, target.particle(start), momentum, inverse_mass, 1.0, 1000
+            )
+
+        return jax.jit(jax.vmap(one))(momenta)
+
+    full = PiecewiseTarget(problem, demo)
+    assert not uses_kinetic_search(full, inverse_mass)  # 20 states: too few to pay
+    expected = drift(full)
+    monkeypatch.setattr(inference.refraction, "KINETIC_MIN_RATIO", 0)
+    monkeypatch.setattr(inference.refraction, "MASKED_UPDATE_MAX_VALUES", 0)
+    monkeypatch.setattr(inference.refraction, "DEFERRED_UPDATES", 3)
+    kinetic = PiecewiseTarget(problem, demo)
+    assert uses_kinetic_search(kinetic, inverse_mass)
+    (particle, momentum), (want, want_momentum) = drift(kinetic), expected
+    np.testing.assert_array_equal(particle.counts, want.counts)
+    np.testing.assert_array_equal(particle.policy, want.policy)
+    np.testing.assert_allclose(particle.values, want.values, atol=1e-9)
+    np.testing.assert_allclose(momentum, want_momentum, atol=1e-9)
+    np.testing.assert_allclose(particle.log_det, want.log_det, atol=1e-9)
+    np.testing.assert_allclose(particle.inverse, want.inverse, atol=1e-9)
+    events = particle.counts[:, :3].sum(1)
+    assert events.min() > 3  # several folds of 3 updates each
+    assert (particle.counts[:, 2].sum() > 0) == box  # walls met only with a box
 
 
 def expected_maximum_of_normals(count: int) -> float:

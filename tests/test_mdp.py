@@ -58,6 +58,13 @@ def test_shared_successor_form_matches_the_given_one(seed):
     )
     if seed % 2:
         assert mdp.shared_successors and mdp.num_successors <= width
+    # every state's predecessors (through any action), padded with the state itself
+    lists = np.asarray(mdp.predecessors)
+    for state in range(num_states):
+        reaching = set(np.nonzero(dense[:, :, state].max(0) > 0)[0].tolist())
+        padding = {state} if len(reaching) < lists.shape[1] else set()
+        assert set(lists[state].tolist()) == reaching | padding
+    assert lists.shape[1] == max(1, max(np.count_nonzero(dense.max(0), axis=0)))
     if mdp.shared_successors:
         assert np.all(np.asarray(mdp.indices) == np.asarray(mdp.indices[:1]))
 
