@@ -312,10 +312,14 @@ def test_refractive_nuts_agrees_with_nuts_on_rewards_on_the_valuewalk_task(side,
     exact = fit(mdp, demo, **({} if default else route), **options, **sizes)
     assert (exact.kernel, exact.parameterisation) == (RefractiveNUTS(), Values())
     assert exact.metric == Laplace(adapt=default)
-    # At 10 states a longer reference: with 1500 draws its mean was off by about 2 MCSE
-    # along the direction all nine rewards share (every z of one sign, for three seeds of
-    # the exact kernel), which a rule for independent values does not allow for
+    # At 10 states a longer reference of more chains: the means of 2-chain references
+    # (4000 draws; seeds 0-3) moved together along the direction all nine rewards share
+    # by up to 2 of their MCSEs (every z of one sign against three seeds of the exact
+    # kernel and one 8000-draw chain), which a rule for independent values does not
+    # allow for; with 4 chains the largest |z| was 2.02 (seed 0) and 0.68 (seed 1). At 37
+    # states too the reference runs 4 chains: with 2 its R-hat was 1.012 on one machine.
     longer = {"num_samples": 4000} if side == 3 else {}
+    longer |= {"num_chains": 4}
     reference = fit(
         mdp, demo, kernel=NUTS(), parameterisation=Rewards(), **options, **(sizes | longer)
     )
