@@ -492,12 +492,12 @@ def _event_handler(target: PiecewiseTarget, inverse_mass):
             particle.counts.at[jnp.where(crossed, 0, 1)].add(1.0),
         )
         scale = jnp.where(crossed, 1.0 / ratio, 0.0)
+        rows = normal.times_rows(particle.inverse)  # c^T A^-1 (before pending updates)
         if pending is None:  # Sherman-Morrison: O(F^2), scaled by 0 at a reflection
-            rows = normal.times_rows(particle.inverse)
             inverse = particle.inverse + jnp.outer(scale * inverse_column, rows)
             particle = particle._replace(inverse=inverse)
         else:  # deferred: the row of inverse + left^T right, O(F m)
-            rows = normal.times_rows(particle.inverse) + normal.dot(pending.left.T) @ pending.right
+            rows = rows + normal.dot(pending.left.T) @ pending.right
             slot = pending.count  # a reflection writes zeros there, overwritten later
             pending = _Pending(
                 pending.left.at[slot].set(scale * inverse_column),
@@ -527,6 +527,33 @@ def _event_handler(target: PiecewiseTarget, inverse_mass):
     return handle
 
 
+def _event_times(target: PiecewiseTarget, particle, velocity, continuation, rate, states=None):
+    """``(planes [n, A], walls [n] | None)``: the drift times from now to each plane and wall.
+
+    For the states ``states [n]`` (all ``S`` where ``None``), given their rows
+    ``continuation`` and ``rate [n, A]`` of ``gamma P_a V`` and ``gamma P_a v``: the
+    plane ``(x, a)`` is where action ``a``'s continuation meets the own action's, the
+    wall of ``x`` where ``r_x = V_x - gamma (P_pi V)(x)`` leaves the box (``None``
+    without a box; meaningless at fixed states, which have no wall).
+    """
+
+    def rows(array):
+        return array if states is None else array[states]
+
+    policy = rows(particle.policy)[:, None]
+    own = jnp.take_along_axis(continuation, policy, -1)
+    own_rate = jnp.take_along_axis(rate, policy, -1)
+    allowed = jnp.take_along_axis(rows(target.distinct), policy[:, :, None], 1)[:, 0, :]
+    planes = crossing_times(continuation - own, rate - own_rate, allowed)
+    if target.box is None:
+        return planes, None
+    column = rows(target.free_index)
+    reward = particle.values[column] - own[:, 0]
+    reward_rate = velocity[column] - own_rate[:, 0]
+    low, high = (bound[column] for bound in target.box)
+    return planes, wall_times(reward, reward_rate, low, high)
+
+
 def refractive_drift(
     target: PiecewiseTarget, particle: Particle, momentum, inverse_mass, duration, max_events
 ):
@@ -551,15 +578,10 @@ def refractive_drift(
 
     def first_event(particle, velocity, continuation, rate, last):
         """``(index, time)`` of the first plane met (the one of the last event excluded)."""
-        policy = particle.policy[:, None]
-        own = jnp.take_along_axis(continuation, policy, -1)
-        own_rate = jnp.take_along_axis(rate, policy, -1)
-        allowed = jnp.take_along_axis(target.distinct, policy[:, :, None], 1)[:, 0, :]
-        times = crossing_times(continuation - own, rate - own_rate, allowed).reshape(-1)
-        if target.box is not None:
-            reward = particle.values - own[free, 0]
-            reward_rate = velocity - own_rate[free, 0]
-            times = jnp.concatenate([times, wall_times(reward, reward_rate, *target.box)])
+        planes, walls = _event_times(target, particle, velocity, continuation, rate)
+        times = planes.reshape(-1)
+        if walls is not None:
+            times = jnp.concatenate([times, walls[free]])
         # A straight line meets a plane once: the plane of the last event is not met
         # again before another event. Excluding it keeps a grazing reflection, whose
         # reversed normal speed may round to the old sign, from repeating forever.
@@ -640,24 +662,16 @@ def _kinetic_drift(target, particle, momentum, inverse_mass, duration, max_event
 
     def with_times(times, states, particle, velocity, now):
         """``times`` with the planes (and walls) of ``states [n]`` due from ``now``."""
-        policy = particle.policy[states]
         continuation = target.continuation_rows(states, target.full(particle.values))
         rate = target.continuation_rows(states, target.embed(velocity))
-        own = jnp.take_along_axis(continuation, policy[:, None], -1)
-        own_rate = jnp.take_along_axis(rate, policy[:, None], -1)
-        allowed = target.distinct[states, policy]
-        due = now + crossing_times(continuation - own, rate - own_rate, allowed)
+        planes, walls = _event_times(target, particle, velocity, continuation, rate, states)
         slots = states[:, None] * num_actions + jnp.arange(num_actions)
-        times = times.at[slots.reshape(-1)].set(due.reshape(-1))
-        if target.box is not None:
-            column = target.free_index[states]
-            reward = particle.values[column] - own[:, 0]
-            reward_rate = velocity[column] - own_rate[:, 0]
-            low, high = (bound[column] for bound in target.box)
-            wall_due = now + wall_times(reward, reward_rate, low, high)
+        times = times.at[slots.reshape(-1)].set(now + planes.reshape(-1))
+        if walls is not None:
             # fixed states have no wall: their slots fall outside and are dropped
+            column = target.free_index[states]
             slot = jnp.where(target.is_free[states], num_planes + column, times.shape[0])
-            times = times.at[slot].set(wall_due, mode="drop")
+            times = times.at[slot].set(now + walls, mode="drop")
         return times
 
     def keep_going(carry):
