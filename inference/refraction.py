@@ -35,6 +35,13 @@ Above :data:`MASKED_UPDATE_MAX_VALUES` free values a drift defers these updates 
 them :data:`DEFERRED_UPDATES` at a time as one matrix product, reading the inverse
 through the low-rank correction in between.
 
+Planes of two states can be one hyperplane: on a gridworld ``V_y = V_z`` is a
+boundary of every state with moves to both ``y`` and ``z``. The drift meets them at
+once, as one boundary whose jump is the sum of theirs (both rows of ``A`` change), so
+that the order in which rounding finds them does not decide the outcome
+(:meth:`PiecewiseTarget.coincident_plane`); met one at a time, the leapfrog was not
+reversible there.
+
 With a diagonal mass matrix on successor lists the search for the next plane is
 kinetic: an event changes the velocity on its normal's few values only, so only the
 planes of their predecessors (and of its own state) change slope; the drift recomputes
@@ -194,6 +201,9 @@ class PiecewiseTarget:
             shape = (len(self.free),)
             self.box = tuple(jnp.broadcast_to(jnp.asarray(b, dtype), shape) for b in box)
         self.distinct = self._distinct_rows()
+        #: ``[4, S, A]`` ``P_a(x, .) . u_k`` for fixed test vectors ``u_k``: two planes are
+        #: the same hyperplane where their normals' fingerprints are parallel
+        self._fingerprints = self._row_fingerprints()
         # The drift's Bellman sweeps (one per event) read the successors by state. With
         # MDP.expected_next's [A, S, K] layout XLA transposes the probabilities at every
         # event for a batched dot; laid out [S, A, K] once, a sweep is an elementwise
@@ -323,6 +333,56 @@ class PiecewiseTarget:
         weights = jnp.concatenate([jnp.ones(1, out.weights.dtype), -discount * out.weights])
         return PlaneNormal(indices, weights)
 
+    def coincident_plane(self, policy, state, action, full_values, candidates=None):
+        """The index ``w A + b`` of another state's plane on the plane ``(state, action)``, or -1.
+
+        On a gridworld the plane ``V_y = V_z`` belongs to every state with moves to
+        both ``y`` and ``z`` (two states: the slip terms cancel in ``P_a - P_pi``), and
+        such planes are met at the same instant. One at a time, the crossing of the
+        first decides whether the second is reached, in an order that does not reverse
+        with time, so the drift would not be reversible: they are one boundary, with
+        the sum of their jumps (:func:`_event_handler`). Normals are compared through
+        fixed test vectors (parallel fingerprints; the partner's own gap must be 0 too).
+
+        ``candidates [n]``: the states to search (default all); a partner's moves reach
+        the same states, so the predecessors of the normal's values hold it. One
+        partner is found: on the gridworlds at most two states share a plane (where
+        three or more did, the others would still be met one at a time).
+        """
+        num_actions = self.num_actions
+        rows = jnp.arange(self.num_states) if candidates is None else candidates
+        prints = self._fingerprints
+        here = prints[:, state, action] - prints[:, state, policy[state]]
+        prints = prints[:, rows]
+        own = jnp.take_along_axis(prints, policy[rows][None, :, None], -1)
+        rise = prints - own  # [4, n, A] fingerprints of the candidates' planes' normals
+        tolerance = jnp.finfo(rise.dtype).eps ** 0.5
+        parallel = rise[0] * here[0] > 0  # the same side: crossed in the same direction
+        for k in (1, 2, 3):
+            left, right = rise[0] * here[k], rise[k] * here[0]
+            parallel &= jnp.abs(left - right) <= tolerance * (jnp.abs(left) + jnp.abs(right))
+        allowed = jnp.take_along_axis(self.distinct[rows], policy[rows][:, None, None], 1)[:, 0]
+        mask = (parallel & allowed & (rows[:, None] != state)).reshape(-1)
+        found = jnp.argmax(mask)
+        other, other_action = rows[found // num_actions], found % num_actions
+        # the fingerprints say parallel; the partner's plane must also pass through here
+        row = self._continuation_row(other, full_values)
+        gap = row[other_action] - row[policy[other]]
+        on_plane = jnp.abs(gap) <= tolerance * (1.0 + jnp.max(jnp.abs(row)))
+        partner = (other * num_actions + other_action).astype(jnp.int32)
+        return jnp.where(mask[found] & on_plane, partner, -1)
+
+    def _continuation_row(self, state, full_values):
+        """``[A]`` ``gamma (P_a V)(state)``."""
+        if self._by_state is None:
+            return self.mdp.discount * (self.mdp.probs[:, state, :] @ full_values)
+        return self.continuation_rows(state[None], full_values)[0]
+
+    def _row_fingerprints(self):
+        ramp = jnp.arange(self.num_states, dtype=self.base.dtype)
+        tests = [jnp.cos(k * ramp + 0.25) for k in (0.731, 1.913, 2.657, 3.271)]
+        return jnp.stack([self.mdp.expected_next(u) for u in tests])
+
     def _distinct_rows(self):
         """``[S, A, A]`` whether ``P_a(x, .)`` and ``P_b(x, .)`` differ.
 
@@ -442,7 +502,8 @@ def _run_events(keep_going, step, carry):
         return lax.while_loop(keep_going, step, carry)
 
     def inner_going(carry):
-        return keep_going(carry) & (carry[1].count < DEFERRED_UPDATES)
+        # room for two more: a coincident pair's (see _event_handler)
+        return keep_going(carry) & (carry[1].count < DEFERRED_UPDATES - 1)
 
     def fold(carry):
         particle, pending, *rest = lax.while_loop(inner_going, step, carry)
@@ -465,46 +526,103 @@ def _event_handler(target: PiecewiseTarget, inverse_mass):
     """``handle(particle, pending, momentum, velocity, index)`` of the plane ``index`` just reached.
 
     ``pending``: the :class:`_Pending` updates of the inverse (``None``: applied at
-    once). Returns ``(particle, pending, momentum, velocity, touched, state)``:
+    once). Returns ``(particle, pending, momentum, velocity, touched, states, planes)``:
     ``touched [2K]`` the free values whose velocity changed (the normal's terms,
-    repeated to a fixed length; ``None`` on a dense MDP) and ``state`` the plane's state.
+    repeated to a fixed length; ``None`` on a dense MDP), ``states [2]`` the states
+    whose plane it was and ``planes [2]`` the planes met: the second a coincident
+    plane of another state (:meth:`PiecewiseTarget.coincident_plane`), met with the
+    first as one boundary, or the first again.
     """
     num_states, num_actions = target.num_states, target.num_actions
     free = jnp.asarray(target.free)
 
+    def read(matrix, pending, column):
+        """``[F]`` column ``column`` of ``matrix + left^T right`` (``pending`` may be None)."""
+        out = matrix[:, column]
+        return out if pending is None else out + pending.right[:, column] @ pending.left
+
+    def read_rows(matrix, pending, normal):
+        """``[F]`` ``c^T (matrix + left^T right)``."""
+        out = normal.times_rows(matrix)
+        return out if pending is None else out + normal.dot(pending.left.T) @ pending.right
+
     def at_boundary(particle, pending, momentum, velocity, index):
         state, action = index // num_actions, index % num_actions
-        here = particle.policy[state]
-        column = target.free_index[state]
-        normal = target.boundary_normal(state, action, here)
-        inverse_column = particle.inverse[:, column]
-        if pending is not None:
-            inverse_column = inverse_column + pending.right[:, column] @ pending.left
-        ratio = 1.0 - normal.dot(inverse_column)  # det A' / det A > 0
-        jump = -jnp.log(ratio) if target.with_jacobian else jnp.zeros_like(ratio)
+        policy = particle.policy
+        normal = target.boundary_normal(state, action, policy[state])
+        candidates = None
+        if target.predecessors is not None:  # the states whose moves reach the normal's
+            candidates = target.predecessors[free[normal.indices]].reshape(-1)
+        full = target.full(particle.values)
+        partner = target.coincident_plane(policy, state, action, full, candidates)
+        paired = partner >= 0
+        other = jnp.where(paired, partner // num_actions, state)
+        other_action = jnp.where(paired, partner % num_actions, action)
+        # Two rows change together: first ``state``'s (Sherman-Morrison), then
+        # ``other``'s through the once-updated inverse. The determinant ratio is the
+        # product, whatever the order; the jump is paid at the two planes as one.
+        column = read(particle.inverse, pending, target.free_index[state])
+        ratio = 1.0 - normal.dot(column)  # det A' / det A > 0
+        rows = read_rows(particle.inverse, pending, normal)  # c^T A^-1
+
+        def second(_, unpaired):
+            """The partner's column, ratio and rows through the once-updated inverse."""
+            other_normal = target.boundary_normal(other, other_action, policy[other])
+            other_index = target.free_index[other]
+            other_column = read(particle.inverse, pending, other_index)
+            other_column = other_column + column * (rows[other_index] / ratio)
+            other_rows = read_rows(particle.inverse, pending, other_normal)
+            other_rows = other_rows + other_normal.dot(column) / ratio * rows
+            return other_column, 1.0 - other_normal.dot(other_column), other_rows
+
+        # a loop of 0 or 1 trips: unlike a cond it still skips the work under vmap
+        unpaired = (jnp.zeros_like(column), jnp.ones_like(ratio), jnp.zeros_like(rows))
+        trips = paired.astype(jnp.int32)
+        other_column, other_ratio, other_rows = lax.fori_loop(0, trips, second, unpaired)
+        log_ratio = jnp.log(ratio) + jnp.log(other_ratio)
+        jump = -log_ratio if target.with_jacobian else jnp.zeros_like(log_ratio)
         momentum, velocity, crossed = _refract(momentum, velocity, normal, inverse_mass, jump)
-        policy = particle.policy.at[state].set(action.astype(particle.policy.dtype))
+        switched = policy.at[state].set(action.astype(policy.dtype))
+        switched = switched.at[other].set(other_action.astype(policy.dtype))
         particle = Particle(
             particle.values,
-            jnp.where(crossed, policy, particle.policy),
-            particle.log_det + jnp.where(crossed, jnp.log(ratio), 0.0),
+            jnp.where(crossed, switched, policy),
+            particle.log_det + jnp.where(crossed, log_ratio, 0.0),
             particle.inverse,
             particle.counts.at[jnp.where(crossed, 0, 1)].add(1.0),
         )
         scale = jnp.where(crossed, 1.0 / ratio, 0.0)
-        rows = normal.times_rows(particle.inverse)  # c^T A^-1 (before pending updates)
+        both = crossed & paired
+        other_scale = jnp.where(both, 1.0 / other_ratio, 0.0)
         if pending is None:  # Sherman-Morrison: O(F^2), scaled by 0 at a reflection
-            inverse = particle.inverse + jnp.outer(scale * inverse_column, rows)
+            # the partner's own outer product, only when paired (as one [F, 2] x [2, F]
+            # product with the first, XLA:CPU took a 144-state leaf from 0.2 to 0.75 ms)
+            inverse = particle.inverse + jnp.outer(scale * column, rows)
+
+            def add_second(_, inverse):
+                return inverse + jnp.outer(other_scale * other_column, other_rows)
+
+            inverse = lax.fori_loop(0, both.astype(jnp.int32), add_second, inverse)
             particle = particle._replace(inverse=inverse)
-        else:  # deferred: the row of inverse + left^T right, O(F m)
-            rows = rows + normal.dot(pending.left.T) @ pending.right
+        else:  # deferred: two slots (the second zeros unless paired), O(F m)
             slot = pending.count  # a reflection writes zeros there, overwritten later
-            pending = _Pending(
-                pending.left.at[slot].set(scale * inverse_column),
-                pending.right.at[slot].set(jnp.where(crossed, rows, 0.0)),
-                pending.count + crossed.astype(pending.count.dtype),
-            )
-        return particle, pending, momentum, velocity, normal.indices, state
+            left = pending.left.at[slot].set(scale * column)
+            right = pending.right.at[slot].set(jnp.where(crossed, rows, 0.0))
+            left = left.at[slot + 1].set(other_scale * other_column)
+            right = right.at[slot + 1].set(jnp.where(both, other_rows, 0.0))
+            count = crossed.astype(slot.dtype) + both.astype(slot.dtype)
+            pending = _Pending(left, right, pending.count + count)
+        # the partner's state and plane second (``state``'s and ``index`` again unpaired)
+        planes = jnp.stack([index, jnp.where(paired, partner, index)])
+        return (
+            particle,
+            pending,
+            momentum,
+            velocity,
+            normal.indices,
+            jnp.stack([state, other]),
+            planes,
+        )
 
     def at_wall(particle, pending, momentum, velocity, index):
         wall = index - num_states * num_actions
@@ -514,7 +632,9 @@ def _event_handler(target: PiecewiseTarget, inverse_mass):
         touched = normal.indices
         if touched is not None:  # [1 + K], as long as a boundary's [2K]
             touched = jnp.concatenate([touched, jnp.full(touched.shape[0] - 2, wall)])
-        return particle, pending, momentum, velocity, touched, free[wall].astype(index.dtype)
+        state = free[wall].astype(index.dtype)
+        states, planes = jnp.stack([state, state]), jnp.stack([index, index])
+        return particle, pending, momentum, velocity, touched, states, planes
 
     def handle(particle, pending, momentum, velocity, index):
         if target.box is None:
@@ -585,7 +705,7 @@ def refractive_drift(
         # A straight line meets a plane once: the plane of the last event is not met
         # again before another event. Excluding it keeps a grazing reflection, whose
         # reversed normal speed may round to the old sign, from repeating forever.
-        times = jnp.where(jnp.arange(times.shape[0]) == last, jnp.inf, times)
+        times = times.at[last].set(jnp.inf, mode="drop")
         index = jnp.argmin(times).astype(jnp.int32)
         return index, times[index]
 
@@ -598,11 +718,11 @@ def refractive_drift(
         remaining, events, index, time = rest
         particle = particle._replace(values=particle.values + time * velocity)
         continuation = continuation + time * rate
-        particle, pending, momentum, velocity, _, _ = handle(
+        particle, pending, momentum, velocity, _, _, planes = handle(
             particle, pending, momentum, velocity, index
         )
         rate = target.continuation(target.embed(velocity))
-        following, wait = first_event(particle, velocity, continuation, rate, index)
+        following, wait = first_event(particle, velocity, continuation, rate, planes)
         return (
             particle,
             pending,
@@ -619,7 +739,8 @@ def refractive_drift(
     velocity = _apply(inverse_mass, momentum)
     continuation = target.continuation(target.full(particle.values))
     rate = target.continuation(target.embed(velocity))
-    index, time = first_event(particle, velocity, continuation, rate, jnp.array(-1, jnp.int32))
+    nothing = jnp.full(2, continuation.size + len(target.free), jnp.int32)  # dropped
+    index, time = first_event(particle, velocity, continuation, rate, nothing)
     start = (
         particle,
         _no_pending(target, dtype),
@@ -681,13 +802,14 @@ def _kinetic_drift(target, particle, momentum, inverse_mass, duration, max_event
     def step(carry):
         particle, pending, momentum, velocity, times, now, events, index, due = carry
         particle = particle._replace(values=particle.values + (due - now) * velocity)
-        particle, pending, momentum, velocity, touched, state = handle(
+        particle, pending, momentum, velocity, touched, event_states, planes = handle(
             particle, pending, momentum, velocity, index
         )
-        states = jnp.concatenate([target.predecessors[free[touched]].reshape(-1), state[None]])
+        # a coincident pair's normals are parallel: the same values touched
+        states = jnp.concatenate([target.predecessors[free[touched]].reshape(-1), event_states])
         times = with_times(times, states, particle, velocity, due)
         # the plane just met is not met again on this line (see refractive_drift)
-        times = times.at[index].set(jnp.inf)
+        times = times.at[planes].set(jnp.inf)
         following = jnp.argmin(times).astype(jnp.int32)
         following_due = times[following]
         return (

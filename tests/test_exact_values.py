@@ -126,7 +126,7 @@ def test_the_kinetic_search_and_deferred_updates_meet_the_full_sweeps_events(box
     from inference.refraction import refractive_drift, uses_kinetic_search
 
     # random successor lists: a gridworld's planes coincide (V_1 = V_2 is a plane of
-    # both states), and which of two planes met at once goes first is then rounding's
+    # both states), and which of two planes met at once is found first is then rounding's
     rng = np.random.default_rng(5)
     num_states, num_actions = 20, 3
     successors = rng.integers(0, num_states, (num_actions, num_states, 3))
@@ -164,6 +164,92 @@ def test_the_kinetic_search_and_deferred_updates_meet_the_full_sweeps_events(box
     events = particle.counts[:, :3].sum(1)
     assert events.min() > 3  # several folds of 3 updates each
     assert (particle.counts[:, 2].sum() > 0) == box  # walls met only with a box
+
+
+def test_a_coincident_plane_is_found_where_another_states_normal_is_parallel(rng):
+    """On a gridworld the plane ``V_y = V_z`` of one state is also another's: the
+    partner found is a plane of another state whose normal (its row difference of the
+    dense transitions) is a positive multiple of this one's; a random MDP has none."""
+    from models.worlds.gridworld import gridworld
+
+    mdp = gridworld(3, sparse=True, discount=0.9)
+    dense = np.asarray(gridworld(3, discount=0.9).probs)  # [A, S, S]
+    demo = Demonstration(mdp, [0, 4], [1, 2]).padded(4)
+    target = PiecewiseTarget(BIRLProblem(mdp, dist.Normal(0.0, 1.0), eta=1.0), demo)
+    # "stay" everywhere but state 1, which moves left (to 0): state 0's move right (to
+    # 1) against staying is the plane V_0 = V_1, and so is state 1's staying against
+    # moving left, crossed in the same direction (V_1 rising above V_0)
+    policy = jnp.zeros(9, jnp.int32).at[1].set(4)
+    values = jnp.asarray(rng.normal(size=9))
+    on_plane = values.at[1].set(values[0])
+    partner = int(target.coincident_plane(policy, 0, 2, on_plane))
+    state, action = divmod(partner, 5)
+    assert (state, action) == (1, 0)
+    here = dense[2, 0] - dense[0, 0]
+    there = dense[action, state] - dense[policy[state], state]
+    scale = there @ here / (here @ here)
+    assert scale > 0
+    np.testing.assert_allclose(there, scale * here, atol=1e-12)
+    assert int(target.coincident_plane(policy, 0, 2, values)) == -1  # not on the plane
+    # crossed in opposite directions (state 1 staying as well): not the same boundary
+    assert int(target.coincident_plane(policy.at[1].set(0), 0, 2, on_plane)) == -1
+    other = MDP(random_mdp_arrays(rng, 9, 5, sparsity=0.5), 0.9, storage="sparse")
+    target = PiecewiseTarget(BIRLProblem(other, dist.Normal(0.0, 1.0), eta=1.0), demo)
+    found = jax.vmap(lambda i: target.coincident_plane(policy, i // 5, i % 5, values))(
+        jnp.arange(45)
+    )
+    np.testing.assert_array_equal(found, -1)
+
+
+@pytest.mark.slow  # about 20 s: each case compiles the drift, forwards and backwards
+@pytest.mark.parametrize("box", [False, True])
+@pytest.mark.parametrize("kinetic", [False, True])
+def test_the_leapfrog_is_reversible_where_a_gridworlds_planes_coincide(box, kinetic, monkeypatch):
+    """Two states' planes met at the same instant are one boundary: forwards then
+    backwards the leapfrog returns to its start, with the determinant and inverse of a
+    fresh factorisation. Met one at a time, in an order that does not reverse, more
+    than a quarter of these runs did not return (errors up to 9 in the values)."""
+    import inference.refraction
+    from models.worlds.gridworld import gridworld
+
+    if kinetic:
+        monkeypatch.setattr(inference.refraction, "MASKED_UPDATE_MAX_VALUES", 0)
+        monkeypatch.setattr(inference.refraction, "DEFERRED_UPDATES", 2)
+        monkeypatch.setattr(inference.refraction, "KINETIC_MIN_RATIO", 0)
+    rng = np.random.default_rng(1)
+    mdp = gridworld(4, sparse=True, discount=0.9)
+    size = mdp.num_states
+    demo = Demonstration(mdp, rng.integers(0, size, 20), rng.integers(0, 5, 20)).padded(32)
+    prior = uniform_box(-1.0, 1.0) if box else dist.Normal(0.0, 1.0)
+    target = PiecewiseTarget(BIRLProblem(mdp, prior, eta=1.0), demo)
+    assert (target.predecessors is not None) == kinetic
+    update = refractive_leapfrog(target, 1000)
+    inverse_mass = jnp.asarray(rng.uniform(0.3, 3.0, size))
+    start = value_iteration(mdp, jnp.asarray(rng.uniform(-0.5, 0.5, size))).values
+
+    def steps(point, step_size):
+        particle = target.particle(point[:size])
+        state = IntegratorState(particle, point[size:], *target.potential_and_grad(particle))
+        state = jax.lax.fori_loop(0, 5, lambda _, s: update(step_size, inverse_mass, s), state)
+        return jnp.concatenate([state.z.values, state.r]), state.z
+
+    @jax.jit
+    @jax.vmap
+    def check(point):
+        end, particle = steps(point, 0.3)
+        back, _ = steps(end, -0.3)
+        return particle, target.particle(particle.values, particle.policy), back
+
+    count = 32
+    near = jnp.tile(start, (count, 1)) + 0.05 * jnp.asarray(rng.normal(size=(count, size)))
+    points = jnp.concatenate([near, 2.0 * jnp.asarray(rng.normal(size=(count, size)))], 1)
+    particle, fresh, back = check(points)
+    np.testing.assert_array_equal(particle.counts[:, 3], 0)
+    np.testing.assert_allclose(back, points, atol=1e-10)
+    np.testing.assert_allclose(particle.log_det, fresh.log_det, atol=1e-10)
+    np.testing.assert_allclose(particle.inverse, fresh.inverse, atol=1e-10)
+    np.testing.assert_array_equal(particle.policy, jax.vmap(target.greedy_policy)(particle.values))
+    assert particle.counts[:, :2].sum(1).min() > 5  # boundaries met on every run
 
 
 def expected_maximum_of_normals(count: int) -> float:
