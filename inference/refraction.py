@@ -350,18 +350,21 @@ class PiecewiseTarget:
         three or more did, the others would still be met one at a time).
         """
         num_actions = self.num_actions
-        rows = jnp.arange(self.num_states) if candidates is None else candidates
-        prints = self._fingerprints
+        prints, distinct, rows, own_action = self._fingerprints, self.distinct, None, policy
         here = prints[:, state, action] - prints[:, state, policy[state]]
-        prints = prints[:, rows]
-        own = jnp.take_along_axis(prints, policy[rows][None, :, None], -1)
+        if candidates is None:  # every state (no gathers: a sweep's size is small)
+            rows = jnp.arange(self.num_states)
+        else:
+            rows, own_action = candidates, policy[candidates]
+            prints, distinct = prints[:, rows], distinct[rows]
+        own = jnp.take_along_axis(prints, own_action[None, :, None], -1)
         rise = prints - own  # [4, n, A] fingerprints of the candidates' planes' normals
         tolerance = jnp.finfo(rise.dtype).eps ** 0.5
         parallel = rise[0] * here[0] > 0  # the same side: crossed in the same direction
         for k in (1, 2, 3):
             left, right = rise[0] * here[k], rise[k] * here[0]
             parallel &= jnp.abs(left - right) <= tolerance * (jnp.abs(left) + jnp.abs(right))
-        allowed = jnp.take_along_axis(self.distinct[rows], policy[rows][:, None, None], 1)[:, 0]
+        allowed = jnp.take_along_axis(distinct, own_action[:, None, None], 1)[:, 0]
         mask = (parallel & allowed & (rows[:, None] != state)).reshape(-1)
         found = jnp.argmax(mask)
         other, other_action = rows[found // num_actions], found % num_actions
@@ -575,10 +578,13 @@ def _event_handler(target: PiecewiseTarget, inverse_mass):
             other_rows = other_rows + other_normal.dot(column) / ratio * rows
             return other_column, 1.0 - other_normal.dot(other_column), other_rows
 
-        # a loop of 0 or 1 trips: unlike a cond it still skips the work under vmap
         unpaired = (jnp.zeros_like(column), jnp.ones_like(ratio), jnp.zeros_like(rows))
-        trips = paired.astype(jnp.int32)
-        other_column, other_ratio, other_rows = lax.fori_loop(0, trips, second, unpaired)
+        if pending is None:  # small: computed and masked (a loop cost a 144-state leaf 1.5x)
+            other_column, other_ratio, other_rows = second(0, unpaired)
+            other_ratio = jnp.where(paired, other_ratio, 1.0)
+        else:  # a loop of 0 or 1 trips, which unlike a cond still skips the reads under vmap
+            trips = paired.astype(jnp.int32)
+            other_column, other_ratio, other_rows = lax.fori_loop(0, trips, second, unpaired)
         log_ratio = jnp.log(ratio) + jnp.log(other_ratio)
         jump = -log_ratio if target.with_jacobian else jnp.zeros_like(log_ratio)
         momentum, velocity, crossed = _refract(momentum, velocity, normal, inverse_mass, jump)
@@ -595,14 +601,10 @@ def _event_handler(target: PiecewiseTarget, inverse_mass):
         both = crossed & paired
         other_scale = jnp.where(both, 1.0 / other_ratio, 0.0)
         if pending is None:  # Sherman-Morrison: O(F^2), scaled by 0 at a reflection
-            # the partner's own outer product, only when paired (as one [F, 2] x [2, F]
-            # product with the first, XLA:CPU took a 144-state leaf from 0.2 to 0.75 ms)
-            inverse = particle.inverse + jnp.outer(scale * column, rows)
-
-            def add_second(_, inverse):
-                return inverse + jnp.outer(other_scale * other_column, other_rows)
-
-            inverse = lax.fori_loop(0, both.astype(jnp.int32), add_second, inverse)
+            # two outer products, the second zero unless paired (as one [F, 2] x [2, F]
+            # product XLA:CPU took a 144-state leaf from 0.2 to 0.75 ms)
+            first = jnp.outer(scale * column, rows)
+            inverse = particle.inverse + first + jnp.outer(other_scale * other_column, other_rows)
             particle = particle._replace(inverse=inverse)
         else:  # deferred: two slots (the second zeros unless paired), O(F m)
             slot = pending.count  # a reflection writes zeros there, overwritten later
