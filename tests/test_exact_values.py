@@ -57,6 +57,18 @@ def test_refract_pays_the_jump_from_the_normal_kinetic_energy(rng):
     np.testing.assert_array_equal(times, [0.5, np.inf, 0.0, np.inf])
 
 
+def leapfrog_steps(target, update, inverse_mass, point, step_size, count):
+    """``([values, momentum] [2F], particle)`` after ``count`` leapfrog steps from ``point``.
+
+    ``point [2F]``: values then momentum; the particle starts in the greedy region there.
+    """
+    size = point.shape[0] // 2
+    particle = target.particle(point[:size])
+    state = IntegratorState(particle, point[size:], *target.potential_and_grad(particle))
+    state = jax.lax.fori_loop(0, count, lambda _, s: update(step_size, inverse_mass, s), state)
+    return jnp.concatenate([state.z.values, state.r]), state.z
+
+
 @pytest.mark.slow  # about 10 s each: the Jacobian of a while loop inside a vmap compiles slowly
 @pytest.mark.parametrize("box", [False, True])
 @pytest.mark.parametrize("storage", ["dense", "sparse"])  # a plane's normal: dense or terms
@@ -84,10 +96,7 @@ def test_refractive_leapfrog_is_reversible_volume_preserving_and_tracks_the_dete
     start = value_iteration(mdp, jnp.asarray(rng.uniform(-0.5, 0.5, 4))).values
 
     def steps(point, step_size):
-        particle = target.particle(point[:4])  # the greedy region at the point
-        state = IntegratorState(particle, point[4:], *target.potential_and_grad(particle))
-        state = jax.lax.fori_loop(0, 3, lambda _, s: update(step_size, inverse_mass, s), state)
-        return jnp.concatenate([state.z.values, state.r]), state.z
+        return leapfrog_steps(target, update, inverse_mass, point, step_size, 3)
 
     @jax.jit
     @jax.vmap
@@ -228,10 +237,7 @@ def test_the_leapfrog_is_reversible_where_a_gridworlds_planes_coincide(box, kine
     start = value_iteration(mdp, jnp.asarray(rng.uniform(-0.5, 0.5, size))).values
 
     def steps(point, step_size):
-        particle = target.particle(point[:size])
-        state = IntegratorState(particle, point[size:], *target.potential_and_grad(particle))
-        state = jax.lax.fori_loop(0, 5, lambda _, s: update(step_size, inverse_mass, s), state)
-        return jnp.concatenate([state.z.values, state.r]), state.z
+        return leapfrog_steps(target, update, inverse_mass, point, step_size, 5)
 
     @jax.jit
     @jax.vmap
