@@ -48,8 +48,9 @@ def check_refractive(problem) -> None:
     """Raise ``ValueError`` unless refraction in value space samples ``problem`` exactly.
 
     It needs ``V -> r`` to be a bijection (a state reward; fixed rewards on absorbing
-    states), the hard backup (the regions are those of a greedy policy), and a
-    prior whose support is the real line or a box (its walls are planes in a region).
+    states), the hard backup (the regions are those of a greedy policy), no policy
+    boundary shared by more than two states (two are met as one), and a prior whose
+    support is the real line or a box (its walls are planes in a region).
     """
     check_state_reward(problem)
     kind, _ = problem.backup
@@ -57,6 +58,13 @@ def check_refractive(problem) -> None:
         raise ValueError(
             f"RefractiveNUTS needs the hard (max) Bellman backup, got backup_kind={kind!r}; "
             "with the soft backup the Jacobian is smooth: use NUTS with Values()"
+        )
+    sharing = int(problem.mdp.plane_sharing)
+    if sharing > 2:
+        raise ValueError(
+            f"RefractiveNUTS meets a policy boundary shared by at most 2 states as one; in "
+            f"this MDP {sharing} states share one (MDP.plane_partners), where the drift "
+            "would not be reversible: use NUTS with Rewards()"
         )
     support = problem.prior.support
     unbounded = support is constraints.real_vector or (

@@ -201,9 +201,8 @@ class PiecewiseTarget:
             shape = (len(self.free),)
             self.box = tuple(jnp.broadcast_to(jnp.asarray(b, dtype), shape) for b in box)
         self.distinct = self._distinct_rows()
-        #: ``[4, S, A]`` ``P_a(x, .) . u_k`` for fixed test vectors ``u_k``: two planes are
-        #: the same hyperplane where their normals' fingerprints are parallel
-        self._fingerprints = self._row_fingerprints()
+        #: the MDP's coincident planes (:attr:`models.mdp.MDP.plane_partners`)
+        self.partners = mdp.plane_partners
         # The drift's Bellman sweeps (one per event) read the successors by state. With
         # MDP.expected_next's [A, S, K] layout XLA transposes the probabilities at every
         # event for a batched dot; laid out [S, A, K] once, a sweep is an elementwise
@@ -333,58 +332,25 @@ class PiecewiseTarget:
         weights = jnp.concatenate([jnp.ones(1, out.weights.dtype), -discount * out.weights])
         return PlaneNormal(indices, weights)
 
-    def coincident_plane(self, policy, state, action, full_values, candidates=None):
-        """The index ``w A + b`` of another state's plane on the plane ``(state, action)``, or -1.
+    def coincident_plane(self, policy, state, action):
+        """The index ``y A + c`` of another state's plane that is this plane too, or -1.
 
         On a gridworld the plane ``V_y = V_z`` belongs to every state with moves to
         both ``y`` and ``z`` (two states: the slip terms cancel in ``P_a - P_pi``), and
         such planes are met at the same instant. One at a time, the crossing of the
         first decides whether the second is reached, in an order that does not reverse
         with time, so the drift would not be reversible: they are one boundary, with
-        the sum of their jumps (:func:`_event_handler`). Normals are compared through
-        fixed test vectors (parallel fingerprints; the partner's own gap must be 0 too).
-
-        ``candidates [n]``: the states to search (default all); a partner's moves reach
-        the same states, so the predecessors of the normal's values hold it. One
-        partner is found: on the gridworlds at most two states share a plane (where
-        three or more did, the others would still be met one at a time).
+        the sum of their jumps (:func:`_event_handler`). The MDP found them when it was
+        built (:func:`models.planes.plane_partners`); here they are looked up, under
+        ``policy``'s own actions. At most two states share a plane where this kernel
+        runs (:func:`inference.exact_values.check_refractive`).
         """
-        num_actions = self.num_actions
-        prints, distinct, rows, own_action = self._fingerprints, self.distinct, None, policy
-        here = prints[:, state, action] - prints[:, state, policy[state]]
-        if candidates is None:  # every state (no gathers: a sweep's size is small)
-            rows = jnp.arange(self.num_states)
-        else:
-            rows, own_action = candidates, policy[candidates]
-            prints, distinct = prints[:, rows], distinct[rows]
-        own = jnp.take_along_axis(prints, own_action[None, :, None], -1)
-        rise = prints - own  # [4, n, A] fingerprints of the candidates' planes' normals
-        tolerance = jnp.finfo(rise.dtype).eps ** 0.5
-        parallel = rise[0] * here[0] > 0  # the same side: crossed in the same direction
-        for k in (1, 2, 3):
-            left, right = rise[0] * here[k], rise[k] * here[0]
-            parallel &= jnp.abs(left - right) <= tolerance * (jnp.abs(left) + jnp.abs(right))
-        allowed = jnp.take_along_axis(distinct, own_action[:, None, None], 1)[:, 0]
-        mask = (parallel & allowed & (rows[:, None] != state)).reshape(-1)
-        found = jnp.argmax(mask)
-        other, other_action = rows[found // num_actions], found % num_actions
-        # the fingerprints say parallel; the partner's plane must also pass through here
-        row = self._continuation_row(other, full_values)
-        gap = row[other_action] - row[policy[other]]
-        on_plane = jnp.abs(gap) <= tolerance * (1.0 + jnp.max(jnp.abs(row)))
-        partner = (other * num_actions + other_action).astype(jnp.int32)
-        return jnp.where(mask[found] & on_plane, partner, -1)
-
-    def _continuation_row(self, state, full_values):
-        """``[A]`` ``gamma (P_a V)(state)``."""
-        if self._by_state is None:
-            return self.mdp.discount * (self.mdp.probs[:, state, :] @ full_values)
-        return self.continuation_rows(state[None], full_values)[0]
-
-    def _row_fingerprints(self):
-        ramp = jnp.arange(self.num_states, dtype=self.base.dtype)
-        tests = [jnp.cos(k * ramp + 0.25) for k in (0.731, 1.913, 2.657, 3.271)]
-        return jnp.stack([self.mdp.expected_next(u) for u in tests])
+        states, actions = self.partners
+        own = policy[state]
+        other = states[state, action, own]
+        other_action = actions[state, action, own, policy[jnp.maximum(other, 0)]]
+        paired = (other >= 0) & (other_action >= 0) & self.is_free[jnp.maximum(other, 0)]
+        return jnp.where(paired, other * self.num_actions + other_action, -1).astype(jnp.int32)
 
     def _distinct_rows(self):
         """``[S, A, A]`` whether ``P_a(x, .)`` and ``P_b(x, .)`` differ.
@@ -553,11 +519,7 @@ def _event_handler(target: PiecewiseTarget, inverse_mass):
         state, action = index // num_actions, index % num_actions
         policy = particle.policy
         normal = target.boundary_normal(state, action, policy[state])
-        candidates = None
-        if target.predecessors is not None:  # the states whose moves reach the normal's
-            candidates = target.predecessors[free[normal.indices]].reshape(-1)
-        full = target.full(particle.values)
-        partner = target.coincident_plane(policy, state, action, full, candidates)
+        partner = target.coincident_plane(policy, state, action)
         paired = partner >= 0
         other = jnp.where(paired, partner // num_actions, state)
         other_action = jnp.where(paired, partner % num_actions, action)

@@ -70,6 +70,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from models.planes import plane_partners, probe_vectors
+
 __all__ = [
     "MDP",
     "ROW_SUM_TOLERANCE",
@@ -194,6 +196,11 @@ class MDP:
         shared_successors: whether every action of a state lists the same successors.
         predecessors: ``[S, P]`` int32, for the sparse form, the states from which some
             action reaches each state (:func:`predecessor_lists`); ``None`` when dense.
+        plane_partners: ``(states [S, A, A], actions [S, A, A, A])`` int32, the policy
+            boundaries that are also another state's (:func:`models.planes.plane_partners`;
+            ``-1`` where none is).
+        plane_sharing: int32 scalar, the most states that share one policy boundary
+            (1: none do).
         discount: ``gamma``, a scalar of ``probs``' dtype.
     """
 
@@ -281,19 +288,36 @@ class MDP:
             self.predecessors = jnp.asarray(lists, dtype=jnp.int32)
         # every action's row of state x lists the same successors: gather them once
         self.shared_successors = shared is not None
+        self._find_plane_partners(probs, indices)
         self.discount = jnp.asarray(_check_discount(discount), dtype=self.probs.dtype)
         self.state_labels = _check_labels(state_labels, self.num_states, "state")
         self.action_labels = _check_labels(action_labels, self.num_actions, "action")
 
+    def _find_plane_partners(self, probs: np.ndarray, indices):
+        """``plane_partners`` and ``plane_sharing``, on the host, from the float64 rows
+        given (stored as float32 they would differ by rounding)."""
+        probes = probe_vectors(probs.shape[1])  # [T, S]
+        if indices is None:
+            projections = np.einsum("axy,ty->tax", probs, probes)
+        else:
+            projections = np.sum(probs * probes[:, np.asarray(indices)], axis=-1)
+        found = plane_partners(projections)
+        # data, not structure (tables of -1 where none coincide): fits of MDPs that
+        # differ in this run the same compiled program
+        self.plane_partners = (jnp.asarray(found.states), jnp.asarray(found.actions))
+        self.plane_sharing = jnp.asarray(found.sharing, jnp.int32)
+
     # -- pytree protocol ---------------------------------------------------------------
     def tree_flatten(self):
         aux = (self.state_labels, self.action_labels, self.shared_successors)
-        return (self.probs, self.indices, self.discount, self.predecessors), aux
+        children = (self.probs, self.indices, self.discount, self.predecessors)
+        return children + (self.plane_partners, self.plane_sharing), aux
 
     @classmethod
     def tree_unflatten(cls, aux, children):
         mdp = object.__new__(cls)
-        mdp.probs, mdp.indices, mdp.discount, mdp.predecessors = children
+        mdp.probs, mdp.indices, mdp.discount, mdp.predecessors = children[:4]
+        mdp.plane_partners, mdp.plane_sharing = children[4:]
         mdp.state_labels, mdp.action_labels, mdp.shared_successors = aux
         return mdp
 

@@ -186,28 +186,39 @@ def test_a_coincident_plane_is_found_where_another_states_normal_is_parallel(rng
     demo = Demonstration(mdp, [0, 4], [1, 2]).padded(4)
     target = PiecewiseTarget(BIRLProblem(mdp, dist.Normal(0.0, 1.0), eta=1.0), demo)
     # "stay" everywhere but state 1, which moves left (to 0): state 0's move right (to
-    # 1) against staying is the plane V_0 = V_1, and so is state 1's staying against
-    # moving left, crossed in the same direction (V_1 rising above V_0)
+    # 1) against staying is the plane V_0 = V_1, and so is state 1's staying (or its
+    # move up, into the wall) against moving left, crossed the same way (V_1 > V_0)
     policy = jnp.zeros(9, jnp.int32).at[1].set(4)
-    values = jnp.asarray(rng.normal(size=9))
-    on_plane = values.at[1].set(values[0])
-    partner = int(target.coincident_plane(policy, 0, 2, on_plane))
+    partner = int(target.coincident_plane(policy, 0, 2))
     state, action = divmod(partner, 5)
-    assert (state, action) == (1, 0)
+    assert state == 1
     here = dense[2, 0] - dense[0, 0]
     there = dense[action, state] - dense[policy[state], state]
     scale = there @ here / (here @ here)
     assert scale > 0
     np.testing.assert_allclose(there, scale * here, atol=1e-12)
-    assert int(target.coincident_plane(policy, 0, 2, values)) == -1  # not on the plane
     # crossed in opposite directions (state 1 staying as well): not the same boundary
-    assert int(target.coincident_plane(policy.at[1].set(0), 0, 2, on_plane)) == -1
-    other = MDP(random_mdp_arrays(rng, 9, 5, sparsity=0.5), 0.9, storage="sparse")
-    target = PiecewiseTarget(BIRLProblem(other, dist.Normal(0.0, 1.0), eta=1.0), demo)
-    found = jax.vmap(lambda i: target.coincident_plane(policy, i // 5, i % 5, values))(
-        jnp.arange(45)
+    assert int(target.coincident_plane(policy.at[1].set(0), 0, 2)) == -1
+    # every pair found, under random policies: the normals are positive multiples
+    policies = jnp.asarray(rng.integers(0, 5, size=(16, 9)), jnp.int32)
+    planes = jnp.arange(45)
+    found = np.asarray(
+        jax.vmap(lambda p: jax.vmap(lambda i: target.coincident_plane(p, i // 5, i % 5))(planes))(
+            policies
+        )
     )
-    np.testing.assert_array_equal(found, -1)
+    assert (found >= 0).sum() > 16
+    for p, i in zip(*np.nonzero(found >= 0)):
+        x, a = divmod(i, 5)
+        y, c = divmod(int(found[p, i]), 5)
+        here = dense[a, x] - dense[policies[p, x], x]
+        there = dense[c, y] - dense[policies[p, y], y]
+        assert y != x and there @ here > 0
+        np.testing.assert_allclose(there * (here @ here), here * (there @ here), atol=1e-12)
+    other = MDP(random_mdp_arrays(rng, 9, 5, sparsity=0.5), 0.9, storage="sparse")
+    assert other.plane_sharing == 1
+    target = PiecewiseTarget(BIRLProblem(other, dist.Normal(0.0, 1.0), eta=1.0), demo)
+    assert int(target.coincident_plane(policy, 0, 2)) == -1
 
 
 @pytest.mark.slow  # about 20 s: each case compiles the drift, forwards and backwards
