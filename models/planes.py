@@ -39,7 +39,9 @@ class PlanePartners(NamedTuple):
 def probe_vectors(num_states: int) -> np.ndarray:
     """``[T, S]`` the fixed, generic vectors the row differences are projected on."""
     ramp = np.arange(num_states, dtype=np.float64)
-    return np.stack([np.cos(k * ramp + 0.25) for k in (0.731, 1.913, 2.657, 3.271)])
+    # two different normals agree on all eight only by a coincidence of measure zero
+    frequencies = (0.731, 1.913, 2.657, 3.271, 0.419, 1.377, 2.213, 2.977)
+    return np.stack([np.cos(k * ramp + 0.25) for k in frequencies])
 
 
 def plane_partners(projections: np.ndarray) -> PlanePartners:
