@@ -201,8 +201,8 @@ class PiecewiseTarget:
             shape = (len(self.free),)
             self.box = tuple(jnp.broadcast_to(jnp.asarray(b, dtype), shape) for b in box)
         self.distinct = self._distinct_rows()
-        #: the MDP's coincident planes (:attr:`models.mdp.MDP.plane_partners`)
-        self.partners = mdp.plane_partners
+        #: the MDP's coincident planes (:attr:`models.mdp.MDP.plane_partners`), as indices
+        self.partners = tuple(table.astype(jnp.int32) for table in mdp.plane_partners)
         # The drift's Bellman sweeps (one per event) read the successors by state. With
         # MDP.expected_next's [A, S, K] layout XLA transposes the probabilities at every
         # event for a batched dot; laid out [S, A, K] once, a sweep is an elementwise

@@ -196,11 +196,11 @@ class MDP:
         shared_successors: whether every action of a state lists the same successors.
         predecessors: ``[S, P]`` int32, for the sparse form, the states from which some
             action reaches each state (:func:`predecessor_lists`); ``None`` when dense.
-        plane_partners: ``(states [S, A, A], actions [S, A, A, A])`` int32, the policy
+        plane_partners: ``(states [S, A, A], actions [S, A, A, A])``, the policy
             boundaries that are also another state's (:func:`models.planes.plane_partners`;
-            ``-1`` where none is).
-        plane_sharing: int32 scalar, the most states that share one policy boundary
-            (1: none do).
+            ``-1`` where none is), integers stored in ``probs``' dtype.
+        plane_sharing: scalar, the most states that share one policy boundary (1: none
+            do), in ``probs``' dtype.
         discount: ``gamma``, a scalar of ``probs``' dtype.
     """
 
@@ -302,10 +302,13 @@ class MDP:
         else:
             projections = np.sum(probs * probes[:, np.asarray(indices)], axis=-1)
         found = plane_partners(projections)
-        # data, not structure (tables of -1 where none coincide): fits of MDPs that
-        # differ in this run the same compiled program
-        self.plane_partners = (jnp.asarray(found.states), jnp.asarray(found.actions))
-        self.plane_sharing = jnp.asarray(found.sharing, jnp.int32)
+        # Data, not structure (tables of -1 where none coincide): fits of MDPs that
+        # differ in this run the same compiled program. Stored as floats (exact below
+        # 2^24) so that a dense MDP stays differentiable: jax.grad over an MDP needs
+        # every leaf to be inexact.
+        tables = (found.states, found.actions)
+        self.plane_partners = tuple(jnp.asarray(t, dtype=self.probs.dtype) for t in tables)
+        self.plane_sharing = jnp.asarray(found.sharing, dtype=self.probs.dtype)
 
     # -- pytree protocol ---------------------------------------------------------------
     def tree_flatten(self):
