@@ -348,8 +348,9 @@ class PiecewiseTarget:
         states, actions = self.partners
         own = policy[state]
         other = states[state, action, own]
-        other_action = actions[state, action, own, policy[jnp.maximum(other, 0)]]
-        paired = (other >= 0) & (other_action >= 0) & self.is_free[jnp.maximum(other, 0)]
+        some = jnp.maximum(other, 0)  # a valid index where there is no partner (masked)
+        other_action = actions[state, action, own, policy[some]]
+        paired = (other >= 0) & (other_action >= 0) & self.is_free[some]
         return jnp.where(paired, other * self.num_actions + other_action, -1).astype(jnp.int32)
 
     def _distinct_rows(self):
