@@ -200,7 +200,10 @@ class PiecewiseTarget:
         if box is not None:
             shape = (len(self.free),)
             self.box = tuple(jnp.broadcast_to(jnp.asarray(b, dtype), shape) for b in box)
-        self.distinct = self._distinct_rows()
+        #: ``[S, A, A]`` whether actions ``a`` and ``b`` of a free state have different
+        #: rows, so that their regions meet at a plane: the MDP decided it on the host
+        #: (:attr:`models.mdp.MDP.distinct_rows`), where it also pairs the planes
+        self.distinct = (mdp.distinct_rows > 0.5) & self.is_free[:, None, None]
         #: the MDP's coincident planes (:attr:`models.mdp.MDP.plane_partners`), as indices
         self.partners = tuple(table.astype(jnp.int32) for table in mdp.plane_partners)
         # The drift's Bellman sweeps (one per event) read the successors by state. With
@@ -352,18 +355,6 @@ class PiecewiseTarget:
         other_action = actions[state, action, own, policy[some]]
         paired = (other >= 0) & (other_action >= 0) & self.is_free[some]
         return jnp.where(paired, other * self.num_actions + other_action, -1).astype(jnp.int32)
-
-    def _distinct_rows(self):
-        """``[S, A, A]`` whether ``P_a(x, .)`` and ``P_b(x, .)`` differ.
-
-        Actions with equal rows (a move into a wall and staying put) share one
-        region: no boundary, no jump. Compared through two fixed test vectors (two
-        different rows agree on both only on a set of measure zero).
-        """
-        ramp = jnp.arange(self.num_states, dtype=self.base.dtype)
-        rows = [self.mdp.expected_next(jnp.sin(k * ramp + 0.5)) for k in (1.234, 2.345)]
-        gaps = [jnp.abs(e[:, :, None] - e[:, None, :]) for e in rows]
-        return ((gaps[0] > 1e-9) | (gaps[1] > 1e-9)) & self.is_free[:, None, None]
 
 
 def _backup(successors, probs, full_values, discount):

@@ -201,6 +201,8 @@ class MDP:
             ``-1`` where none is), integers stored in ``probs``' dtype.
         plane_sharing: scalar, the most states that share one policy boundary (1: none
             do), in ``probs``' dtype.
+        distinct_rows: ``[S, A, A]``, 1 where ``P_a(x, .)`` and ``P_b(x, .)`` differ (their
+            regions meet at a plane), 0 where the rows are equal, in ``probs``' dtype.
         discount: ``gamma``, a scalar of ``probs``' dtype.
     """
 
@@ -294,8 +296,8 @@ class MDP:
         self.action_labels = _check_labels(action_labels, self.num_actions, "action")
 
     def _find_plane_partners(self, probs: np.ndarray, indices):
-        """``plane_partners`` and ``plane_sharing``, on the host, from the float64 rows
-        given (stored as float32 they would differ by rounding)."""
+        """``plane_partners``, ``plane_sharing`` and ``distinct_rows``, on the host, from
+        the float64 rows given (stored as float32 they would differ by rounding)."""
         probes = probe_vectors(probs.shape[1])  # [T, S]
         if indices is None:
             projections = np.einsum("axy,ty->tax", probs, probes)
@@ -309,18 +311,20 @@ class MDP:
         tables = (found.states, found.actions)
         self.plane_partners = tuple(jnp.asarray(t, dtype=self.probs.dtype) for t in tables)
         self.plane_sharing = jnp.asarray(found.sharing, dtype=self.probs.dtype)
+        self.distinct_rows = jnp.asarray(found.distinct, dtype=self.probs.dtype)
 
     # -- pytree protocol ---------------------------------------------------------------
     def tree_flatten(self):
         aux = (self.state_labels, self.action_labels, self.shared_successors)
         children = (self.probs, self.indices, self.discount, self.predecessors)
-        return children + (self.plane_partners, self.plane_sharing), aux
+        planes = (self.plane_partners, self.plane_sharing, self.distinct_rows)
+        return children + planes, aux
 
     @classmethod
     def tree_unflatten(cls, aux, children):
         mdp = object.__new__(cls)
         mdp.probs, mdp.indices, mdp.discount, mdp.predecessors = children[:4]
-        mdp.plane_partners, mdp.plane_sharing = children[4:]
+        mdp.plane_partners, mdp.plane_sharing, mdp.distinct_rows = children[4:]
         mdp.state_labels, mdp.action_labels, mdp.shared_successors = aux
         return mdp
 

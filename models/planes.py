@@ -34,6 +34,10 @@ class PlanePartners(NamedTuple):
     ``y``'s plane from ``d`` into ``c`` is the same hyperplane, crossed the same way."""
     sharing: int
     """The most states whose planes are one hyperplane (1: none coincide)."""
+    distinct: np.ndarray
+    """``[S, A, A]`` bool: whether ``P_a(x, .)`` and ``P_b(x, .)`` differ, so that the
+    two actions' regions meet at a plane (equal rows, a move into a wall and staying
+    put, share one region)."""
 
 
 def probe_vectors(num_states: int) -> np.ndarray:
@@ -59,7 +63,8 @@ def plane_partners(projections: np.ndarray) -> PlanePartners:
     by_state = np.moveaxis(projections, 0, -1).swapaxes(0, 1)  # [S, A, T]
     normals = by_state[:, :, None, :] - by_state[:, None, :, :]  # [S, a, b, T]
     length = np.linalg.norm(normals, axis=-1)
-    # rows that differ (equal rows, a move into a wall and staying, share a region)
+    # rows that differ (equal rows, a move into a wall and staying, share a region),
+    # relative to the projections' scale
     plane = length > 1e-9 * (1.0 + np.abs(by_state).max(axis=(1, 2)))[:, None, None]
     x, a, b = np.nonzero(plane)
     unit = normals[x, a, b] / length[x, a, b, None]
@@ -76,7 +81,7 @@ def plane_partners(projections: np.ndarray) -> PlanePartners:
     if i.size:  # 1 + the most other states whose plane is one plane's
         partners = np.unique(np.stack([i, x[j]]), axis=1)[0]
         sharing = 1 + int(np.bincount(partners).max())
-    return PlanePartners(states, actions, sharing)
+    return PlanePartners(states, actions, sharing, plane)
 
 
 def _close_pairs(points: np.ndarray, tolerance: float):

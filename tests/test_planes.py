@@ -55,6 +55,22 @@ def test_the_partners_are_every_positively_parallel_normal_of_the_dense_rows(abs
             assert table_actions[x, a, b, d] == want
 
 
+@pytest.mark.parametrize("storage", ["dense", "sparse"])
+def test_distinct_rows_are_the_pairs_of_actions_whose_rows_differ(storage):
+    """A move into a wall has the row of staying put: those actions share a region."""
+    dense = np.asarray(gridworld(3, absorbing_goal=8).probs, dtype=np.float64)  # [A, S, S]
+    mdp = MDP(dense, 0.9, storage=storage)
+    differ = np.abs(dense[:, None] - dense[None, :]).max(-1) > 1e-12  # [a, b, S]
+    want = np.moveaxis(differ, -1, 0)  # [S, a, b]
+    assert (~want & ~np.eye(dense.shape[0], dtype=bool)).any()  # equal rows of two actions
+    np.testing.assert_array_equal(np.asarray(mdp.distinct_rows) > 0.5, want)
+    rounded = dense.astype(np.float32).astype(np.float64)
+    rounded /= rounded.sum(-1, keepdims=True)
+    np.testing.assert_array_equal(
+        MDP(rounded, 0.9, storage=storage).distinct_rows, mdp.distinct_rows
+    )
+
+
 def test_float32_rounded_rows_give_the_same_partners():
     """Transitions rounded to float32 (as loaded from such a file) differ by about
     1e-8 from the exact ones: the same planes still coincide."""
