@@ -555,6 +555,13 @@ def _event_handler(target: PiecewiseTarget, inverse_mass):
         both = crossed & paired
         other_scale = jnp.where(both, 1.0 / other_ratio, 0.0)
         if pending is None:  # Sherman-Morrison: O(F^2), scaled by 0 at a reflection
+            # The columns and rows are computed first: read from the inverse inside the
+            # update's fusion, they stopped XLA from updating it in place, and every
+            # event copied the [F, F] inverse (at 145 states a leaf took 107-118 us with
+            # the copy, 87-96 us without it, chains under vmap as they were then).
+            column, rows, other_column, other_rows = lax.optimization_barrier(
+                (column, rows, other_column, other_rows)
+            )
             # two outer products, the second zero unless paired (as one [F, 2] x [2, F]
             # product XLA:CPU took a 144-state leaf from 0.2 to 0.75 ms)
             first = jnp.outer(scale * column, rows)

@@ -101,8 +101,19 @@ def _map_chains(chain, plan: Plan, keys, starts):
 
     mesh = Mesh(np.array(jax.local_devices()[: plan.num_chains]), ("chain",))
     spec = PartitionSpec("chain")
+
+    def one_chain(keys, starts):
+        # Each device runs one chain: called on it directly, not under a vmap of size
+        # one. vmap turns every while loop whose predicate differs by chain into one
+        # that computes the body and selects between it and the carry, which also
+        # kept XLA from updating the refractive particle's [F, F] inverse in place:
+        # a copy of it at every leaf (at 145 states a leaf took 87-96 us under the
+        # vmap and 69-71 us without it).
+        first = jax.tree.map(lambda x: x[0], (keys, starts))
+        return jax.tree.map(lambda x: x[None], chain(*first))
+
     return jax.shard_map(
-        lambda k, s: jax.vmap(chain)(k, s),
+        one_chain,
         mesh=mesh,
         in_specs=(spec, spec),
         out_specs=spec,
