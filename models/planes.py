@@ -49,7 +49,8 @@ def probe_vectors(num_states: int) -> np.ndarray:
 
 
 def plane_partners(projections: np.ndarray) -> PlanePartners:
-    """The coincident planes of the MDP whose rows project to ``projections``.
+    """The coincident planes of the MDP whose rows project to ``projections``, and
+    which of each state's actions have different rows at all (``distinct``).
 
     Args:
         projections: ``[T, A, S]`` float64 ``P_a(x, .) . u_t`` for the vectors of
