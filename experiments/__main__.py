@@ -627,6 +627,11 @@ def _check(args) -> list[str]:
         raise ValueError(f"{flags} applies to the benchmark only; name it: benchmark")
     if getattr(args, "fits") is not None and args.task != "fit-loop":
         raise ValueError("--fits applies to --task fit-loop only")
+    if args.task == "fit-loop":
+        gridworld = [name for name in given if name not in ("task", "fits")]
+        if gridworld:
+            flags = ", ".join("--" + name.replace("_", "-") for name in gridworld)
+            raise ValueError(f"{flags} applies to the gridworld tasks, not --task fit-loop")
     return list(dict.fromkeys(names))
 
 

@@ -55,6 +55,7 @@ and kernels in ``experiments.__main__.SIZES``). Every option is an argument of
 
 from __future__ import annotations
 
+import dataclasses
 import multiprocessing
 import time
 import warnings
@@ -108,6 +109,7 @@ COLUMNS = [
     "warmup",
     "samples",
     "chains",
+    "target_accept_prob",
     "wall_s",
     "min_ess",
     "s_per_ess",
@@ -363,12 +365,30 @@ def parse_kernel(spec: str) -> tuple[str, str | None]:
     return kernel, metric or None
 
 
-def kernel_objects(kernel: str, policywalk_step: float):
-    """``(kernel, parameterisation)`` objects of the benchmark kernel ``kernel``."""
+def kernel_objects(kernel: str, policywalk_step: float, target_accept_prob=None):
+    """``(kernel, parameterisation)`` objects of the benchmark kernel ``kernel``.
+
+    ``target_accept_prob`` replaces the kernel's own step-size target (``None``: keep
+    it); a kernel without one (:func:`takes_target_accept_prob`) is an error.
+    """
     sampler, parameterisation = KERNELS[kernel]
     if isinstance(sampler, PolicyWalk):
         sampler = PolicyWalk(step_size=policywalk_step)
+    if target_accept_prob is not None:
+        if not takes_target_accept_prob(kernel):
+            takers = ", ".join(k for k in KERNELS if takes_target_accept_prob(k))
+            raise ValueError(
+                f"target_accept_prob applies to kernels that adapt a step size to an "
+                f"acceptance rate ({takers}); {kernel} has none"
+            )
+        sampler = dataclasses.replace(sampler, target_accept_prob=target_accept_prob)
     return sampler, parameterisation
+
+
+def takes_target_accept_prob(kernel: str) -> bool:
+    """Whether the benchmark kernel ``kernel`` adapts its step size to an acceptance rate."""
+    sampler = KERNELS[kernel][0]
+    return any(f.name == "target_accept_prob" for f in dataclasses.fields(sampler))
 
 
 def kernel_mass_matrix(kernel: str, mass_matrix, num_params: int) -> str:
@@ -428,6 +448,7 @@ def sample_speed(
     mass_matrix="diagonal",
     policywalk_step=0.1,
     start="prior",
+    target_accept_prob=None,
 ) -> dict:
     """Fit once and report wall time, ESS, R-hat (the caller times nothing else).
 
@@ -439,7 +460,7 @@ def sample_speed(
     """
     from inference import fit
 
-    sampler, parameterisation = kernel_objects(kernel, policywalk_step)
+    sampler, parameterisation = kernel_objects(kernel, policywalk_step, target_accept_prob)
     options = {"kernel": sampler, "parameterisation": parameterisation}
     began = time.perf_counter()
     if isinstance(sampler, MAP):
@@ -540,6 +561,12 @@ def _measure(task: str, size: int, spec: str, settings: dict, planning: dict | N
         "warmup": settings["warmup"],
         "samples": settings["samples"],
         "chains": settings["chains"],
+        # the step-size target the kernel ran with (its own unless asked for)
+        "target_accept_prob": (
+            kernel_objects(kernel, 1.0, settings["target_accept_prob"])[0].target_accept_prob
+            if takes_target_accept_prob(kernel)
+            else ""
+        ),
         "mass_matrix": mass_matrix,
         **(planning or planning_speed(mdp)),
     }
@@ -559,6 +586,7 @@ def _measure(task: str, size: int, spec: str, settings: dict, planning: dict | N
                 mass_matrix=mass_matrix,
                 policywalk_step=settings["policywalk_step"],
                 start=start,
+                target_accept_prob=settings["target_accept_prob"],
             )
         )
     row["peak_memory_mb"] = _peak_memory_mb()
@@ -583,6 +611,7 @@ def run(
     max_slow_states=145,
     start="prior",
     transitions="successors",
+    target_accept_prob=None,
     quiet=False,
 ) -> list[dict]:
     """Run every (size, kernel), writing ``benchmark.csv`` after each and ``benchmark.md``.
@@ -593,6 +622,8 @@ def run(
     skips :data:`SLOW_KERNELS` on larger MDPs; ``start="map"`` starts NUTS and MH
     chains (other than Laplace-metric ones) at the MAP (:func:`kernel_start`);
     ``transitions`` says how the task's MDP reaches ``fit`` (:data:`TRANSITIONS`);
+    ``target_accept_prob`` replaces every kernel's step-size target (each kernel must
+    have one: NUTS, MH, RefractiveNUTS);
     ``quiet`` prints nothing (by default a line per row and the tables).
     """
     from experiments.files import atomic_write_text, markdown_table, write_csv
@@ -607,6 +638,11 @@ def run(
     methods = list(methods or defaults["methods"])
     for spec in methods:
         parse_kernel(spec)
+    if target_accept_prob is not None:
+        if not 0 < target_accept_prob < 1:
+            raise ValueError(f"target_accept_prob must be in (0, 1), got {target_accept_prob}")
+        for spec in methods:  # before any row runs
+            kernel_objects(parse_kernel(spec)[0], 1.0, target_accept_prob)
     settings = {
         "warmup": defaults["warmup"] if warmup is None else warmup,
         "samples": defaults["samples"] if samples is None else samples,
@@ -617,6 +653,7 @@ def run(
         "max_slow_states": max_slow_states,
         "start": start,
         "transitions": transitions,
+        "target_accept_prob": target_accept_prob,
     }
     if transitions not in TRANSITIONS:
         raise ValueError(f"transitions must be one of {TRANSITIONS}, got {transitions!r}")
@@ -754,6 +791,13 @@ def add_arguments(parser) -> None:
         help=f"benchmark: skip {', '.join(SLOW_KERNELS)} on MDPs with more states (145)",
     )
     parser.add_argument(
+        "--target-accept-prob",
+        type=float,
+        default=None,
+        help="benchmark: the step-size adaptation's acceptance target of every kernel run "
+        "(NUTS, MH, exact-values; default: each kernel's own)",
+    )
+    parser.add_argument(
         "--start",
         choices=STARTS,
         default=None,
@@ -775,5 +819,6 @@ OPTIONS = {
     "transitions": "transitions",
     "max_slow_states": "max_slow_states",
     "start": "start",
+    "target_accept_prob": "target_accept_prob",
     "fits": "fits",
 }

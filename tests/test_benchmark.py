@@ -55,6 +55,10 @@ def test_benchmark_writes_csv(tmp_path):
     with open(tmp_path / "benchmark.csv") as handle:
         written = list(csv.DictReader(handle))
     assert list(written[0]) == COLUMNS
+    # each kernel's own step-size target, as it ran
+    assert [float(r["target_accept_prob"]) for r in written] == [
+        KERNELS[r["kernel"]][0].target_accept_prob for r in written
+    ]
     assert {r["kernel"] for r in written} == {"nuts", "nuts-values-nojac", "exact-values"}
     # the leapfrog step's timing: the refractive row only
     assert all(r[c] == "" for r in written[:3] for c in PLANE_TIME_COLUMNS)
@@ -87,6 +91,23 @@ def test_metric_per_kernel_and_size():
     assert kernel_mass_matrix("nuts-values", default, 144) == "laplace"
     with pytest.raises(ValueError, match="nuts-values does not take the laplace-adapted"):
         kernel_mass_matrix("nuts-values", "laplace-adapted", 10)
+
+
+def test_target_accept_prob_replaces_the_kernels_own(tmp_path):
+    """``target_accept_prob`` reaches the kernel object; a kernel without a step-size
+    target, or a value outside (0, 1), is refused before any row runs."""
+    default = KERNELS["exact-values"][0].target_accept_prob
+    assert kernel_objects("exact-values", 1.0)[0].target_accept_prob == default
+    assert kernel_objects("exact-values", 1.0, 0.7)[0].target_accept_prob == 0.7
+    assert kernel_objects("mh", 1.0, 0.3)[0].target_accept_prob == 0.3
+    assert KERNELS["exact-values"][0].target_accept_prob == default  # not changed in place
+    with pytest.raises(ValueError, match="policywalk has none"):
+        kernel_objects("policywalk", 0.1, 0.7)
+    with pytest.raises(ValueError, match="map-values has none"):
+        run([2], ["nuts", "map-values"], tmp_path, task="valuewalk", target_accept_prob=0.7)
+    with pytest.raises(ValueError, match=r"target_accept_prob must be in \(0, 1\)"):
+        run([2], ["nuts"], tmp_path, task="valuewalk", target_accept_prob=1.0)
+    assert not (tmp_path / "benchmark.csv").exists()
 
 
 @pytest.mark.slow

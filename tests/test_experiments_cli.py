@@ -64,6 +64,17 @@ def test_unknown_experiment_names_the_valid_ones(tmp_path):
     assert not tmp_path.joinpath(".done.json").exists()
 
 
+def test_benchmark_options_that_do_not_apply_raise(tmp_path):
+    """A gridworld option with the fit loop, or a benchmark option without the benchmark."""
+    with pytest.raises(ValueError, match="--target-accept-prob applies to the gridworld tasks"):
+        cli.main(["benchmark", "--task", "fit-loop", "--target-accept-prob", "0.7"])
+    with pytest.raises(ValueError, match="--warmup applies to the gridworld tasks"):
+        cli.main(["benchmark", "--task", "fit-loop", "--warmup", "10", "--fits", "2"])
+    with pytest.raises(ValueError, match="--target-accept-prob applies to the benchmark only"):
+        cli.main(["table1", "--target-accept-prob", "0.7", "--out", str(tmp_path)])
+    assert not tmp_path.joinpath(".done.json").exists()
+
+
 @pytest.mark.slow
 def test_module_command_reports_a_bad_name_without_a_traceback(tmp_path):
     done = subprocess.run(
