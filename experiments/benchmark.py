@@ -387,8 +387,7 @@ def kernel_objects(kernel: str, policywalk_step: float, target_accept_prob=None)
 
 def takes_target_accept_prob(kernel: str) -> bool:
     """Whether the benchmark kernel ``kernel`` adapts its step size to an acceptance rate."""
-    sampler = KERNELS[kernel][0]
-    return any(f.name == "target_accept_prob" for f in dataclasses.fields(sampler))
+    return hasattr(KERNELS[kernel][0], "target_accept_prob")
 
 
 def kernel_mass_matrix(kernel: str, mass_matrix, num_params: int) -> str:
@@ -562,10 +561,10 @@ def _measure(task: str, size: int, spec: str, settings: dict, planning: dict | N
         "samples": settings["samples"],
         "chains": settings["chains"],
         # the step-size target the kernel ran with (its own unless asked for)
-        "target_accept_prob": (
-            kernel_objects(kernel, 1.0, settings["target_accept_prob"])[0].target_accept_prob
-            if takes_target_accept_prob(kernel)
-            else ""
+        "target_accept_prob": getattr(
+            kernel_objects(kernel, 1.0, settings["target_accept_prob"])[0],
+            "target_accept_prob",
+            "",
         ),
         "mass_matrix": mass_matrix,
         **(planning or planning_speed(mdp)),
@@ -639,9 +638,8 @@ def run(
     for spec in methods:
         parse_kernel(spec)
     if target_accept_prob is not None:
-        if not 0 < target_accept_prob < 1:
-            raise ValueError(f"target_accept_prob must be in (0, 1), got {target_accept_prob}")
-        for spec in methods:  # before any row runs
+        # before any row runs: a kernel without a target, or the kernel's own range check
+        for spec in methods:
             kernel_objects(parse_kernel(spec)[0], 1.0, target_accept_prob)
     settings = {
         "warmup": defaults["warmup"] if warmup is None else warmup,
