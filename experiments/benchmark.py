@@ -157,6 +157,7 @@ METRICS = {
     "dense": Dense(),
     "laplace": Laplace(),
     "laplace-adapted": Laplace(adapt=True),
+    "laplace-averaged": Laplace(average=32),
 }
 TASK_DEFAULTS = {
     "goal": {

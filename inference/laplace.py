@@ -19,7 +19,17 @@ What is computed, in the sampler's unconstrained space ``z [D]``:
 3. ``H = U diag(w) U^T`` and the metric ``H^{-1} = U diag(1 / max(|w|, floor)) U^T``:
    the absolute value and a floor relative to ``max |w|`` make it positive
    definite when ``z*`` sits on a kink of the hard max (where ``H`` is only
-   piecewise defined) or BFGS stopped short.
+   piecewise defined) or BFGS stopped short;
+4. with ``average = n``: ``H`` replaced by the mean Hessian at ``n`` draws of
+   ``N(z*, H^{-1})`` (:func:`mean_hessian`), then regularised as in 3.
+
+Why average. In value space the prior's curvature is ``(I - gamma P_pi)^T (I - gamma
+P_pi) / sigma^2``, which depends on the greedy policy ``pi``: the mode's Hessian is
+that of the mode's region only, and the posterior spreads over many regions (on the
+145-state ValueWalk task 92 of the 144 free states change their greedy action between
+two draws). There the stated posterior, whitened by the mode's metric, has standard
+deviations from 0.29 to 3.6 (a condition number of 12); by the inverse of the mean
+Hessian over 32 Laplace draws, 0.69 to 3.0 (4.3); over the posterior's own draws, 4.0.
 
 The metric only changes how fast a chain mixes, never what it samples: NUTS with
 any fixed positive-definite metric leaves the posterior invariant. Chains start
@@ -61,12 +71,19 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import optimistix as optx
+from jax import lax
 from jax.flatten_util import ravel_pytree
 from jax.scipy.optimize import minimize
 
 from inference.adam import adam, cosine_rates
 
-__all__ = ["LaplaceApproximation", "laplace_approximation", "laplace_starts", "MAX_DIMENSION"]
+__all__ = [
+    "LaplaceApproximation",
+    "laplace_approximation",
+    "laplace_starts",
+    "mean_hessian",
+    "MAX_DIMENSION",
+]
 
 MAX_DIMENSION = 4096
 """Largest ``D`` for which a dense ``D x D`` Hessian is formed."""
@@ -78,7 +95,8 @@ class LaplaceApproximation(NamedTuple):
     mode: jax.Array
     """``[D]`` flattened unconstrained mode (sites in sorted order, as ``ravel_pytree``)."""
     inverse_mass_matrix: jax.Array
-    """``[D, D]`` regularised inverse Hessian of the potential at ``mode``."""
+    """``[D, D]`` regularised inverse Hessian of the potential at ``mode`` (of the mean
+    Hessian around it, with ``average``)."""
     potential: jax.Array
     """``U(mode)``, the potential energy at the mode."""
     converged: jax.Array
@@ -125,6 +143,28 @@ def _bfgs(flat_potential, start, max_iterations: int):
     return points[best], converged
 
 
+def mean_hessian(flat_potential, mode, inverse, key, count: int):
+    """``(mean [D, D], kept)``: the mean Hessian of ``flat_potential`` around ``mode``.
+
+    At ``count`` draws of ``N(mode, inverse)``, one Hessian at a time (memory of one
+    ``[D, D]``). A draw whose Hessian is not finite is left out; ``kept`` counts the
+    others (``mean`` is zeros where it is 0).
+    """
+    scale = jnp.linalg.cholesky(inverse)
+    noise = jax.random.normal(key, (count, mode.shape[0]), mode.dtype)
+    hessian = jax.hessian(flat_potential)
+
+    def add(carry, point):
+        total, kept = carry
+        at_point = hessian(point)
+        finite = jnp.all(jnp.isfinite(at_point))
+        return (total + jnp.where(finite, at_point, 0.0), kept + finite), None
+
+    start = (jnp.zeros_like(inverse), jnp.zeros((), mode.dtype))
+    (total, kept), _ = lax.scan(add, start, mode + noise @ scale.T)
+    return total / jnp.maximum(kept, 1.0), kept
+
+
 def laplace_approximation(
     potential_fn,
     init_params: dict,
@@ -133,6 +173,8 @@ def laplace_approximation(
     adam_learning_rate: float = 0.3,
     max_iterations: int = 1000,
     floor: float = 1e-8,
+    average: int = 0,
+    key=None,
 ) -> LaplaceApproximation:
     """Mode and regularised inverse Hessian of ``potential_fn`` (pure; ``jit`` it).
 
@@ -145,6 +187,10 @@ def laplace_approximation(
             left it 3 nats short and gave NUTS trees of 840 steps instead of 120.
         max_iterations: BFGS iteration cap.
         floor: smallest eigenvalue kept, relative to the largest in absolute value.
+        average: where positive, the metric inverts the mean Hessian at this many draws
+            of the mode's Laplace Gaussian (:func:`mean_hessian`) instead of the
+            mode's Hessian.
+        key: PRNG key of those draws (with ``average``).
     """
     start, unravel = ravel_pytree(init_params)
     if start.shape[0] > MAX_DIMENSION:
@@ -166,6 +212,13 @@ def laplace_approximation(
         mode, converged = start, jnp.array(False)
     hessian = jax.hessian(flat_potential)(mode)
     inverse, num_clipped = _regularised_inverse(hessian, floor)
+    if average:
+        if key is None:
+            raise ValueError("laplace_approximation(average=...) needs a PRNG key")
+        mean, kept = mean_hessian(flat_potential, mode, inverse, key, average)
+        # no finite Hessian among the draws: the mode's metric stays
+        hessian = jnp.where(kept > 0, mean, hessian)
+        inverse, num_clipped = _regularised_inverse(hessian, floor)
     return LaplaceApproximation(mode, inverse, flat_potential(mode), converged, num_clipped)
 
 

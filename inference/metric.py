@@ -4,7 +4,8 @@
   windowed adaptation); chains start at NumPyro's uniform initialisation, or at the
   ``init_theta`` given to :func:`inference.fit`.
 * :class:`Laplace` fixes the metric at the inverse Hessian of the potential at its
-  mode (:mod:`inference.laplace`) and starts chains at independent draws from that
+  mode (:mod:`inference.laplace`; with ``average``, of the mean Hessian at draws
+  around it) and starts chains at independent draws from that
   Gaussian; the warm-up adapts only the step size. NUTS and RefractiveNUTS.
   ``Laplace(adapt=True)`` (RefractiveNUTS): the warm-up's middle draws then replace
   it by their covariance shrunk toward it (:mod:`inference.shrinkage`).
@@ -63,6 +64,11 @@ class Laplace(Metric):
     Args:
         adam_steps: Adam steps toward the mode before the quasi-Newton polish.
         max_iterations: iterations of the quasi-Newton polish.
+        average: where positive, the metric inverts the mean Hessian of the potential
+            at this many draws of the mode's Laplace Gaussian instead of the mode's
+            Hessian (:func:`~inference.laplace.mean_hessian`): in value space the
+            curvature changes with the greedy policy, and the mode's region is one of
+            many the posterior spans.
         adapt: (RefractiveNUTS only) once, at the end of the warm-up's
             :func:`~inference.shrinkage.shrinkage_window`, replace the Laplace metric
             by the covariance of the window's draws shrunk toward it (Ledoit-Wolf),
@@ -74,7 +80,14 @@ class Laplace(Metric):
     adam_steps: int = 500
     max_iterations: int = 1000
     adapt: bool = False
+    average: int = 0
     sets_starts = True
+
+    def __post_init__(self):
+        if isinstance(self.average, bool) or not isinstance(self.average, int) or self.average < 0:
+            raise ValueError(
+                f"Laplace(average=...) is a number of draws (an int >= 0), got {self.average!r}"
+            )
 
     def prepare(self, potential_fn, z_start: dict, key, num_chains: int):
         """``(kernel options, [num_chains] starts)`` from the mode near ``z_start``.
@@ -86,7 +99,12 @@ class Laplace(Metric):
             num_chains: how many starts.
         """
         laplace = laplace_approximation(
-            potential_fn, z_start, adam_steps=self.adam_steps, max_iterations=self.max_iterations
+            potential_fn,
+            z_start,
+            adam_steps=self.adam_steps,
+            max_iterations=self.max_iterations,
+            average=self.average,
+            key=jax.random.fold_in(key, 1),  # the starts keep ``key``
         )
         unravel = ravel_pytree(z_start)[1]
         starts = jax.vmap(unravel)(laplace_starts(laplace, key, num_chains))

@@ -358,12 +358,19 @@ def _assert_matches_grid(post, mean, sd):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("prior", ["normal", "box", "normal-adapted-laplace"])
+@pytest.mark.parametrize(
+    "prior", ["normal", "box", "normal-adapted-laplace", "normal-averaged-laplace"]
+)
 def test_refractive_nuts_matches_the_exact_posterior(prior):
     """3 states: the stated posterior's grid moments, Normal(0, 1) or a uniform box;
-    the Normal also with the shrinkage metric (adapted during the warm-up only)."""
+    the Normal also with the shrinkage metric (adapted during the warm-up only) and
+    with the Laplace metric of the mean Hessian around the mode."""
     mdp, demo = _problem()
-    metric = {"metric": Laplace(adapt=True)} if prior == "normal-adapted-laplace" else {}
+    metrics = {
+        "normal-adapted-laplace": Laplace(adapt=True),
+        "normal-averaged-laplace": Laplace(average=16),
+    }
+    metric = {"metric": metrics[prior]} if prior in metrics else {}
     if prior.startswith("normal"):
         problem, bounds = BIRLProblem(mdp, dist.Normal(0.0, 1.0), eta=1.0), (-5.0, 5.0)
     else:

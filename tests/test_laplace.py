@@ -7,7 +7,7 @@ import pytest
 from conftest import mean_and_mcse, three_state_exact_posterior
 
 from inference import MAP, MH, NUTS, Dense, Laplace, PolicyWalk, Values, fit
-from inference.laplace import MAX_DIMENSION, laplace_approximation, laplace_starts
+from inference.laplace import MAX_DIMENSION, laplace_approximation, laplace_starts, mean_hessian
 
 Z = 4.0
 
@@ -40,6 +40,68 @@ def test_gaussian_potential_gives_its_mean_and_covariance(rng):
     )
 
 
+def test_mean_hessian_of_a_piecewise_quadratic_is_its_expectation():
+    """``U = |z|^2 / 2 + 1.5 sum relu(z - b)^2`` has Hessian ``diag(1 + 3 [z > b])``:
+    over ``N(0, I)`` its mean is ``1 + 3 P(z_i > b_i)`` (the normal tail), within 4 MCSE."""
+    from scipy.stats import norm
+
+    kinks = jnp.asarray([0.0, 0.5, 1.0])
+
+    def potential(z):
+        return 0.5 * jnp.sum(z**2) + 1.5 * jnp.sum(jax.nn.relu(z - kinks) ** 2)
+
+    count = 4000
+    mean, kept = mean_hessian(potential, jnp.zeros(3), jnp.eye(3), jax.random.key(0), count)
+    assert int(kept) == count
+    mean = np.asarray(mean)
+    tail = norm.sf(np.asarray(kinks))
+    mcse = 3.0 * np.sqrt(tail * (1 - tail) / count)
+    assert np.all(np.abs(np.diag(mean) - (1 + 3 * tail)) <= Z * mcse), (np.diag(mean), tail)
+    np.testing.assert_array_equal(mean - np.diag(np.diag(mean)), 0.0)  # separable
+
+
+def test_mean_hessian_leaves_out_non_finite_draws():
+    """Where ``z_0 > 1.5`` the Hessian is infinite: the mean is over the other draws."""
+
+    def potential(z):
+        return 0.5 * jnp.where(z[0] > 1.5, jnp.inf, 1.0) * z[0] ** 2 + 0.5 * z[1] ** 2
+
+    noise = jax.random.normal(jax.random.key(1), (500, 2))  # the draws, as mean_hessian's
+    mean, kept = mean_hessian(potential, jnp.zeros(2), jnp.eye(2), jax.random.key(1), 500)
+    assert int(kept) == int(np.sum(np.asarray(noise[:, 0]) <= 1.5)) < 500
+    np.testing.assert_allclose(mean, np.eye(2), atol=1e-12)
+
+
+def test_averaged_metric_of_a_gaussian_is_its_covariance(rng):
+    """A quadratic potential's Hessian is the same everywhere: averaging changes nothing."""
+    factor = rng.normal(size=(3, 3))
+    covariance = factor @ factor.T + 0.1 * np.eye(3)
+    precision = jnp.asarray(np.linalg.inv(covariance))
+
+    def potential(z):
+        return 0.5 * z["x"] @ precision @ z["x"]
+
+    options, starts, laplace = Laplace(average=16).prepare(
+        potential, {"x": jnp.zeros(3)}, jax.random.key(0), 2
+    )
+    np.testing.assert_allclose(laplace.inverse_mass_matrix, covariance, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(options["inverse_mass_matrix"], covariance, rtol=1e-6, atol=1e-9)
+    # the starts come from the same key with or without averaging
+    plain = Laplace().prepare(potential, {"x": jnp.zeros(3)}, jax.random.key(0), 2)[1]
+    np.testing.assert_allclose(starts["x"], plain["x"], rtol=1e-6, atol=1e-9)
+
+
+@pytest.mark.parametrize("average", [-1, 2.5, True, "8"])
+def test_average_is_checked(average):
+    with pytest.raises(ValueError, match="average"):
+        Laplace(average=average)
+
+
+def test_averaging_needs_a_key():
+    with pytest.raises(ValueError, match="PRNG key"):
+        laplace_approximation(lambda z: jnp.sum(z["x"] ** 2), {"x": jnp.zeros(2)}, average=4)
+
+
 def test_indefinite_hessian_is_made_positive_definite():
     """A saddle at the start: |eigenvalues| with a floor, and the clipped ones counted."""
 
@@ -64,19 +126,21 @@ def test_too_many_parameters_for_a_dense_hessian():
         {"kernel": NUTS()},
         {"kernel": NUTS(), "parameterisation": Values()},
         {"kernel": NUTS(), "parameterisation": Values(posterior="valuewalk")},
+        {"kernel": NUTS(), "parameterisation": Values(), "metric": Laplace(average=16)},
     ],
-    ids=["nuts-reward", "nuts-values", "nuts-values-nojac"],
+    ids=["nuts-reward", "nuts-values", "nuts-values-nojac", "nuts-values-averaged"],
 )
 @pytest.mark.slow
 def test_laplace_metric_samples_the_exact_posterior(exact, options):
     """The grid posterior's mean (or the no-Jacobian one's) within MCSE."""
     mdp, demo, prior, exact_mean, exact_mean_no_jacobian = exact
+    options = dict(options)
     post = fit(
         mdp,
         demo,
         prior,
         eta=1.0,
-        metric=Laplace(),
+        metric=options.pop("metric", Laplace()),
         num_warmup=300,
         num_samples=2000,
         num_chains=2,
