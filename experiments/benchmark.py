@@ -181,11 +181,14 @@ TASK_DEFAULTS = {
         # the exact kernel: the Laplace metric reshaped by the warm-up's draws (the
         # determinant's jumps make the stated posterior unlike the Laplace Gaussian);
         # measured at 145 states: min ESS 547 instead of 292 at about the same tree
-        # length (311 and 318 leaves); no gain at 37 states (README)
+        # length (311 and 318 leaves); no gain at 37 states (README). From fit's
+        # MIN_AVERAGED_METRIC_VALUES free values, fit's own default route's metric,
+        # the averaged Laplace one (up to the Laplace size limit)
         "mass_matrix": {
             "values": "laplace",
             "reward": "diagonal",
             "exact-values": "laplace-adapted",
+            "exact-values-large": "laplace-averaged",
             "laplace_max_params": 512,
         },
     },
@@ -399,8 +402,11 @@ def kernel_mass_matrix(kernel: str, mass_matrix, num_params: int) -> str:
     a key overrides its parameterisation's) with an optional
     ``"laplace_max_params"``: the default applies where the kernel takes it and the
     problem has at most that many parameters (a dense Hessian), else the diagonal
-    metric.
+    metric. A key ``"KERNEL-large"`` names the kernel's metric from
+    :data:`inference.fit.MIN_AVERAGED_METRIC_VALUES` parameters up to the Laplace
+    size limit (:data:`~inference.laplace.MAX_DIMENSION`), as fit's default route.
     """
+    from inference.fit import MIN_AVERAGED_METRIC_VALUES
     from inference.laplace import MAX_DIMENSION
 
     sampler, parameterisation = KERNELS[kernel]
@@ -410,6 +416,8 @@ def kernel_mass_matrix(kernel: str, mass_matrix, num_params: int) -> str:
         limit = mass_matrix.get("laplace_max_params", MAX_DIMENSION)
         name = mass_matrix["values" if isinstance(parameterisation, Values) else "reward"]
         name = mass_matrix.get(kernel, name)
+        if f"{kernel}-large" in mass_matrix and num_params >= MIN_AVERAGED_METRIC_VALUES:
+            name, limit = mass_matrix[f"{kernel}-large"], MAX_DIMENSION
         takes = sampler.takes_metric(METRICS[name])
         large = num_params > min(limit, MAX_DIMENSION)
         if not takes or (isinstance(METRICS[name], Laplace) and large):

@@ -3,7 +3,7 @@
 from inference.calibration import Calibration, calibrate
 from inference.cores import use_cpu_cores
 from inference.diagnostics import ConvergenceWarning, Diagnostics, diagnose
-from inference.fit import BatchMAP, default_route, fit, fit_batch, make_problem
+from inference.fit import BatchMAP, default_metric, default_route, fit, fit_batch, make_problem
 from inference.kernels import MAP, MH, NUTS, Kernel, PolicyWalk, RefractiveNUTS
 from inference.map_estimate import MAPResult, find_map, find_value_space_map
 from inference.metric import Dense, Diagonal, Laplace, Metric
@@ -42,6 +42,7 @@ __all__ = [
     "find_value_space_map",
     "fit",
     "fit_batch",
+    "default_metric",
     "default_route",
     "make_problem",
     "trace_counts",

@@ -43,6 +43,7 @@ __all__ = [
     "fit",
     "fit_batch",
     "default_route",
+    "default_metric",
     "BatchMAP",
     "make_problem",
     "resolve_chain_method",
@@ -110,6 +111,19 @@ MIN_REFRACTIVE_VALUES = 8
 #: states, NUTS on the rewards 0.012 / 0.032 / 0.040 / 0.087
 MIN_REFRACTIVE_BOX_VALUES = 100
 
+#: from this many free values fit's default RefractiveNUTS route (a Normal prior) takes
+#: the averaged Laplace metric, ``Laplace(average=AVERAGED_LAPLACE_DRAWS)``, instead of
+#: ``Laplace(adapt=True)``. On ValueWalk's task (``experiments/benchmark.py``, 100
+#: warm-up steps, seed 0) at 1025 states (2 x 400 draws) the averaged metric took 14.8 s
+#: per effective sample, the adapted one 95.6 (every tree at the depth cap); at 577
+#: states (2 x 1000 draws) 1.81 against 2.10 (175 s and R-hat 1.028 against 623 s and
+#: 1.009); at 257 states two seeds split (0.135 and 0.148 against 0.219 and 0.118),
+#: and at 145 states the adapted one was faster for three seeds of four.
+MIN_AVERAGED_METRIC_VALUES = 513
+
+#: the draws of the mode's Laplace Gaussian whose mean Hessian the averaged metric inverts
+AVERAGED_LAPLACE_DRAWS = 32
+
 _DEFAULT_HINT = (
     " (RefractiveNUTS() is fit's default for this problem: pass kernel=NUTS() for NUTS "
     "on the rewards)"
@@ -153,6 +167,21 @@ def default_route(problem: BIRLProblem) -> tuple[Kernel, Parameterisation]:
     if not fewest <= _num_params(problem, Values()) <= MAX_DIMENSION:
         return NUTS(), Rewards()
     return RefractiveNUTS(), Values()
+
+
+def default_metric(problem: BIRLProblem, num_warmup: int) -> Metric:
+    """The metric :func:`fit` gives the default ``RefractiveNUTS()`` route when none is given.
+
+    Under a uniform box the diagonal one (the Laplace Gaussian ignores the walls); from
+    :data:`MIN_AVERAGED_METRIC_VALUES` free values the averaged Laplace metric; else
+    the Laplace metric adapted to the warm-up's draws, where the warm-up has room for
+    its window (``Laplace()`` where not).
+    """
+    if box_bounds(problem.prior.support) is not None:
+        return Diagonal()
+    if _num_params(problem, Values()) >= MIN_AVERAGED_METRIC_VALUES:
+        return Laplace(average=AVERAGED_LAPLACE_DRAWS)
+    return Laplace(adapt=shrinkage_window(num_warmup) != (0, 0))
 
 
 def _check_combination(kernel: Kernel, parameterisation: Parameterisation, problem) -> None:
@@ -237,15 +266,15 @@ def fit(
             ``PolicyWalk`` or ``MAP`` from :mod:`inference.kernels`, each with its own
             options. With neither ``kernel`` nor ``parameterisation`` given, the
             problem's :func:`default_route`: ``RefractiveNUTS()`` in ``Values()`` for a
-            Normal prior on a state reward (hard backup, fixed ``eta``, 8 to 512 free
-            values), else ``NUTS()`` on ``Rewards()``.
+            Normal prior on a state reward (hard backup, fixed ``eta``, 8 to 4096 free
+            values) or a uniform box (100 to 4096), else ``NUTS()`` on ``Rewards()``.
         parameterisation: :class:`~inference.parameterisation.Rewards` (default with a
             given kernel) or ``Values``, each with ``posterior="stated"`` or
             ``"valuewalk"``.
         metric: :class:`~inference.metric.Diagonal` (default), ``Dense`` or, for NUTS
             and RefractiveNUTS, ``Laplace`` (MCMC kernels other than PolicyWalk);
-            ``Laplace(adapt=True)`` for RefractiveNUTS (the default on the default
-            route, or ``Laplace()`` for a warm-up too short for its window).
+            ``Laplace(adapt=True)`` for RefractiveNUTS; ``Laplace(average=n)``. On the
+            default route the default is :func:`default_metric`'s.
         num_warmup, num_samples, num_chains: MCMC sizes per chain (default 500, 1000, 2).
         chain_method: ``"parallel"`` (a device per chain), ``"sequential"``, or
             ``"vectorized"`` (NUTS chains in lockstep on one device); default parallel
@@ -291,11 +320,8 @@ def fit(
 
     assert isinstance(kernel, MCMCKernelSpec)
     num_warmup = check_count("num_warmup", 500 if num_warmup is None else num_warmup, 0)
-    box = box_bounds(problem.prior.support) is not None
-    if metric is None and defaulted and isinstance(kernel, RefractiveNUTS) and not box:
-        # the Laplace metric adapted to the stated posterior where the warm-up has room
-        # (under a box the diagonal one: the Laplace Gaussian ignores the walls)
-        metric = Laplace(adapt=shrinkage_window(num_warmup) != (0, 0))
+    if metric is None and defaulted and isinstance(kernel, RefractiveNUTS):
+        metric = default_metric(problem, num_warmup)
     metric = Diagonal() if metric is None else metric
     if not isinstance(metric, Metric):
         raise ValueError(f"metric must be Diagonal(), Dense() or Laplace(), got {metric!r}")

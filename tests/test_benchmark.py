@@ -87,7 +87,16 @@ def test_metric_per_kernel_and_size():
         kernel_mass_matrix("mh-values", "laplace", 10)
     # the exact kernel's own default, which NUTS cannot run
     assert kernel_mass_matrix("exact-values", default, 144) == "laplace-adapted"
-    assert kernel_mass_matrix("exact-values", default, 1024) == "diagonal"
+    # from fit's size for it, the averaged metric of fit's default route; diagonal where
+    # no dense Hessian is formed
+    from inference.fit import MIN_AVERAGED_METRIC_VALUES
+    from inference.laplace import MAX_DIMENSION
+
+    below = kernel_mass_matrix("exact-values", default, MIN_AVERAGED_METRIC_VALUES - 1)
+    assert below == "laplace-adapted"
+    at = kernel_mass_matrix("exact-values", default, MIN_AVERAGED_METRIC_VALUES)
+    assert at == "laplace-averaged"
+    assert kernel_mass_matrix("exact-values", default, MAX_DIMENSION + 1) == "diagonal"
     assert kernel_mass_matrix("nuts-values", default, 144) == "laplace"
     with pytest.raises(ValueError, match="nuts-values does not take the laplace-adapted"):
         kernel_mass_matrix("nuts-values", "laplace-adapted", 10)

@@ -51,7 +51,7 @@ def test_the_default_route_follows_the_problem(options, route):
     assert default_route(problem) == route
 
 
-def test_the_default_is_refractive_from_8_to_512_free_values():
+def test_the_default_is_refractive_from_8_to_4096_free_values():
     from inference.fit import MIN_REFRACTIVE_VALUES
     from inference.laplace import MAX_DIMENSION
 
@@ -65,7 +65,7 @@ def test_the_default_is_refractive_from_8_to_512_free_values():
     assert route(_ring(MAX_DIMENSION + 1)) == ON_REWARDS
 
 
-def test_under_a_box_the_default_is_refractive_from_100_to_512_free_values():
+def test_under_a_box_the_default_is_refractive_from_100_to_4096_free_values():
     from inference.fit import MIN_REFRACTIVE_BOX_VALUES
     from inference.laplace import MAX_DIMENSION
 
@@ -78,6 +78,23 @@ def test_under_a_box_the_default_is_refractive_from_100_to_512_free_values():
     assert route(_ring(MAX_DIMENSION + 1)) == ON_REWARDS
     # the bound is the box's: a Normal prior on as many values is refractive already
     assert route(_ring(MIN_REFRACTIVE_BOX_VALUES - 1), dist.Normal(0.0, 1.0)) == REFRACTIVE
+
+
+def test_the_default_metric_follows_the_size_and_the_prior():
+    """Laplace adapted to the warm-up (fixed where the warm-up is too short for its
+    window) below fit's size for the averaged metric, averaged from it; diagonal under
+    a box."""
+    from inference import Diagonal
+    from inference.fit import AVERAGED_LAPLACE_DRAWS, MIN_AVERAGED_METRIC_VALUES, default_metric
+
+    normal = dist.Normal(0.0, 1.0)
+    below = BIRLProblem(_ring(MIN_AVERAGED_METRIC_VALUES - 1), normal)
+    at = BIRLProblem(_ring(MIN_AVERAGED_METRIC_VALUES), normal)
+    assert default_metric(below, num_warmup=500) == Laplace(adapt=True)
+    assert default_metric(below, num_warmup=10) == Laplace()
+    assert default_metric(at, num_warmup=500) == Laplace(average=AVERAGED_LAPLACE_DRAWS)
+    boxed = BIRLProblem(_ring(MIN_AVERAGED_METRIC_VALUES), uniform_box(-1.0, 1.0))
+    assert default_metric(boxed, num_warmup=500) == Diagonal()
 
 
 @pytest.mark.slow
