@@ -77,6 +77,7 @@ from inference import (
     Rewards,
     Values,
 )
+from inference.fit import AVERAGED_LAPLACE_DRAWS, MIN_AVERAGED_METRIC_VALUES
 
 PLANNING_COLUMNS = (
     "forward_s",
@@ -157,7 +158,8 @@ METRICS = {
     "dense": Dense(),
     "laplace": Laplace(),
     "laplace-adapted": Laplace(adapt=True),
-    "laplace-averaged": Laplace(average=32),
+    # fit's default route's averaged metric (inference.default_metric)
+    "laplace-averaged": Laplace(average=AVERAGED_LAPLACE_DRAWS),
 }
 TASK_DEFAULTS = {
     "goal": {
@@ -406,7 +408,6 @@ def kernel_mass_matrix(kernel: str, mass_matrix, num_params: int) -> str:
     :data:`inference.fit.MIN_AVERAGED_METRIC_VALUES` parameters up to the Laplace
     size limit (:data:`~inference.laplace.MAX_DIMENSION`), as fit's default route.
     """
-    from inference.fit import MIN_AVERAGED_METRIC_VALUES
     from inference.laplace import MAX_DIMENSION
 
     sampler, parameterisation = KERNELS[kernel]

@@ -150,8 +150,6 @@ def mean_hessian(flat_potential, mode, inverse, key, count: int):
     ``[D, D]``). A draw whose Hessian is not finite is left out; ``kept`` counts the
     others (``mean`` is zeros where it is 0).
     """
-    scale = jnp.linalg.cholesky(inverse)
-    noise = jax.random.normal(key, (count, mode.shape[0]), mode.dtype)
     hessian = jax.hessian(flat_potential)
 
     def add(carry, point):
@@ -161,7 +159,7 @@ def mean_hessian(flat_potential, mode, inverse, key, count: int):
         return (total + jnp.where(finite, at_point, 0.0), kept + finite), None
 
     start = (jnp.zeros_like(inverse), jnp.zeros((), mode.dtype))
-    (total, kept), _ = lax.scan(add, start, mode + noise @ scale.T)
+    (total, kept), _ = lax.scan(add, start, _gaussian_draws(mode, inverse, key, count))
     return total / jnp.maximum(kept, 1.0), kept
 
 
@@ -224,6 +222,11 @@ def laplace_approximation(
 
 def laplace_starts(laplace: LaplaceApproximation, key, num_chains: int) -> jax.Array:
     """``[num_chains, D]`` independent draws from ``N(mode, inverse_mass_matrix)``."""
-    scale = jnp.linalg.cholesky(laplace.inverse_mass_matrix)
-    noise = jax.random.normal(key, (num_chains, laplace.mode.shape[0]), laplace.mode.dtype)
-    return laplace.mode + noise @ scale.T
+    return _gaussian_draws(laplace.mode, laplace.inverse_mass_matrix, key, num_chains)
+
+
+def _gaussian_draws(mean, covariance, key, count: int) -> jax.Array:
+    """``[count, D]`` independent draws from ``N(mean [D], covariance [D, D])``."""
+    scale = jnp.linalg.cholesky(covariance)
+    noise = jax.random.normal(key, (count, mean.shape[0]), mean.dtype)
+    return mean + noise @ scale.T
