@@ -156,6 +156,7 @@ KERNELS = {
 METRICS = {
     "diagonal": Diagonal(),
     "dense": Dense(),
+    "dense-shrunk": Dense(shrinkage=True),
     "laplace": Laplace(),
     "laplace-adapted": Laplace(adapt=True),
     # fit's default route's averaged metric (inference.default_metric)
@@ -167,7 +168,10 @@ TASK_DEFAULTS = {
         "samples": 1000,
         "methods": ["nuts", "mh", "policywalk"],
         "policywalk_step": 0.1,
-        "mass_matrix": {"values": "diagonal", "reward": "diagonal"},
+        # the exact kernel: fit's default under a box (inference.default_metric), a
+        # dense metric from each warm-up window's draws shrunk toward their diagonal;
+        # at 144 states trees of 42-46 leaves against 112-140 for the diagonal one
+        "mass_matrix": {"values": "diagonal", "reward": "diagonal", "exact-values": "dense-shrunk"},
     },
     "valuewalk": {
         "warmup": 100,

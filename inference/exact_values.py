@@ -18,7 +18,11 @@ of every transition, so rounding in the rank-one updates does not accumulate.
 With ``shrinkage_adaptation`` the dense metric given (the Laplace one) is replaced,
 once, by the covariance of the warm-up's middle draws shrunk toward it
 (:mod:`inference.shrinkage`): the Laplace metric describes the smooth part of the
-posterior only, and the determinant's jumps reshape it.
+posterior only, and the determinant's jumps reshape it. With ``diagonal_shrinkage``
+the metric starts at the identity and, at the end of each of NumPyro's slow warm-up
+windows, becomes the covariance of that window's draws shrunk toward its diagonal
+(``Dense(shrinkage=True)``): for a box prior, whose walls the Laplace Gaussian does
+not see.
 """
 
 from __future__ import annotations
@@ -36,7 +40,13 @@ from numpyro.infer.mcmc import MCMCKernel
 from inference.metropolis import running_mean
 from inference.nuts_tree import build_trajectory
 from inference.refraction import PiecewiseTarget, refractive_leapfrog
-from inference.shrinkage import dense_factors, shrinkage_window, shrunk_covariance
+from inference.shrinkage import (
+    adaptation_windows,
+    dense_factors,
+    shrinkage_window,
+    shrunk_covariance,
+    shrunk_to_diagonal,
+)
 from models.planning import value_iteration
 from models.priors import box_bounds
 from models.value_space import check_state_reward
@@ -145,8 +155,8 @@ RefractiveState.__doc__ = """State of :class:`RefractiveNUTSKernel`.
    has no weight and the trajectory ends there).
  - **step_size** - the step size of this transition.
  - **adapt_state** - NumPyro ``HMCAdaptState``.
- - **window_draws** - ``[K, F]`` the shrinkage window's draws (``K = 0`` without
-   ``shrinkage_adaptation``).
+ - **window_draws** - ``[K, F]`` the current shrinkage window's draws (``K`` its
+   longest window; 0 without ``shrinkage_adaptation`` or ``diagonal_shrinkage``).
  - **rng_key** - PRNG key.
 """
 
@@ -167,6 +177,12 @@ class RefractiveNUTSKernel(MCMCKernel):
             covariance of the draws of the warm-up's
             :func:`~inference.shrinkage.shrinkage_window`, shrunk toward it; the
             step size is adapted afresh afterwards.
+        diagonal_shrinkage: a dense metric from the identity (or the dense
+            ``inverse_mass_matrix`` given), replaced at the end of each of NumPyro's
+            slow warm-up windows (:func:`~inference.shrinkage.adaptation_windows`) by
+            the covariance of the window's draws shrunk toward its diagonal
+            (:func:`~inference.shrinkage.shrunk_to_diagonal`), the step size then
+            adapted afresh; a window in which a value never moved leaves the metric.
     """
 
     sample_field = "values"
@@ -182,12 +198,18 @@ class RefractiveNUTSKernel(MCMCKernel):
         inverse_mass_matrix=None,
         adapt_mass_matrix: bool = True,
         shrinkage_adaptation: bool = False,
+        diagonal_shrinkage: bool = False,
     ):
         given_dense = dense_mass and inverse_mass_matrix is not None
         if shrinkage_adaptation and (adapt_mass_matrix or not given_dense):
             raise ValueError(
                 "shrinkage_adaptation shrinks toward a given dense inverse_mass_matrix, "
                 "with adapt_mass_matrix=False"
+            )
+        if diagonal_shrinkage and (shrinkage_adaptation or not dense_mass):
+            raise ValueError(
+                "diagonal_shrinkage adapts a dense metric (dense_mass=True) of its own, "
+                "without shrinkage_adaptation"
             )
         self.target = target
         self._step_size = step_size
@@ -197,7 +219,8 @@ class RefractiveNUTSKernel(MCMCKernel):
         self._inverse_mass_matrix = inverse_mass_matrix
         self._adapt_mass_matrix = adapt_mass_matrix
         self._shrinkage_adaptation = shrinkage_adaptation
-        self._window = (0, 0)
+        self._diagonal_shrinkage = diagonal_shrinkage
+        self._windows = ()
         self._update = refractive_leapfrog(target, max_events)
         self._num_warmup = 0
         self._wa_update = None
@@ -213,13 +236,22 @@ class RefractiveNUTSKernel(MCMCKernel):
     def init(self, rng_key, num_warmup, init_params, model_args, model_kwargs):
         self._num_warmup = num_warmup
         values = init_params["values"] if isinstance(init_params, dict) else init_params
+        inverse_mass = self._inverse_mass_matrix
+        adapt_mass = self._adapt_mass_matrix
         if self._shrinkage_adaptation:
-            self._window = shrinkage_window(num_warmup)
+            window = shrinkage_window(num_warmup)
+            self._windows = (window,) if window[1] > window[0] else ()
+        if self._diagonal_shrinkage:
+            # NumPyro's windows, its estimate replaced: the mass matrix is ours
+            self._windows = adaptation_windows(num_warmup)
+            adapt_mass = False
+            if inverse_mass is None:
+                inverse_mass = jnp.eye(values.shape[0], dtype=values.dtype)
         rng_key, key_wa = random.split(rng_key)
         wa_init, self._wa_update = warmup_adapter(
             num_warmup,
             adapt_step_size=True,
-            adapt_mass_matrix=self._adapt_mass_matrix,
+            adapt_mass_matrix=adapt_mass,
             dense_mass=self._dense_mass,
             target_accept_prob=self._target_accept_prob,
         )
@@ -229,7 +261,7 @@ class RefractiveNUTSKernel(MCMCKernel):
             IntegratorState(values, None, potential, grad),
             key_wa,
             self._step_size,
-            inverse_mass_matrix=self._inverse_mass_matrix,
+            inverse_mass_matrix=inverse_mass,
             mass_matrix_size=values.shape[0],
         )
         zero = jnp.zeros((), values.dtype)
@@ -250,7 +282,7 @@ class RefractiveNUTSKernel(MCMCKernel):
             zero,
             jnp.asarray(self._step_size, values.dtype),
             wa_state,
-            jnp.zeros((self._window[1] - self._window[0],) + values.shape, values.dtype),
+            jnp.zeros((self._longest_window(),) + values.shape, values.dtype),
             rng_key,
         )
 
@@ -309,16 +341,29 @@ class RefractiveNUTSKernel(MCMCKernel):
             rng_key,
         )
 
+    def _longest_window(self) -> int:
+        return max((end - start for start, end in self._windows), default=0)
+
     def _shrink(self, i, values, window_draws, adapt):
-        """Keep draw ``i`` if in the window; at its last, the shrunk metric and a new step size."""
-        start, end = self._window
-        inside = (i >= start) & (i < end)
-        kept = window_draws.at[jnp.clip(i - start, 0, end - start - 1)].set(values)
-        window_draws = jnp.where(inside, kept, window_draws)
+        """Keep draw ``i`` if in a window; at a window's last, the new metric and step size."""
+        starts = jnp.array([start for start, _ in self._windows])
+        ends = jnp.array([end for _, end in self._windows])
+        inside = (i >= starts) & (i < ends)
+        start, end = starts[jnp.argmax(inside)], ends[jnp.argmax(inside)]
+        kept = window_draws.at[jnp.clip(i - start, 0, window_draws.shape[0] - 1)].set(values)
+        window_draws = jnp.where(jnp.any(inside), kept, window_draws)
 
         def replace(adapt):
-            inverse_mass = shrunk_covariance(window_draws, adapt.inverse_mass_matrix)
-            sqrt, sqrt_inv = dense_factors(inverse_mass)
+            if self._diagonal_shrinkage:
+                estimate = shrunk_to_diagonal(window_draws, (end - start).astype(values.dtype))
+            else:
+                estimate = shrunk_covariance(window_draws, adapt.inverse_mass_matrix)
+            sqrt, sqrt_inv = dense_factors(estimate)
+            # a window in which a value never moved (a stuck chain) keeps the metric
+            usable = jnp.all(jnp.isfinite(sqrt)) & jnp.all(jnp.isfinite(sqrt_inv))
+            inverse_mass = jnp.where(usable, estimate, adapt.inverse_mass_matrix)
+            sqrt = jnp.where(usable, sqrt, adapt.mass_matrix_sqrt)
+            sqrt_inv = jnp.where(usable, sqrt_inv, adapt.mass_matrix_sqrt_inv)
             # NumPyro's window end: dual averaging restarted at 10x the step size
             ss_state = dual_averaging()[0](jnp.log(10.0) + jnp.log(adapt.step_size))
             return adapt._replace(
@@ -328,7 +373,8 @@ class RefractiveNUTSKernel(MCMCKernel):
                 ss_state=ss_state,
             )
 
-        return window_draws, jax.lax.cond(i == end - 1, replace, lambda a: a, adapt)
+        last = jnp.any(inside) & (i == end - 1)
+        return window_draws, jax.lax.cond(last, replace, lambda a: a, adapt)
 
     def __getstate__(self):
         state = self.__dict__.copy()

@@ -25,13 +25,13 @@ from inference.distributed import run_batched
 from inference.kernels import MAP, NUTS, Kernel, MCMCKernelSpec, PolicyWalk, RefractiveNUTS
 from inference.laplace import MAX_DIMENSION
 from inference.map_estimate import find_map, find_value_space_map
-from inference.metric import Diagonal, Laplace, Metric
+from inference.metric import Dense, Diagonal, Laplace, Metric
 from inference.parameterisation import Parameterisation, Rewards, Values
 from inference.policywalk import lattice_origin
 from inference.posterior import MAPFit, Posterior
 from inference.programs import count_trace
 from inference.sampling import Plan, sample_chains
-from inference.shrinkage import MIN_WINDOW, shrinkage_window
+from inference.shrinkage import MIN_WINDOW, adaptation_windows, shrinkage_window
 from models.birl import BIRLProblem
 from models.checks import check_count, check_seed
 from models.demonstration import Demonstration, bucket_length
@@ -105,11 +105,12 @@ def make_problem(
 MIN_REFRACTIVE_VALUES = 8
 
 #: the fewest free values for which :func:`default_route` picks RefractiveNUTS under a
-#: uniform box prior (with the diagonal metric: the Laplace Gaussian ignores the walls).
-#: On the goal task of ``experiments/benchmark.py`` (500 warm-up steps, 2 x 1000 draws)
-#: it took 0.032 / 0.043 / 0.029 / 0.048 s per effective sample at 36 / 64 / 100 / 144
-#: states, NUTS on the rewards 0.012 / 0.032 / 0.040 / 0.087
-MIN_REFRACTIVE_BOX_VALUES = 100
+#: uniform box prior (with ``Dense(shrinkage=True)``: the Laplace Gaussian ignores the
+#: walls). On the goal task of ``experiments/benchmark.py`` (500 warm-up steps, 2 x 1000
+#: draws, one sitting) it took 0.021 / 0.011 / 0.013 / 0.028 s per effective sample at
+#: 36 / 64 / 100 / 144 states, NUTS on the rewards 0.018 / 0.051 / 0.053 / 0.103; sizes
+#: between 36 and 64 were not measured
+MIN_REFRACTIVE_BOX_VALUES = 64
 
 #: from this many free values fit's default RefractiveNUTS route (a Normal prior) takes
 #: the averaged Laplace metric, ``Laplace(average=AVERAGED_LAPLACE_DRAWS)``, instead of
@@ -172,13 +173,18 @@ def default_route(problem: BIRLProblem) -> tuple[Kernel, Parameterisation]:
 def default_metric(problem: BIRLProblem, num_warmup: int) -> Metric:
     """The metric :func:`fit` gives the default ``RefractiveNUTS()`` route when none is given.
 
-    Under a uniform box the diagonal one (the Laplace Gaussian ignores the walls); from
+    Under a uniform box a dense metric adapted over the warm-up's windows by shrinkage
+    toward each window's diagonal, ``Dense(shrinkage=True)`` (the Laplace Gaussian
+    ignores the walls; ``Diagonal()`` where the warm-up has no such window); from
     :data:`MIN_AVERAGED_METRIC_VALUES` free values the averaged Laplace metric; else
     the Laplace metric adapted to the warm-up's draws, where the warm-up has room for
     its window (``Laplace()`` where not).
     """
     if box_bounds(problem.prior.support) is not None:
-        return Diagonal()
+        # on the goal task at 144 states (benchmark, 500 warm-up steps, three seeds)
+        # 0.024-0.032 s per effective sample with trees of 42-46 leaves, against
+        # 0.037-0.047 and 112-140 leaves for the adapted diagonal metric
+        return Dense(shrinkage=True) if adaptation_windows(num_warmup) else Diagonal()
     if _num_params(problem, Values()) >= MIN_AVERAGED_METRIC_VALUES:
         return Laplace(average=AVERAGED_LAPLACE_DRAWS)
     return Laplace(adapt=shrinkage_window(num_warmup) != (0, 0))
@@ -267,13 +273,14 @@ def fit(
             options. With neither ``kernel`` nor ``parameterisation`` given, the
             problem's :func:`default_route`: ``RefractiveNUTS()`` in ``Values()`` for a
             Normal prior on a state reward (hard backup, fixed ``eta``, 8 to 4096 free
-            values) or a uniform box (100 to 4096), else ``NUTS()`` on ``Rewards()``.
+            values) or a uniform box (64 to 4096), else ``NUTS()`` on ``Rewards()``.
         parameterisation: :class:`~inference.parameterisation.Rewards` (default with a
             given kernel) or ``Values``, each with ``posterior="stated"`` or
             ``"valuewalk"``.
         metric: :class:`~inference.metric.Diagonal` (default), ``Dense`` or, for NUTS
             and RefractiveNUTS, ``Laplace`` (MCMC kernels other than PolicyWalk);
-            ``Laplace(adapt=True)`` for RefractiveNUTS; ``Laplace(average=n)``. On the
+            ``Laplace(adapt=True)`` and ``Dense(shrinkage=True)`` for RefractiveNUTS;
+            ``Laplace(average=n)``. On the
             default route the default is :func:`default_metric`'s.
         num_warmup, num_samples, num_chains: MCMC sizes per chain (default 500, 1000, 2).
         chain_method: ``"parallel"`` (a device per chain), ``"sequential"``, or
@@ -326,9 +333,9 @@ def fit(
     if not isinstance(metric, Metric):
         raise ValueError(f"metric must be Diagonal(), Dense() or Laplace(), got {metric!r}")
     if kernel.metrics and not kernel.takes_metric(metric):
-        if isinstance(metric, kernel.metrics):  # Laplace(adapt=True)
+        if isinstance(metric, kernel.metrics):  # Laplace(adapt=True), Dense(shrinkage=True)
             raise ValueError(
-                f"Laplace(adapt=True) applies to RefractiveNUTS, not {type(kernel).__name__}: "
+                f"{metric!r} applies to RefractiveNUTS, not {type(kernel).__name__}: "
                 "use Laplace() or Dense()"
             )
         raise ValueError(f"{type(metric).__name__}() is not a metric of {type(kernel).__name__}")

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpyro.infer
 
-from inference.metric import Dense, Diagonal, Laplace, Metric
+from inference.metric import Dense, Diagonal, Laplace, Metric, shrinks
 from inference.mh import RandomWalkMH
 from inference.parameterisation import Rewards, Values
 from inference.policywalk import PolicyWalkKernel
@@ -67,11 +67,11 @@ class MCMCKernelSpec(Kernel):
     #: whether it takes a start (``init_theta``)
     takes_start: bool = True
     #: whether it adapts a Laplace metric to the draws (``Laplace(adapt=True)``)
-    adapts_laplace: bool = False
+    adapts_by_shrinkage: bool = False
 
     def takes_metric(self, metric: Metric) -> bool:
         """Whether ``metric`` is one this kernel runs with."""
-        if isinstance(metric, Laplace) and metric.adapt and not self.adapts_laplace:
+        if shrinks(metric) and not self.adapts_by_shrinkage:
             return False
         return isinstance(metric, self.metrics)
 
@@ -144,7 +144,7 @@ class RefractiveNUTS(MCMCKernelSpec):
     max_events: int = 1000
     parameterisations = (Values,)
     metrics = (Diagonal, Dense, Laplace)
-    adapts_laplace = True
+    adapts_by_shrinkage = True
     latent_eta = False
     vectorized = True
     extra_fields = (

@@ -2,7 +2,10 @@
 
 * :class:`Diagonal` and :class:`Dense` are adapted over the warm-up (NumPyro's
   windowed adaptation); chains start at NumPyro's uniform initialisation, or at the
-  ``init_theta`` given to :func:`inference.fit`.
+  ``init_theta`` given to :func:`inference.fit`. ``Dense(shrinkage=True)``
+  (RefractiveNUTS): over the same windows, each window's covariance shrunk toward its
+  diagonal (:func:`inference.shrinkage.shrunk_to_diagonal`) instead of toward
+  ``1e-3 I`` as NumPyro regularises it.
 * :class:`Laplace` fixes the metric at the inverse Hessian of the potential at its
   mode (:mod:`inference.laplace`; with ``average``, of the mean Hessian at draws
   around it) and starts chains at independent draws from that
@@ -23,7 +26,7 @@ from jax.flatten_util import ravel_pytree
 
 from inference.laplace import laplace_approximation, laplace_starts
 
-__all__ = ["Metric", "Diagonal", "Dense", "Laplace"]
+__all__ = ["Metric", "Diagonal", "Dense", "Laplace", "shrinks"]
 
 
 class Metric:
@@ -47,9 +50,21 @@ class Diagonal(Metric):
 
 @dataclass(frozen=True)
 class Dense(Metric):
-    """A dense metric adapted over the warm-up."""
+    """A dense metric adapted over the warm-up.
+
+    Args:
+        shrinkage: (RefractiveNUTS only) at the end of each of NumPyro's slow warm-up
+            windows, the covariance of the window's draws shrunk toward its diagonal
+            by the Ledoit-Wolf intensity, where NumPyro shrinks it toward ``1e-3 I``
+            with a fixed weight. A few hundred draws then estimate a 144-dimensional
+            metric: the metric of ``fit``'s default route under a box prior.
+    """
+
+    shrinkage: bool = False
 
     def options(self) -> dict:
+        if self.shrinkage:
+            return {"dense_mass": True, "diagonal_shrinkage": True}
         return {"dense_mass": True}
 
 
@@ -117,6 +132,13 @@ class Laplace(Metric):
         if self.adapt:
             options["shrinkage_adaptation"] = True
         return options, starts, laplace
+
+
+def shrinks(metric: Metric) -> bool:
+    """Whether ``metric`` is adapted by RefractiveNUTS's shrinkage (no other kernel's)."""
+    return (isinstance(metric, Laplace) and metric.adapt) or (
+        isinstance(metric, Dense) and metric.shrinkage
+    )
 
 
 def zeros_like_sites(z: dict) -> dict:

@@ -13,15 +13,29 @@ covariance matrices", J. Multivariate Anal. 2004)::
     a = min(1, sum_i ||y_i y_i^T - C||^2 / (n^2 ||C - I||^2)).
 
 The draws decide the directions where they carry information; the reference keeps
-the rest. All arrays are ``float`` JAX arrays; the functions are pure and jittable.
+the rest. Without a reference (:func:`shrunk_to_diagonal`, the metric of
+``Dense(shrinkage=True)``) the draws are whitened by their own variances, i.e. their
+correlation matrix is shrunk toward the identity: at 144 states of the box's goal
+task, 325 draws gave a metric under which the posterior's condition number (of the
+square root) is 3.4, where the draws' variances alone leave 27.
+
+All arrays are ``float`` JAX arrays; the functions are pure and jittable.
 """
 
 from __future__ import annotations
 
 import jax.numpy as jnp
 from jax.scipy.linalg import solve_triangular
+from numpyro.infer.hmc_util import build_adaptation_schedule
 
-__all__ = ["shrinkage_window", "ledoit_wolf_to_identity", "shrunk_covariance", "dense_factors"]
+__all__ = [
+    "shrinkage_window",
+    "adaptation_windows",
+    "ledoit_wolf_to_identity",
+    "shrunk_covariance",
+    "shrunk_to_diagonal",
+    "dense_factors",
+]
 
 #: the least number of draws a shrinkage window may hold
 MIN_WINDOW = 10
@@ -39,10 +53,26 @@ def shrinkage_window(num_warmup: int) -> tuple[int, int]:
     return (start, end) if end - start >= MIN_WINDOW else (0, 0)
 
 
-def ledoit_wolf_to_identity(whitened):
-    """``(covariance [F, F], intensity)`` of ``whitened [n, F]`` draws, shrunk toward ``I``."""
-    n = whitened.shape[0]
-    centred = whitened - whitened.mean(axis=0)
+def adaptation_windows(num_warmup: int) -> tuple[tuple[int, int], ...]:
+    """``((start, end), ...)``, half-open: NumPyro's slow windows of a warm-up.
+
+    The windows over which NumPyro's own adaptation estimates a metric (75 fast
+    iterations first, windows doubling from 25 draws, 50 fast ones last); none for a
+    warm-up under 20 iterations.
+    """
+    windows = build_adaptation_schedule(num_warmup)[1:-1]
+    return tuple((int(w.start), int(w.end) + 1) for w in windows)
+
+
+def ledoit_wolf_to_identity(whitened, count=None):
+    """``(covariance [F, F], intensity)`` of ``whitened [n, F]`` draws, shrunk toward ``I``.
+
+    With ``count``, only the first ``count`` rows are draws (the rest are ignored).
+    """
+    n = whitened.shape[0] if count is None else count
+    rows = jnp.arange(whitened.shape[0]) < n
+    mean = jnp.sum(jnp.where(rows[:, None], whitened, 0.0), axis=0) / n
+    centred = jnp.where(rows[:, None], whitened - mean, 0.0)
     sample = centred.T @ centred / n
     # sum_i ||y_i y_i^T - C||_F^2 = sum_i ||y_i||^4 - n ||C||_F^2 (centred y_i)
     spread = (jnp.sum(jnp.sum(centred**2, axis=1) ** 2) - n * jnp.sum(sample**2)) / n**2
@@ -58,6 +88,22 @@ def shrunk_covariance(draws, reference):
     whitened = solve_triangular(chol, draws.T, lower=True).T
     shrunk, _ = ledoit_wolf_to_identity(whitened)
     covariance = chol @ shrunk @ chol.T
+    return (covariance + covariance.T) / 2
+
+
+def shrunk_to_diagonal(draws, count):
+    """``[F, F]``: the covariance of the first ``count`` of ``draws [K, F]``, shrunk
+    toward its diagonal.
+
+    NaN where a coordinate did not move over the draws (its variance is zero).
+    """
+    rows = jnp.arange(draws.shape[0]) < count
+    mean = jnp.sum(jnp.where(rows[:, None], draws, 0.0), axis=0) / count
+    centred = jnp.where(rows[:, None], draws - mean, 0.0)
+    scale = jnp.sqrt(jnp.sum(centred**2, axis=0) / count)
+    scale = jnp.where(scale > 0, scale, jnp.nan)
+    correlation, _ = ledoit_wolf_to_identity(centred / scale, count)
+    covariance = scale[:, None] * correlation * scale[None, :]
     return (covariance + covariance.T) / 2
 
 

@@ -82,9 +82,9 @@ def test_under_a_box_the_default_is_refractive_from_100_to_4096_free_values():
 
 def test_the_default_metric_follows_the_size_and_the_prior():
     """Laplace adapted to the warm-up (fixed where the warm-up is too short for its
-    window) below fit's size for the averaged metric, averaged from it; diagonal under
-    a box."""
-    from inference import Diagonal
+    window) below fit's size for the averaged metric, averaged from it; under a box the
+    dense one shrunk toward the windows' diagonals (diagonal without a window)."""
+    from inference import Dense, Diagonal
     from inference.fit import AVERAGED_LAPLACE_DRAWS, MIN_AVERAGED_METRIC_VALUES, default_metric
 
     normal = dist.Normal(0.0, 1.0)
@@ -94,18 +94,20 @@ def test_the_default_metric_follows_the_size_and_the_prior():
     assert default_metric(below, num_warmup=10) == Laplace()
     assert default_metric(at, num_warmup=500) == Laplace(average=AVERAGED_LAPLACE_DRAWS)
     boxed = BIRLProblem(_ring(MIN_AVERAGED_METRIC_VALUES), uniform_box(-1.0, 1.0))
-    assert default_metric(boxed, num_warmup=500) == Diagonal()
+    assert default_metric(boxed, num_warmup=500) == Dense(shrinkage=True)
+    assert default_metric(boxed, num_warmup=19) == Diagonal()  # no window to adapt in
 
 
 @pytest.mark.slow
-def test_under_a_box_the_default_metric_is_diagonal():
-    from inference import Diagonal
+def test_under_a_box_the_default_metric_is_dense_and_shrunk():
+    from inference import Dense
     from inference.fit import MIN_REFRACTIVE_BOX_VALUES
 
     mdp = _ring(MIN_REFRACTIVE_BOX_VALUES)
     demo = Demonstration(mdp, [0, 1, 2, 1], [1, 1, 0, 1])
     post = fit(mdp, demo, uniform_box(-1.0, 1.0), eta=1.0, num_warmup=20, num_samples=10)
-    assert (post.kernel, post.parameterisation, post.metric) == REFRACTIVE + (Diagonal(),)
+    ran = (post.kernel, post.parameterisation, post.metric)
+    assert ran == REFRACTIVE + (Dense(shrinkage=True),)
     reward = np.asarray(post.samples["reward"])
     assert np.all(np.abs(reward) <= 1.0)
 

@@ -15,7 +15,7 @@ import pytest
 from conftest import THREE_STATE_TRANSITIONS, mean_and_mcse, random_mdp_arrays, sd_and_mcse
 from numpyro.infer.hmc_util import IntegratorState
 
-from inference import NUTS, Laplace, RefractiveNUTS, Rewards, Values, fit
+from inference import NUTS, Dense, Laplace, RefractiveNUTS, Rewards, Values, fit
 from inference.refraction import PiecewiseTarget, crossing_times, refract, refractive_leapfrog
 from models import MDP, BIRLProblem, Demonstration, PartialStateReward, StateActionReward
 from models.planning import value_iteration
@@ -359,16 +359,19 @@ def _assert_matches_grid(post, mean, sd):
 
 @pytest.mark.slow
 @pytest.mark.parametrize(
-    "prior", ["normal", "box", "normal-adapted-laplace", "normal-averaged-laplace"]
+    "prior",
+    ["normal", "box", "normal-adapted-laplace", "normal-averaged-laplace", "box-dense-shrunk"],
 )
 def test_refractive_nuts_matches_the_exact_posterior(prior):
     """3 states: the stated posterior's grid moments, Normal(0, 1) or a uniform box;
     the Normal also with the shrinkage metric (adapted during the warm-up only) and
-    with the Laplace metric of the mean Hessian around the mode."""
+    with the Laplace metric of the mean Hessian around the mode; the box also with the
+    dense metric shrunk toward each warm-up window's diagonal (fit's default there)."""
     mdp, demo = _problem()
     metrics = {
         "normal-adapted-laplace": Laplace(adapt=True),
         "normal-averaged-laplace": Laplace(average=16),
+        "box-dense-shrunk": Dense(shrinkage=True),
     }
     metric = {"metric": metrics[prior]} if prior in metrics else {}
     if prior.startswith("normal"):
@@ -389,7 +392,7 @@ def test_refractive_nuts_matches_the_exact_posterior(prior):
     _assert_matches_grid(post, mean, sd)
     recorded = post.idata["sample_stats"]
     np.testing.assert_array_equal(recorded["refractions"], post.stats["refractions"])
-    if prior == "box":
+    if prior.startswith("box"):
         assert np.all(np.abs(post.samples["reward"]) < 1.0)
         assert np.mean(post.stats["wall_reflections"]) > 0.1
 
