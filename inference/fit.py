@@ -183,7 +183,7 @@ def default_metric(problem: BIRLProblem, num_warmup: int) -> Metric:
     if box_bounds(problem.prior.support) is not None:
         # on the goal task at 144 states (benchmark, 500 warm-up steps, three seeds)
         # 0.024-0.032 s per effective sample with trees of 42-46 leaves, against
-        # 0.037-0.047 and 112-140 leaves for the adapted diagonal metric
+        # 0.036-0.047 and 112-140 leaves for the adapted diagonal metric
         return Dense(shrinkage=True) if adaptation_windows(num_warmup) else Diagonal()
     if _num_params(problem, Values()) >= MIN_AVERAGED_METRIC_VALUES:
         return Laplace(average=AVERAGED_LAPLACE_DRAWS)

@@ -66,7 +66,8 @@ class MCMCKernelSpec(Kernel):
     vectorized: bool = False
     #: whether it takes a start (``init_theta``)
     takes_start: bool = True
-    #: whether it adapts a Laplace metric to the draws (``Laplace(adapt=True)``)
+    #: whether it adapts a metric to the draws by shrinkage (``Laplace(adapt=True)``,
+    #: ``Dense(shrinkage=True)``)
     adapts_by_shrinkage: bool = False
 
     def takes_metric(self, metric: Metric) -> bool:
