@@ -280,8 +280,8 @@ def fit(
         metric: :class:`~inference.metric.Diagonal` (default), ``Dense`` or, for NUTS
             and RefractiveNUTS, ``Laplace`` (MCMC kernels other than PolicyWalk);
             ``Laplace(adapt=True)`` and ``Dense(shrinkage=True)`` for RefractiveNUTS;
-            ``Laplace(average=n)``. On the
-            default route the default is :func:`default_metric`'s.
+            ``Laplace(average=n)``. On the default route the default is
+            :func:`default_metric`'s.
         num_warmup, num_samples, num_chains: MCMC sizes per chain (default 500, 1000, 2).
         chain_method: ``"parallel"`` (a device per chain), ``"sequential"``, or
             ``"vectorized"`` (NUTS chains in lockstep on one device); default parallel

@@ -64,15 +64,20 @@ def adaptation_windows(num_warmup: int) -> tuple[tuple[int, int], ...]:
     return tuple((int(w.start), int(w.end) + 1) for w in windows)
 
 
+def _centred(draws, count):
+    """``[K, F]``: the first ``count`` rows of ``draws [K, F]`` less their mean, the rest 0."""
+    rows = (jnp.arange(draws.shape[0]) < count)[:, None]
+    mean = jnp.sum(jnp.where(rows, draws, 0.0), axis=0) / count
+    return jnp.where(rows, draws - mean, 0.0)
+
+
 def ledoit_wolf_to_identity(whitened, count=None):
     """``(covariance [F, F], intensity)`` of ``whitened [n, F]`` draws, shrunk toward ``I``.
 
     With ``count``, only the first ``count`` rows are draws (the rest are ignored).
     """
     n = whitened.shape[0] if count is None else count
-    rows = jnp.arange(whitened.shape[0]) < n
-    mean = jnp.sum(jnp.where(rows[:, None], whitened, 0.0), axis=0) / n
-    centred = jnp.where(rows[:, None], whitened - mean, 0.0)
+    centred = _centred(whitened, n)
     sample = centred.T @ centred / n
     # sum_i ||y_i y_i^T - C||_F^2 = sum_i ||y_i||^4 - n ||C||_F^2 (centred y_i)
     spread = (jnp.sum(jnp.sum(centred**2, axis=1) ** 2) - n * jnp.sum(sample**2)) / n**2
@@ -97,9 +102,7 @@ def shrunk_to_diagonal(draws, count):
 
     NaN where a coordinate did not move over the draws (its variance is zero).
     """
-    rows = jnp.arange(draws.shape[0]) < count
-    mean = jnp.sum(jnp.where(rows[:, None], draws, 0.0), axis=0) / count
-    centred = jnp.where(rows[:, None], draws - mean, 0.0)
+    centred = _centred(draws, count)
     scale = jnp.sqrt(jnp.sum(centred**2, axis=0) / count)
     scale = jnp.where(scale > 0, scale, jnp.nan)
     correlation, _ = ledoit_wolf_to_identity(centred / scale, count)

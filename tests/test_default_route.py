@@ -65,7 +65,7 @@ def test_the_default_is_refractive_from_8_to_4096_free_values():
     assert route(_ring(MAX_DIMENSION + 1)) == ON_REWARDS
 
 
-def test_under_a_box_the_default_is_refractive_from_100_to_4096_free_values():
+def test_under_a_box_the_default_is_refractive_from_64_to_4096_free_values():
     from inference.fit import MIN_REFRACTIVE_BOX_VALUES
     from inference.laplace import MAX_DIMENSION
 

@@ -84,7 +84,7 @@ def test_the_window_lies_inside_the_warm_up():
         assert 0 < start and end - start >= MIN_WINDOW and end < num_warmup
 
 
-def test_laplace_adapt_is_refused_where_it_does_not_apply():
+def _three_state_problem():
     import numpyro.distributions as dist
     from conftest import THREE_STATE_TRANSITIONS
 
@@ -92,7 +92,11 @@ def test_laplace_adapt_is_refused_where_it_does_not_apply():
 
     mdp = MDP(THREE_STATE_TRANSITIONS, 0.9)
     demo = Demonstration(mdp, [0, 1, 1, 2], [1, 1, 1, 0])
-    mdp = BIRLProblem(mdp, dist.Normal(0.0, 1.0), eta=1.0)
+    return BIRLProblem(mdp, dist.Normal(0.0, 1.0), eta=1.0), demo
+
+
+def test_laplace_adapt_is_refused_where_it_does_not_apply():
+    mdp, demo = _three_state_problem()
     with pytest.raises(ValueError, match="applies to RefractiveNUTS, not NUTS"):
         fit(mdp, demo, kernel=NUTS(), parameterisation=Values(), metric=Laplace(adapt=True))
     with pytest.raises(ValueError, match="num_warmup=14 is too short"):
@@ -107,16 +111,11 @@ def test_laplace_adapt_is_refused_where_it_does_not_apply():
 
 
 def test_the_kernel_shrinks_only_toward_a_given_dense_fixed_metric():
-    import numpyro.distributions as dist
-    from conftest import THREE_STATE_TRANSITIONS
-
     from inference.exact_values import RefractiveNUTSKernel
     from inference.refraction import PiecewiseTarget
-    from models import MDP, BIRLProblem, Demonstration
 
-    mdp = MDP(THREE_STATE_TRANSITIONS, 0.9)
-    demo = Demonstration(mdp, [0, 1, 1, 2], [1, 1, 1, 0]).padded(16)
-    target = PiecewiseTarget(BIRLProblem(mdp, dist.Normal(0.0, 1.0), eta=1.0), demo)
+    problem, demo = _three_state_problem()
+    target = PiecewiseTarget(problem, demo.padded(16))
     fixed = {"adapt_mass_matrix": False, "shrinkage_adaptation": True}
     for options in (
         {"dense_mass": True, **fixed},  # nothing to shrink toward
@@ -126,17 +125,6 @@ def test_the_kernel_shrinks_only_toward_a_given_dense_fixed_metric():
         with pytest.raises(ValueError, match="shrinks toward a given dense inverse_mass_matrix"):
             RefractiveNUTSKernel(target, **options)
     RefractiveNUTSKernel(target, dense_mass=True, inverse_mass_matrix=jnp.eye(3), **fixed)
-
-
-def _three_state_problem():
-    import numpyro.distributions as dist
-    from conftest import THREE_STATE_TRANSITIONS
-
-    from models import MDP, BIRLProblem, Demonstration
-
-    mdp = MDP(THREE_STATE_TRANSITIONS, 0.9)
-    demo = Demonstration(mdp, [0, 1, 1, 2], [1, 1, 1, 0])
-    return BIRLProblem(mdp, dist.Normal(0.0, 1.0), eta=1.0), demo
 
 
 @pytest.mark.parametrize("count", [5, 30, 300])
