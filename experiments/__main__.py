@@ -15,6 +15,9 @@ Options:
                 on 2 CPU cores.
 ``--resume``    skip the pieces already finished with the same seed and sizes.
 ``--quiet``     no progress bar and no per-piece lines.
+``--compilation-cache DIR``  keep the compiled fits in DIR, so that the next command
+                loads them instead of compiling (the benchmark's rows then count what
+                they loaded; :mod:`inference.compilation_cache`).
 
 Pieces and resuming
 -------------------
@@ -599,6 +602,13 @@ def _parse(argv) -> argparse.Namespace:
         help="skip the pieces already finished with the same seed and sizes (DIR/.done.json)",
     )
     parser.add_argument("--quiet", action="store_true", help="no progress bar or messages")
+    parser.add_argument(
+        "--compilation-cache",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="keep compiled fits in DIR; a later command loads them instead of compiling",
+    )
     from experiments.benchmark import add_arguments
 
     add_arguments(parser.add_argument_group("benchmark options (with NAME benchmark only)"))
@@ -657,6 +667,10 @@ def main(argv=None) -> dict:
     from inference import use_cpu_cores
 
     use_cpu_cores(min(2, os.cpu_count() or 1))  # before JAX starts (no effect after)
+    if args.compilation_cache is not None:
+        from inference.compilation_cache import use_compilation_cache
+
+        use_compilation_cache(args.compilation_cache)
     from tqdm.auto import tqdm
 
     from experiments.report import write_report

@@ -34,8 +34,12 @@ with a converged kernel that samples the same posterior.
 
 Each (size, kernel) runs in a fresh process, so ``peak_memory_mb`` is that run's
 own peak resident memory and compilation is counted in ``wall_s`` (results
-materialised before the clock stops). Chains run in parallel, one per CPU core;
-``s_per_ess`` is wall seconds over the minimum bulk ESS of the pooled chains, and
+materialised before the clock stops). Where the calling process uses a persistent
+compilation cache (:func:`inference.compilation_cache.use_compilation_cache`, or
+``python -m experiments --compilation-cache DIR``), so does every row's process:
+``programs_from_cache`` counts the programs it loaded instead of compiling, and
+``compile_time_saved_s`` the compilation time they had taken. Chains run in parallel,
+one per CPU core; ``s_per_ess`` is wall seconds over the minimum bulk ESS of the pooled chains, and
 ``max_rhat`` the rank-normalised R-hat over them. Per size also: one forward value
 iteration and one gradient, and the bytes per second of one Bellman sweep next to
 a NumPy matrix-vector product over a matrix of the same number of rows.
@@ -77,7 +81,11 @@ from inference import (
     Rewards,
     Values,
 )
-from inference.fit import AVERAGED_LAPLACE_DRAWS, MIN_AVERAGED_METRIC_VALUES
+from inference.fit import (
+    AVERAGED_LAPLACE_DRAWS,
+    MIN_AVERAGED_METRIC_VALUES,
+    MIN_LAPLACE_METRIC_VALUES,
+)
 
 PLANNING_COLUMNS = (
     "forward_s",
@@ -116,6 +124,8 @@ COLUMNS = [
     "s_per_ess",
     "max_rhat",
     "peak_memory_mb",
+    "programs_from_cache",
+    "compile_time_saved_s",
     *CROSSING_COLUMNS,
     *PLANE_TIME_COLUMNS,
     *PLANNING_COLUMNS,
@@ -189,11 +199,13 @@ TASK_DEFAULTS = {
         # measured at 145 states: min ESS 547 instead of 292 at about the same tree
         # length (311 and 318 leaves); no gain at 37 states (README). From fit's
         # MIN_AVERAGED_METRIC_VALUES free values, fit's own default route's metric,
-        # the averaged Laplace one (up to the Laplace size limit)
+        # the averaged Laplace one (up to the Laplace size limit); below fit's
+        # MIN_LAPLACE_METRIC_VALUES its dense metric shrunk over the warm-up windows
         "mass_matrix": {
             "values": "laplace",
             "reward": "diagonal",
             "exact-values": "laplace-adapted",
+            "exact-values-small": "dense-shrunk",
             "exact-values-large": "laplace-averaged",
             "laplace_max_params": 512,
         },
@@ -410,7 +422,8 @@ def kernel_mass_matrix(kernel: str, mass_matrix, num_params: int) -> str:
     problem has at most that many parameters (a dense Hessian), else the diagonal
     metric. A key ``"KERNEL-large"`` names the kernel's metric from
     :data:`inference.fit.MIN_AVERAGED_METRIC_VALUES` parameters up to the Laplace
-    size limit (:data:`~inference.laplace.MAX_DIMENSION`), as fit's default route.
+    size limit (:data:`~inference.laplace.MAX_DIMENSION`), and ``"KERNEL-small"`` its
+    metric below :data:`inference.fit.MIN_LAPLACE_METRIC_VALUES`, as fit's default route.
     """
     from inference.laplace import MAX_DIMENSION
 
@@ -423,6 +436,8 @@ def kernel_mass_matrix(kernel: str, mass_matrix, num_params: int) -> str:
         name = mass_matrix.get(kernel, name)
         if f"{kernel}-large" in mass_matrix and num_params >= MIN_AVERAGED_METRIC_VALUES:
             name, limit = mass_matrix[f"{kernel}-large"], MAX_DIMENSION
+        if f"{kernel}-small" in mass_matrix and num_params < MIN_LAPLACE_METRIC_VALUES:
+            name = mass_matrix[f"{kernel}-small"]
         takes = sampler.takes_metric(METRICS[name])
         large = num_params > min(limit, MAX_DIMENSION)
         if not takes or (isinstance(METRICS[name], Laplace) and large):
@@ -555,8 +570,11 @@ def _measure(task: str, size: int, spec: str, settings: dict, planning: dict | N
     earlier row measured it.
     """
     from inference import use_cpu_cores
+    from inference.compilation_cache import programs_from_cache, use_compilation_cache
 
     use_cpu_cores(settings["chains"])
+    if settings["compilation_cache"] is not None:  # a spawned process has JAX's defaults
+        use_compilation_cache(**settings["compilation_cache"])
     kernel, metric = parse_kernel(spec)
     mdp, demo, task_options = TASKS[task](size, settings["seed"])
     mdp = as_given(mdp, settings["transitions"])
@@ -603,6 +621,10 @@ def _measure(task: str, size: int, spec: str, settings: dict, planning: dict | N
             )
         )
     row["peak_memory_mb"] = _peak_memory_mb()
+    if settings["compilation_cache"] is not None:
+        loaded = programs_from_cache()
+        row["programs_from_cache"] = loaded["programs"]
+        row["compile_time_saved_s"] = round(loaded["compile_time_saved_s"], 2)
     post = row.pop("posterior", None)
     if post is not None and isinstance(post.kernel, RefractiveNUTS):
         row.update(plane_time(post, seed=settings["seed"]))
@@ -640,6 +662,7 @@ def run(
     ``quiet`` prints nothing (by default a line per row and the tables).
     """
     from experiments.files import atomic_write_text, markdown_table, write_csv
+    from inference.compilation_cache import compilation_cache_settings
     from models.checks import check_seed
 
     say = (lambda text: None) if quiet else (lambda text: print(text, flush=True))
@@ -666,6 +689,7 @@ def run(
         "start": start,
         "transitions": transitions,
         "target_accept_prob": target_accept_prob,
+        "compilation_cache": compilation_cache_settings(),
     }
     if transitions not in TRANSITIONS:
         raise ValueError(f"transitions must be one of {TRANSITIONS}, got {transitions!r}")

@@ -1,6 +1,7 @@
 """Fitting reward posteriors: kernels, parameterisations and metrics as objects, one ``fit``."""
 
 from inference.calibration import Calibration, calibrate
+from inference.compilation_cache import use_compilation_cache
 from inference.cores import use_cpu_cores
 from inference.diagnostics import ConvergenceWarning, Diagnostics, diagnose
 from inference.fit import BatchMAP, default_metric, default_route, fit, fit_batch, make_problem
@@ -46,5 +47,6 @@ __all__ = [
     "default_route",
     "make_problem",
     "trace_counts",
+    "use_compilation_cache",
     "use_cpu_cores",
 ]

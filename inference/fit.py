@@ -112,6 +112,18 @@ MIN_REFRACTIVE_VALUES = 8
 #: between 36 and 64 were not measured
 MIN_REFRACTIVE_BOX_VALUES = 64
 
+#: from this many free values fit's default RefractiveNUTS route (a Normal prior) takes a
+#: Laplace metric; below it ``Dense(shrinkage=True)``, which needs no Laplace search (about
+#: half the program's compilation). On ValueWalk's task (``experiments/benchmark.py``, 500
+#: warm-up steps, 2 x 1000 draws, seeds 0 / 1 / 2) s per effective sample, dense-shrunk
+#: against Laplace(adapt=True): 9 free values 0.0077 / 0.0090 / 0.0095 against 0.0126 /
+#: 0.0136 / 0.0097; 36: 0.0068 / 0.0090 / 0.0086 against 0.0098 / 0.0185 / 0.0163; 64:
+#: 0.0074 / 0.0083 / 0.0140 against 0.0123 / 0.0126 / 0.0180; 80: 0.0138 / 0.0129 / 0.0127
+#: against 0.0206 / 0.0185 / 0.0173; 100: 0.0326 / 0.0256 / 0.0192 against 0.0314 / 0.0228
+#: / 0.0189; 144 (another sitting): 0.035 / 0.059 / 0.043 against 0.044 / 0.038 / 0.033.
+#: Some of the runs shared the machine with other work
+MIN_LAPLACE_METRIC_VALUES = 100
+
 #: from this many free values fit's default RefractiveNUTS route (a Normal prior) takes
 #: the averaged Laplace metric, ``Laplace(average=AVERAGED_LAPLACE_DRAWS)``, instead of
 #: ``Laplace(adapt=True)``. On ValueWalk's task (``experiments/benchmark.py``, 100
@@ -173,19 +185,24 @@ def default_route(problem: BIRLProblem) -> tuple[Kernel, Parameterisation]:
 def default_metric(problem: BIRLProblem, num_warmup: int) -> Metric:
     """The metric :func:`fit` gives the default ``RefractiveNUTS()`` route when none is given.
 
-    Under a uniform box a dense metric adapted over the warm-up's windows by shrinkage
-    toward each window's diagonal, ``Dense(shrinkage=True)`` (the Laplace Gaussian
-    ignores the walls; ``Diagonal()`` where the warm-up has no such window); from
-    :data:`MIN_AVERAGED_METRIC_VALUES` free values the averaged Laplace metric; else
-    the Laplace metric adapted to the warm-up's draws, where the warm-up has room for
-    its window (``Laplace()`` where not).
+    Under a uniform box, and for a Normal prior below :data:`MIN_LAPLACE_METRIC_VALUES`
+    free values, a dense metric adapted over the warm-up's windows by shrinkage toward
+    each window's diagonal, ``Dense(shrinkage=True)`` (the Laplace Gaussian ignores the
+    walls; small problems do not repay its search); ``Diagonal()`` under the box where
+    the warm-up has no such window. From :data:`MIN_AVERAGED_METRIC_VALUES` free values
+    the averaged Laplace metric; else the Laplace metric adapted to the warm-up's draws,
+    where the warm-up has room for its window (``Laplace()`` where not).
     """
+    windows = adaptation_windows(num_warmup)
     if box_bounds(problem.prior.support) is not None:
         # on the goal task at 144 states (benchmark, 500 warm-up steps, three seeds)
         # 0.024-0.032 s per effective sample with trees of 42-46 leaves, against
         # 0.036-0.047 and 112-140 leaves for the adapted diagonal metric
-        return Dense(shrinkage=True) if adaptation_windows(num_warmup) else Diagonal()
-    if _num_params(problem, Values()) >= MIN_AVERAGED_METRIC_VALUES:
+        return Dense(shrinkage=True) if windows else Diagonal()
+    num_values = _num_params(problem, Values())
+    if windows and num_values < MIN_LAPLACE_METRIC_VALUES:
+        return Dense(shrinkage=True)
+    if num_values >= MIN_AVERAGED_METRIC_VALUES:
         return Laplace(average=AVERAGED_LAPLACE_DRAWS)
     return Laplace(adapt=shrinkage_window(num_warmup) != (0, 0))
 

@@ -29,6 +29,7 @@ from models.mdp import MDP
 from models.planning import optimal_actions, value_iteration
 from models.priors import prior_for_shape
 from models.rewards import RewardModel, StateReward
+from models.sorted_leaves import SortedLeaves
 
 __all__ = ["BIRLProblem", "birl_model", "PLANNING_OPTIONS"]
 
@@ -144,7 +145,9 @@ class BIRLProblem:
 
     # -- pytree ------------------------------------------------------------------------
     def tree_flatten(self):
-        return (self.mdp, self.prior, self.eta, self.eta_prior), (
+        # the priors' leaves sorted by name: the same program in every process
+        prior, eta_prior = SortedLeaves(self.prior), SortedLeaves(self.eta_prior)
+        return (self.mdp, prior, self.eta, eta_prior), (
             self.reward_model,
             self._planning,
         )
@@ -152,7 +155,8 @@ class BIRLProblem:
     @classmethod
     def tree_unflatten(cls, aux, children):
         problem = object.__new__(cls)
-        problem.mdp, problem.prior, problem.eta, problem.eta_prior = children
+        problem.mdp, prior, problem.eta, eta_prior = children
+        problem.prior, problem.eta_prior = prior.distribution, eta_prior.distribution
         problem.reward_model, problem._planning = aux
         return problem
 

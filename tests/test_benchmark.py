@@ -50,7 +50,7 @@ def test_benchmark_writes_csv(tmp_path):
         "diagonal",
         "laplace",
         "diagonal",
-        "laplace-adapted",
+        "dense-shrunk",  # fit's default below MIN_LAPLACE_METRIC_VALUES free values
     ]
     with open(tmp_path / "benchmark.csv") as handle:
         written = list(csv.DictReader(handle))
@@ -88,9 +88,17 @@ def test_metric_per_kernel_and_size():
     # the exact kernel's own default, which NUTS cannot run
     assert kernel_mass_matrix("exact-values", default, 144) == "laplace-adapted"
     # from fit's size for it, the averaged metric of fit's default route; diagonal where
-    # no dense Hessian is formed
-    from inference.fit import MIN_AVERAGED_METRIC_VALUES
+    # no dense Hessian is formed; below fit's size for a Laplace metric, its dense one
+    # shrunk over the warm-up windows
+    from inference.fit import MIN_AVERAGED_METRIC_VALUES, MIN_LAPLACE_METRIC_VALUES
     from inference.laplace import MAX_DIMENSION
+
+    small = kernel_mass_matrix("exact-values", default, MIN_LAPLACE_METRIC_VALUES - 1)
+    assert small == "dense-shrunk"
+    assert kernel_mass_matrix("exact-values", default, MIN_LAPLACE_METRIC_VALUES) == (
+        "laplace-adapted"
+    )
+    assert kernel_mass_matrix("nuts-values", default, 10) == "laplace"
 
     below = kernel_mass_matrix("exact-values", default, MIN_AVERAGED_METRIC_VALUES - 1)
     assert below == "laplace-adapted"

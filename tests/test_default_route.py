@@ -81,13 +81,26 @@ def test_under_a_box_the_default_is_refractive_from_64_to_4096_free_values():
 
 
 def test_the_default_metric_follows_the_size_and_the_prior():
-    """Laplace adapted to the warm-up (fixed where the warm-up is too short for its
-    window) below fit's size for the averaged metric, averaged from it; under a box the
-    dense one shrunk toward the windows' diagonals (diagonal without a window)."""
+    """The dense metric shrunk toward the windows' diagonals on small problems; Laplace
+    adapted to the warm-up (fixed where the warm-up is too short for its window) from
+    fit's size for the Laplace metric, averaged from its size for the averaged one;
+    under a box the dense shrunk one (diagonal without a window)."""
     from inference import Dense, Diagonal
-    from inference.fit import AVERAGED_LAPLACE_DRAWS, MIN_AVERAGED_METRIC_VALUES, default_metric
+    from inference.fit import (
+        AVERAGED_LAPLACE_DRAWS,
+        MIN_AVERAGED_METRIC_VALUES,
+        MIN_LAPLACE_METRIC_VALUES,
+        default_metric,
+    )
 
     normal = dist.Normal(0.0, 1.0)
+    small = BIRLProblem(_ring(MIN_LAPLACE_METRIC_VALUES - 1), normal)
+    assert default_metric(small, num_warmup=500) == Dense(shrinkage=True)
+    assert default_metric(small, num_warmup=100) == Dense(shrinkage=True)  # one window
+    assert default_metric(small, num_warmup=10) == Laplace()  # no window: the fixed one
+    assert default_metric(BIRLProblem(_ring(MIN_LAPLACE_METRIC_VALUES), normal), 500) == (
+        Laplace(adapt=True)
+    )
     below = BIRLProblem(_ring(MIN_AVERAGED_METRIC_VALUES - 1), normal)
     at = BIRLProblem(_ring(MIN_AVERAGED_METRIC_VALUES), normal)
     assert default_metric(below, num_warmup=500) == Laplace(adapt=True)
@@ -113,11 +126,15 @@ def test_under_a_box_the_default_metric_is_dense_and_shrunk():
 
 
 def test_options_of_the_other_route_name_the_default():
-    mdp = _ring()
+    from inference.fit import MIN_LAPLACE_METRIC_VALUES
+
+    mdp = _ring(MIN_LAPLACE_METRIC_VALUES)  # the Laplace metric, which sets the starts
     demo = Demonstration(mdp, [0, 1, 2], [1, 1, 0])
     normal = dist.Normal(0.0, 1.0)
     with pytest.raises(ValueError, match="init_theta.*RefractiveNUTS.*default.*kernel=NUTS"):
-        fit(mdp, demo, normal, init_theta=np.zeros(9))
+        fit(mdp, demo, normal, init_theta=np.zeros(MIN_LAPLACE_METRIC_VALUES))
+    mdp = _ring()
+    demo = Demonstration(mdp, [0, 1, 2], [1, 1, 0])
     # a metric given with the default route is the refractive kernel's own, checked as such
     with pytest.raises(ValueError, match="Laplace.adapt=True. needs a warm-up window"):
         fit(mdp, demo, normal, metric=Laplace(adapt=True), num_warmup=10)

@@ -360,17 +360,26 @@ def _assert_matches_grid(post, mean, sd):
 @pytest.mark.slow
 @pytest.mark.parametrize(
     "prior",
-    ["normal", "box", "normal-adapted-laplace", "normal-averaged-laplace", "box-dense-shrunk"],
+    [
+        "normal",
+        "box",
+        "normal-adapted-laplace",
+        "normal-averaged-laplace",
+        "normal-dense-shrunk",
+        "box-dense-shrunk",
+    ],
 )
 def test_refractive_nuts_matches_the_exact_posterior(prior):
     """3 states: the stated posterior's grid moments, Normal(0, 1) or a uniform box;
     the Normal also with the shrinkage metric (adapted during the warm-up only) and
-    with the Laplace metric of the mean Hessian around the mode; the box also with the
-    dense metric shrunk toward each warm-up window's diagonal (fit's default there)."""
+    with the Laplace metric of the mean Hessian around the mode; both also with the
+    dense metric shrunk toward each warm-up window's diagonal (fit's default for a box,
+    and for a Normal prior on a small problem)."""
     mdp, demo = _problem()
     metrics = {
         "normal-adapted-laplace": Laplace(adapt=True),
         "normal-averaged-laplace": Laplace(average=16),
+        "normal-dense-shrunk": Dense(shrinkage=True),
         "box-dense-shrunk": Dense(shrinkage=True),
     }
     metric = {"metric": metrics[prior]} if prior in metrics else {}
@@ -416,7 +425,7 @@ def test_value_space_nuts_is_exact_for_the_soft_backup():
 def test_refractive_nuts_agrees_with_nuts_on_rewards_on_the_valuewalk_task(side, default):
     """10 and 37 states (the cells and the absorbing state): means and sds within the
     expected maximum of that many standard normals plus 1 in combined MCSE; at 37 by
-    fit's default route (the benchmark's: the Laplace metric adapted to the draws)."""
+    fit's default route (there the dense metric shrunk over the warm-up's windows)."""
     from experiments.benchmark import valuewalk_task
 
     mdp, demo, options = valuewalk_task(side, seed=0)
@@ -424,7 +433,7 @@ def test_refractive_nuts_agrees_with_nuts_on_rewards_on_the_valuewalk_task(side,
     route = {"kernel": RefractiveNUTS(), "parameterisation": Values(), "metric": Laplace()}
     exact = fit(mdp, demo, **({} if default else route), **options, **sizes)
     assert (exact.kernel, exact.parameterisation) == (RefractiveNUTS(), Values())
-    assert exact.metric == Laplace(adapt=default)
+    assert exact.metric == (Dense(shrinkage=True) if default else Laplace())
     # At 10 states a longer reference of more chains: the means of 2-chain references
     # (4000 draws; seeds 0-3) moved together along the direction all nine rewards share
     # by up to 2 of their MCSEs (every z of one sign against three seeds of the exact

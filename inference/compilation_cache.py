@@ -1,0 +1,123 @@
+"""Compiled fits kept on disk, so that a new process loads them instead of compiling.
+
+Within one process a fit compiles one program per structure (see
+:mod:`inference.programs`). A new process (a restarted notebook, the next script of a
+study, a worker of :mod:`inference.distributed`) traces the fit again and would compile
+it again: on ValueWalk's 145-state task that is about 8 of the fit's 23 s. JAX's
+persistent compilation cache keeps each compiled program in a directory, keyed by the
+program, the compiler options, the devices and the JAX version, so the next process
+that traces the same structure loads it instead. The draws are the same either way.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+
+import jax
+import jax.monitoring
+from jax.experimental.compilation_cache import compilation_cache
+
+__all__ = ["use_compilation_cache", "programs_from_cache", "compilation_cache_settings"]
+
+_HITS = "/jax/compilation_cache/cache_hits"
+_SAVED = "/jax/compilation_cache/compile_time_saved_sec"
+_counts = {"programs": 0, "saved_s": 0.0}
+_listening = False
+
+
+def _on_event(event: str, **kwargs) -> None:
+    if event == _HITS:
+        _counts["programs"] += 1
+
+
+def _on_duration(event: str, duration: float, **kwargs) -> None:
+    if event == _SAVED:
+        _counts["saved_s"] += duration
+
+
+def _listen() -> None:
+    global _listening
+    if not _listening:  # JAX's listeners are process-wide: register once
+        jax.monitoring.register_event_listener(_on_event)
+        jax.monitoring.register_event_duration_secs_listener(_on_duration)
+        _listening = True
+
+
+def use_compilation_cache(directory, *, min_compile_time_s: float = 1.0) -> Path:
+    """Save this process's compiled programs under ``directory``; load them from there.
+
+    Call it at the top of a script or notebook, before the first fit (a program
+    already compiled in this process is not written). Every later process that calls
+    it with the same directory, and traces a fit of the same structure with the same
+    JAX, devices and options, loads the program instead of compiling it.
+
+    The directory is trusted code: a program loaded from it runs as this user, so it
+    must not be writable by anyone else.
+
+    Args:
+        directory: a directory, created if missing.
+        min_compile_time_s: programs that compiled faster than this are not written
+            (JAX's own default, 1 s, keeps the small helper programs out).
+
+    Returns:
+        the directory, resolved.
+
+    Raises:
+        ValueError: ``directory`` is empty, is a file or cannot be written, or
+            ``min_compile_time_s`` is negative or not finite.
+    """
+    if not isinstance(directory, str | os.PathLike) or not str(directory):
+        raise ValueError(f"directory must be a non-empty path, got {directory!r}")
+    if not isinstance(min_compile_time_s, int | float) or not (
+        math.isfinite(min_compile_time_s) and min_compile_time_s >= 0
+    ):
+        raise ValueError(
+            f"min_compile_time_s must be a finite number of seconds >= 0, "
+            f"got {min_compile_time_s!r}"
+        )
+    path = Path(directory).expanduser().resolve()
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"compilation cache {str(path)!r} exists and is not a directory")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise ValueError(f"cannot create the compilation cache {str(path)!r}: {error}") from None
+    if not os.access(path, os.W_OK | os.X_OK):
+        raise ValueError(f"compilation cache {str(path)!r} is not writable")
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", float(min_compile_time_s))
+    # JAX opens its cache once, at the first compilation after a directory is set;
+    # forgetting it lets a second call here move the cache to another directory
+    compilation_cache.reset_cache()
+    _listen()
+    return path
+
+
+def programs_from_cache() -> dict:
+    """How many programs this process loaded from the persistent cache, and the time saved.
+
+    Counted from the first :func:`use_compilation_cache` call on.
+
+    Returns:
+        ``{"programs": int, "compile_time_saved_s": float}``: the compilation time the
+        loaded programs had taken, less the time spent reading them.
+    """
+    return {"programs": _counts["programs"], "compile_time_saved_s": _counts["saved_s"]}
+
+
+def compilation_cache_settings() -> dict | None:
+    """The persistent cache this process uses, as keywords of :func:`use_compilation_cache`.
+
+    ``None`` when it uses none. A worker process started with ``spawn`` does not
+    inherit JAX's configuration; calling :func:`use_compilation_cache` with these
+    there gives it the same cache.
+    """
+    directory = jax.config.jax_compilation_cache_dir
+    if not directory:
+        return None
+    return {
+        "directory": directory,
+        "min_compile_time_s": float(jax.config.jax_persistent_cache_min_compile_time_secs),
+    }

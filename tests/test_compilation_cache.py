@@ -1,0 +1,198 @@
+"""The persistent compilation cache: a new process loads a fit's program, same draws.
+
+Calling ``use_compilation_cache`` changes JAX's configuration for the whole process, so
+every call that succeeds runs in a subprocess here; the test process only sees the
+refusals, which raise before anything is changed.
+"""
+
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import numpy as np
+import numpyro.distributions as dist
+import pytest
+
+from inference.compilation_cache import use_compilation_cache
+from models.sorted_leaves import SortedLeaves
+
+ROOT = Path(__file__).resolve().parents[1]
+
+FIT = """
+import json, sys
+from inference import use_cpu_cores
+use_cpu_cores(2)
+from inference.compilation_cache import programs_from_cache, use_compilation_cache
+use_compilation_cache(sys.argv[1])
+import numpy as np, numpyro.distributions as dist
+from models import MDP, Demonstration
+from inference import fit
+transitions = np.array(
+    [[[0.9, 0.1, 0.0], [0.0, 0.9, 0.1], [0.1, 0.0, 0.9]],
+     [[0.1, 0.9, 0.0], [0.0, 0.1, 0.9], [0.9, 0.0, 0.1]]]
+)
+mdp = MDP(transitions, discount=0.9)
+demo = Demonstration(mdp, states=[0, 1], actions=[1, 1])
+post = fit(mdp, demo, prior=dist.Normal(0.5, 2.0), eta=2.0, num_warmup=50, num_samples=50,
+           num_chains=2, seed=3)
+print(json.dumps({**programs_from_cache(), "draws": post.reward_samples().tolist()}))
+"""
+
+LEAVES = """
+import json
+import numpyro.distributions as dist
+from models import MDP, BIRLProblem
+from conftest import THREE_STATE_TRANSITIONS
+import jax
+problem = BIRLProblem(MDP(THREE_STATE_TRANSITIONS, discount=0.9), dist.Normal(1.0, 2.0),
+                      eta_prior=dist.Gamma(3.0, 4.0))
+raw = dist.Normal.gather_pytree_data_fields()
+print(json.dumps({"raw": list(raw),
+                  "leaves": [float(x) for x in jax.tree.leaves(problem) if x.ndim == 0]}))
+"""
+
+
+def _python(code: str, *args, hash_seed: int) -> dict:
+    env = {**os.environ, "PYTHONHASHSEED": str(hash_seed), "JAX_PLATFORMS": "cpu"}
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), str(ROOT / "tests")])
+    done = subprocess.run(
+        [sys.executable, "-c", code, *map(str, args)],
+        env=env,
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+@pytest.mark.parametrize(
+    "directory, message",
+    [("", "non-empty path"), (3, "non-empty path"), (None, "non-empty path")],
+)
+def test_refuses_what_is_not_a_path(directory, message):
+    with pytest.raises(ValueError, match=message):
+        use_compilation_cache(directory)
+
+
+def test_refuses_a_file(tmp_path):
+    path = tmp_path / "file"
+    path.write_text("")
+    with pytest.raises(ValueError, match="not a directory"):
+        use_compilation_cache(path)
+
+
+@pytest.mark.parametrize("seconds", [-1.0, math.nan, math.inf, "1"])
+def test_refuses_a_minimum_time_that_is_not_seconds(tmp_path, seconds):
+    with pytest.raises(ValueError, match="min_compile_time_s"):
+        use_compilation_cache(tmp_path, min_compile_time_s=seconds)
+    assert not jax.config.jax_compilation_cache_dir  # nothing was changed
+
+
+@pytest.mark.parametrize(
+    "distribution",
+    [
+        dist.Normal(np.array([0.0, 1.0]), np.array([2.0, 3.0])),
+        dist.Uniform(-1.0, 1.0).expand([3]).to_event(1),
+        dist.Gamma(2.0, 5.0),
+        None,
+    ],
+)
+def test_sorted_leaves_round_trip(distribution):
+    leaves, treedef = jax.tree.flatten(SortedLeaves(distribution))
+    back = jax.tree.unflatten(treedef, leaves).distribution
+    if distribution is None:
+        assert back is None and leaves == []
+        return
+    assert type(back) is type(distribution)
+    x = np.full(distribution.shape(), 0.5)
+    np.testing.assert_allclose(back.log_prob(x), distribution.log_prob(x))
+
+
+def test_sorted_leaves_follow_the_field_names():
+    leaves = jax.tree.leaves(SortedLeaves(dist.Normal(1.0, 2.0)))
+    assert [float(x) for x in leaves] == [1.0, 2.0]  # loc, scale
+    leaves = jax.tree.leaves(SortedLeaves(dist.Gamma(3.0, 4.0)))
+    assert [float(x) for x in leaves] == [3.0, 4.0]  # concentration, rate
+
+
+def _reordering_hash_seeds() -> tuple[int, int]:
+    """Two values of ``PYTHONHASHSEED`` under which NumPyro flattens ``Normal`` differently."""
+    code = (
+        "import json, numpyro.distributions as d; "
+        "print(json.dumps(d.Normal.gather_pytree_data_fields()))"
+    )
+    seen = {}
+    for hash_seed in range(16):
+        order = tuple(_python(code, hash_seed=hash_seed))
+        seen.setdefault(order, hash_seed)
+        if len(seen) == 2:
+            return tuple(seen.values())
+    raise AssertionError("NumPyro's field order did not vary over 16 hash seeds")
+
+
+@pytest.mark.slow
+def test_a_problem_flattens_alike_whatever_the_string_hashing():
+    seeds = _reordering_hash_seeds()
+    first, second = (_python(LEAVES, hash_seed=seed) for seed in seeds)
+    assert first["raw"] != second["raw"]
+    assert first["leaves"] == second["leaves"]
+
+
+@pytest.mark.slow
+def test_a_second_process_loads_the_fit_instead_of_compiling(tmp_path):
+    cache = tmp_path / "cache"
+    # hash seeds that reorder NumPyro's Normal: the prior's leaves must not change places
+    seeds = _reordering_hash_seeds()
+    first = _python(FIT, cache, hash_seed=seeds[0])
+    assert first["programs"] == 0
+    assert any(cache.iterdir())
+    second = _python(FIT, cache, hash_seed=seeds[1])
+    assert second["programs"] >= 1 and second["compile_time_saved_s"] > 0
+    np.testing.assert_array_equal(second["draws"], first["draws"])
+
+
+@pytest.mark.slow
+def test_the_benchmark_command_counts_what_its_rows_loaded(tmp_path):
+    """``python -m experiments benchmark --compilation-cache DIR``, twice: the row's own
+    (spawned) process uses the cache and says what it loaded."""
+    import csv
+
+    command = [
+        sys.executable,
+        "-m",
+        "experiments",
+        "benchmark",
+        "--task",
+        "valuewalk",
+        "--sizes",
+        "2",
+        "--methods",
+        "exact-values",
+        "--warmup",
+        "20",
+        "--samples",
+        "20",
+        "--compilation-cache",
+        str(tmp_path / "cache"),
+        "--quiet",
+    ]
+    rows = []
+    for run in ("first", "second"):
+        out = tmp_path / run
+        env = {**os.environ, "JAX_PLATFORMS": "cpu", "PYTHONPATH": str(ROOT)}
+        done = subprocess.run(
+            [*command, "--out", str(out)], env=env, cwd=ROOT, capture_output=True, text=True
+        )
+        assert done.returncode == 0, done.stderr[-3000:]
+        with open(out / "benchmark" / "benchmark.csv") as handle:
+            rows.append(next(csv.DictReader(handle)))
+    assert int(rows[0]["programs_from_cache"]) == 0
+    assert int(rows[1]["programs_from_cache"]) >= 1
+    assert float(rows[1]["compile_time_saved_s"]) > 0
+    assert rows[1]["min_ess"] == rows[0]["min_ess"]  # the same draws
