@@ -419,8 +419,8 @@ def kernel_mass_matrix(kernel: str, mass_matrix, num_params: int) -> str:
     error), or a task's default, ``{parameterisation: metric}`` (a kernel's name as
     a key overrides its parameterisation's) with an optional
     ``"laplace_max_params"``: the default applies where the kernel takes it and the
-    problem has at most that many parameters (a dense Hessian), else the diagonal
-    metric. A key ``"KERNEL-large"`` names the kernel's metric from
+    problem has at most that many parameters (a dense metric: Laplace's or an adapted
+    one), else the diagonal metric. A key ``"KERNEL-large"`` names the kernel's metric from
     :data:`inference.fit.MIN_AVERAGED_METRIC_VALUES` parameters up to the Laplace
     size limit (:data:`~inference.laplace.MAX_DIMENSION`), and ``"KERNEL-small"`` its
     metric below :data:`inference.fit.MIN_LAPLACE_METRIC_VALUES`, as fit's default route.
@@ -440,7 +440,9 @@ def kernel_mass_matrix(kernel: str, mass_matrix, num_params: int) -> str:
             name = mass_matrix[f"{kernel}-small"]
         takes = sampler.takes_metric(METRICS[name])
         large = num_params > min(limit, MAX_DIMENSION)
-        if not takes or (isinstance(METRICS[name], Laplace) and large):
+        # a dense metric (Laplace's, or adapted) beyond its size: F x F floats, and a
+        # Cholesky factor at every window's end
+        if not takes or (isinstance(METRICS[name], Laplace | Dense) and large):
             name = "diagonal"
         return name
     if not sampler.takes_metric(METRICS[mass_matrix]):

@@ -109,6 +109,8 @@ def test_metric_per_kernel_and_size():
     # under the goal task's box, fit's default route's metric for the exact kernel only
     boxed = TASK_DEFAULTS["goal"]["mass_matrix"]
     assert kernel_mass_matrix("exact-values", boxed, 144) == "dense-shrunk"
+    assert kernel_mass_matrix("exact-values", boxed, MAX_DIMENSION) == "dense-shrunk"
+    assert kernel_mass_matrix("exact-values", boxed, MAX_DIMENSION + 1) == "diagonal"
     assert kernel_mass_matrix("nuts-values", boxed, 144) == "diagonal"
     with pytest.raises(ValueError, match="nuts-values does not take the dense-shrunk"):
         kernel_mass_matrix("nuts-values", "dense-shrunk", 10)
