@@ -23,7 +23,15 @@ from models.sorted_leaves import SortedLeaves
 ROOT = Path(__file__).resolve().parents[1]
 
 FIT = """
-import json, sys
+import json, logging, sys
+hits = []  # the programs loaded from the persistent cache, by name (JAX logs each one)
+class Hits(logging.Handler):
+    def emit(self, record):
+        if record.getMessage().startswith("Persistent compilation cache hit"):
+            hits.append(record.args[0])
+compiler_log = logging.getLogger("jax._src.compiler")
+compiler_log.setLevel(logging.DEBUG)
+compiler_log.addHandler(Hits())
 from inference import use_cpu_cores
 use_cpu_cores(2)
 from inference.compilation_cache import programs_from_cache, use_compilation_cache
@@ -39,7 +47,7 @@ mdp = MDP(transitions, discount=0.9)
 demo = Demonstration(mdp, states=[0, 1], actions=[1, 1])
 post = fit(mdp, demo, prior=dist.Normal(0.5, 2.0), eta=2.0, num_warmup=50, num_samples=50,
            num_chains=2, seed=3)
-print(json.dumps({**programs_from_cache(), "draws": post.reward_samples().tolist()}))
+print(json.dumps({**programs_from_cache(), "hits": hits, "draws": post.reward_samples().tolist()}))
 """
 
 LEAVES = """
@@ -56,19 +64,23 @@ print(json.dumps({"raw": list(raw),
 """
 
 
-def _python(code: str, *args, hash_seed: int) -> dict:
-    env = {**os.environ, "PYTHONHASHSEED": str(hash_seed), "JAX_PLATFORMS": "cpu"}
+def _run(argv, *, hash_seed: int | None = None) -> str:
+    """The standard output of ``python *argv`` from the repository, which must succeed."""
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT), str(ROOT / "tests")])
+    if hash_seed is not None:
+        env["PYTHONHASHSEED"] = str(hash_seed)
     done = subprocess.run(
-        [sys.executable, "-c", code, *map(str, args)],
-        env=env,
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=600,
+        [sys.executable, *argv], env=env, cwd=ROOT, capture_output=True, text=True, timeout=600
     )
     assert done.returncode == 0, done.stderr[-3000:]
-    return json.loads(done.stdout.strip().splitlines()[-1])
+    return done.stdout
+
+
+def _python(code: str, *args, hash_seed: int) -> dict:
+    """The JSON that ``code`` prints last, run under ``PYTHONHASHSEED=hash_seed``."""
+    out = _run(["-c", code, *map(str, args)], hash_seed=hash_seed)
+    return json.loads(out.strip().splitlines()[-1])
 
 
 @pytest.mark.parametrize(
@@ -150,10 +162,13 @@ def test_a_second_process_loads_the_fit_instead_of_compiling(tmp_path):
     # hash seeds that reorder NumPyro's Normal: the prior's leaves must not change places
     seeds = _reordering_hash_seeds()
     first = _python(FIT, cache, hash_seed=seeds[0])
-    assert first["programs"] == 0
+    # a process may load a small program it wrote itself (one compiled twice, over the
+    # minimum time under load), but never the fit's own, which it compiled once
+    assert "jit__program" not in first["hits"]
     assert any(cache.iterdir())
     second = _python(FIT, cache, hash_seed=seeds[1])
-    assert second["programs"] >= 1 and second["compile_time_saved_s"] > 0
+    assert "jit__program" in second["hits"]
+    assert second["programs"] == len(second["hits"]) and second["compile_time_saved_s"] > 0
     np.testing.assert_array_equal(second["draws"], first["draws"])
 
 
@@ -164,7 +179,6 @@ def test_the_benchmark_command_counts_what_its_rows_loaded(tmp_path):
     import csv
 
     command = [
-        sys.executable,
         "-m",
         "experiments",
         "benchmark",
@@ -185,14 +199,12 @@ def test_the_benchmark_command_counts_what_its_rows_loaded(tmp_path):
     rows = []
     for run in ("first", "second"):
         out = tmp_path / run
-        env = {**os.environ, "JAX_PLATFORMS": "cpu", "PYTHONPATH": str(ROOT)}
-        done = subprocess.run(
-            [*command, "--out", str(out)], env=env, cwd=ROOT, capture_output=True, text=True
-        )
-        assert done.returncode == 0, done.stderr[-3000:]
+        _run([*command, "--out", str(out)])
         with open(out / "benchmark" / "benchmark.csv") as handle:
             rows.append(next(csv.DictReader(handle)))
-    assert int(rows[0]["programs_from_cache"]) == 0
-    assert int(rows[1]["programs_from_cache"]) >= 1
-    assert float(rows[1]["compile_time_saved_s"]) > 0
+    # the first row may load a small program it wrote itself (one compiled twice, over
+    # the minimum time under load); the second loads the fit's program as well
+    loaded = [int(row["programs_from_cache"]) for row in rows]
+    saved = [float(row["compile_time_saved_s"]) for row in rows]
+    assert loaded[1] > loaded[0] and saved[1] > saved[0]
     assert rows[1]["min_ess"] == rows[0]["min_ess"]  # the same draws
