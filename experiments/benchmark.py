@@ -169,6 +169,9 @@ METRICS = {
     "dense-shrunk": Dense(shrinkage=True),
     "laplace": Laplace(),
     "laplace-adapted": Laplace(adapt=True),
+    # the same from the mode of the earlier polish, two BFGS searches (Newton's method
+    # is Laplace's default), to compare the two (README)
+    "laplace-adapted-bfgs": Laplace(adapt=True, polish="bfgs"),
     # fit's default route's averaged metric (inference.default_metric)
     "laplace-averaged": Laplace(average=AVERAGED_LAPLACE_DRAWS),
 }

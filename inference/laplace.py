@@ -12,10 +12,12 @@ inverse mass matrix ``H^{-1}`` needs far shorter trees (measured in
 
 What is computed, in the sampler's unconstrained space ``z [D]``:
 
-1. the mode ``z*``: Adam from the model's initial point, then BFGS
-   (``jax.scipy``'s and ``optimistix``'s BFGS, the lower end point; see below);
+1. the mode ``z*``: Adam from the model's initial point, then Newton's method with
+   backtracking (``polish="newton"``, :func:`_newton`) or the lower end point of
+   ``jax.scipy``'s and ``optimistix``'s BFGS (``polish="bfgs"``); see below;
 2. ``H = d^2 U / dz^2`` at ``z*`` by forward-over-reverse differentiation (the
-   implicit gradient of value iteration is itself differentiable);
+   implicit gradient of value iteration is itself differentiable): Newton's last
+   iteration's, which does not move;
 3. ``H = U diag(w) U^T`` and the metric ``H^{-1} = U diag(1 / max(|w|, floor)) U^T``:
    the absolute value and a floor relative to ``max |w|`` make it positive
    definite when ``z*`` sits on a kink of the hard max (where ``H`` is only
@@ -60,8 +62,37 @@ reached ``535.516``; from that mode NUTS took trees of 95-127 steps (ESS 1210-13
 of 2000 draws, 3.5 s a fit once compiled), from optimistix's 255-450 steps (ESS
 795-934, 10.6 s). Neither dominates, and both are cheap next to the sampling, so
 both run from Adam's point and the lower finite end point is kept (never one above
-the start). Nothing here is hand-written but that choice and the metric's
-eigenvalue floor, for which no library has an equivalent.
+the start).
+
+Which polish. Newton's method needs ``H`` at every iteration, which the metric needs
+at the end anyway; each iteration takes ``H`` and the gradient in one pass. Its loop
+compiles to far less than the two BFGS searches with their line searches: at 145
+states of ValueWalk's task (float32, RefractiveNUTS with ``Laplace()``, 20 warm-up
+steps) XLA compiled the fit in 6.6-6.8 s against 7.5-8.4 s, and tracing took 1.0-1.2
+s against 1.6-1.7 s. Modes reached (``U``), measured with ``fit`` and 20 warm-up
+steps, one chain (``float32`` as the benchmark runs; ``float64`` in brackets):
+
+=========================  ==========================  ==========================
+problem                    ``"newton"``                ``"bfgs"``
+=========================  ==========================  ==========================
+ValueWalk 5x5, values      131.7994 (141.8116)         131.8001 (141.8116)
+ValueWalk 5x5, rewards     131.7999 (141.8116)         131.7999 (141.8116)
+ValueWalk 8x8, values      268.0791 (**266.0463**)     268.0791 (266.0333)
+ValueWalk 8x8, rewards     268.0729 (266.0334)         268.0729 (266.0333)
+ValueWalk 12x12, values    **535.5119** (526.7509)     535.5147 (526.7509)
+ValueWalk 16x16, values    **896.1699** (895.6327)     896.1748 (895.6327)
+goal 7x7, values           63.5782 (68.4438)           63.5780 (68.4438)
+goal 7x7, rewards          102.5963 (105.0883)         102.5963 (105.0883)
+=========================  ==========================  ==========================
+
+Newton stops on a kink where no step along its direction lowers ``U`` (the 8x8 values
+row in float64, 0.013 above BFGS); in float32 it reached the lower mode at 145 and
+257 states, where BFGS stopped short. From Newton's mode at 145 states the adapted
+Laplace metric gave 0.0254 / 0.0233 / 0.0372 s per effective sample (seeds 0 / 1 / 2,
+benchmark defaults, compilation included) against 0.0351 / 0.0282 / 0.0345 from the
+BFGS mode. Nothing here is hand-written but the polishes, the choice between the
+BFGS end points and the metric's eigenvalue floor, for which no library has an
+equivalent.
 """
 
 from __future__ import annotations
@@ -83,10 +114,14 @@ __all__ = [
     "laplace_starts",
     "mean_hessian",
     "MAX_DIMENSION",
+    "POLISHES",
 ]
 
 MAX_DIMENSION = 4096
 """Largest ``D`` for which a dense ``D x D`` Hessian is formed."""
+
+POLISHES = ("newton", "bfgs")
+"""The searches that polish Adam's point into the mode (:func:`laplace_approximation`)."""
 
 
 class LaplaceApproximation(NamedTuple):
@@ -100,8 +135,9 @@ class LaplaceApproximation(NamedTuple):
     potential: jax.Array
     """``U(mode)``, the potential energy at the mode."""
     converged: jax.Array
-    """Whether BFGS met its tolerance on the steps' changes of ``z`` and ``U`` (a
-    preconditioner is still usable if not)."""
+    """Whether the polish met its tolerance: Newton's decrement, or BFGS's on the steps'
+    changes of ``z`` and ``U`` (a preconditioner is still usable if not; Newton stops
+    short of it on a kink of the hard max)."""
     num_clipped: jax.Array
     """How many Hessian eigenvalues were non-positive or below the floor."""
 
@@ -114,6 +150,76 @@ def _regularised_inverse(hessian, floor: float):
     clipped = jnp.maximum(jnp.abs(eigenvalues), threshold)
     num_clipped = jnp.sum((eigenvalues <= 0) | (eigenvalues < threshold))
     return (eigenvectors / clipped) @ eigenvectors.T, num_clipped
+
+
+#: step halvings of the Newton polish's backtracking before it stops where it is
+MAX_HALVINGS = 30
+
+
+def _newton_direction(hessian, gradient, floor: float):
+    """``[D]`` ``-H^-1 g``: by Cholesky where ``H`` is positive definite, else through
+    the regularised inverse (:func:`_regularised_inverse`, ``|w|`` floored), so that it
+    always descends. On a hard-max kink ``H`` is one region's and may be indefinite."""
+    symmetric = 0.5 * (hessian + hessian.T)
+    factor = jnp.linalg.cholesky(symmetric)
+
+    def by_cholesky(_):
+        return -jax.scipy.linalg.cho_solve((factor, True), gradient)
+
+    def by_eigenvalues(_):
+        return -_regularised_inverse(symmetric, floor)[0] @ gradient
+
+    return lax.cond(jnp.all(jnp.isfinite(factor)), by_cholesky, by_eigenvalues, None)
+
+
+def _newton(flat_potential, start, max_iterations: int, floor: float):
+    """``(mode [D], hessian [D, D], converged)``: Newton's method from ``start`` with
+    backtracking, ending with the Hessian at the point it returns.
+
+    Each iteration takes the gradient and Hessian in one forward-over-reverse pass,
+    halves the Newton step until ``U`` decreases (:data:`MAX_HALVINGS` at most) and
+    stops where none does (a kink of the hard-max backup) or where the Newton
+    decrement ``-g . d`` is below the tolerance (``converged``). The last iteration does
+    not move, so its Hessian is the mode's: the metric needs no Hessian of its own.
+    ``U`` never increases, so the result is never worse than ``start``.
+    """
+    bits = jnp.finfo(start.dtype).bits
+    tolerance = 1e-10 if bits == 64 else 1e-6
+
+    def gradient_twice(z):
+        gradient = jax.grad(flat_potential)(z)
+        return gradient, gradient
+
+    curvature = jax.jacfwd(gradient_twice, has_aux=True)  # z -> (H, g)
+
+    def body(carry):
+        z, value, _, iteration, _, _ = carry
+        hessian, gradient = curvature(z)
+        direction = _newton_direction(hessian, gradient, floor)
+        converged = -jnp.dot(gradient, direction) <= tolerance * (1.0 + jnp.abs(value))
+
+        def worse(search):
+            _, trial, halvings = search
+            return ~(trial < value) & (halvings <= MAX_HALVINGS)
+
+        def halve(search):
+            step, _, halvings = search
+            step = 0.5 * step
+            return step, flat_potential(z + step * direction), halvings + 1
+
+        # from 2: the first halving tries the full step (one call site of U)
+        start_search = (jnp.asarray(2.0, z.dtype), jnp.asarray(jnp.inf, z.dtype), 0)
+        step, trial, _ = lax.while_loop(worse, halve, start_search)
+        # a NaN trial compares false: no move
+        moved = (trial < value) & ~converged & (iteration < max_iterations)
+        z = jnp.where(moved, z + step * direction, z)
+        return z, jnp.where(moved, trial, value), hessian, iteration + 1, ~moved, converged
+
+    size = start.shape[0]
+    carry = (start, flat_potential(start), jnp.zeros((size, size), start.dtype), 0)
+    carry += (jnp.array(False), jnp.array(False))
+    mode, _, hessian, _, _, converged = lax.while_loop(lambda c: ~c[4], body, carry)
+    return mode, hessian, converged
 
 
 def _bfgs(flat_potential, start, max_iterations: int):
@@ -170,6 +276,7 @@ def laplace_approximation(
     adam_steps: int = 500,
     adam_learning_rate: float = 0.3,
     max_iterations: int = 1000,
+    polish: str = "newton",
     floor: float = 1e-8,
     average: int = 0,
     key=None,
@@ -183,13 +290,18 @@ def laplace_approximation(
             BFGS. Started far from the mode, BFGS stops on the first kink of a hard-max
             backup whose line search fails; at 145 states of the ValueWalk task that
             left it 3 nats short and gave NUTS trees of 840 steps instead of 120.
-        max_iterations: BFGS iteration cap.
+        max_iterations: iteration cap of the polish after Adam (0: none).
+        polish: ``"newton"`` (:func:`_newton`, the default) or ``"bfgs"`` (the lower
+            end point of two BFGS searches, :func:`_bfgs`). Newton's method needs the
+            Hessian at every iteration, which the metric needs anyway at the end.
         floor: smallest eigenvalue kept, relative to the largest in absolute value.
         average: where positive, the metric inverts the mean Hessian at this many draws
             of the mode's Laplace Gaussian (:func:`mean_hessian`) instead of the
             mode's Hessian.
         key: PRNG key of those draws (with ``average``).
     """
+    if polish not in POLISHES:
+        raise ValueError(f"polish must be one of {POLISHES}, got {polish!r}")
     start, unravel = ravel_pytree(init_params)
     if start.shape[0] > MAX_DIMENSION:
         raise ValueError(
@@ -204,11 +316,14 @@ def laplace_approximation(
         rates = cosine_rates(adam_learning_rate, adam_steps)
         nearer, _ = adam(flat_potential, start, rates.astype(start.dtype), lambda z: z)
         start = jnp.where(flat_potential(nearer) < flat_potential(start), nearer, start)
-    if max_iterations:
-        mode, converged = _bfgs(flat_potential, start, max_iterations)
+    if max_iterations and polish == "newton":
+        mode, hessian, converged = _newton(flat_potential, start, max_iterations, floor)
     else:
-        mode, converged = start, jnp.array(False)
-    hessian = jax.hessian(flat_potential)(mode)
+        if max_iterations:
+            mode, converged = _bfgs(flat_potential, start, max_iterations)
+        else:
+            mode, converged = start, jnp.array(False)
+        hessian = jax.hessian(flat_potential)(mode)
     inverse, num_clipped = _regularised_inverse(hessian, floor)
     if average:
         if key is None:

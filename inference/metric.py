@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 from jax.flatten_util import ravel_pytree
 
-from inference.laplace import laplace_approximation, laplace_starts
+from inference.laplace import POLISHES, laplace_approximation, laplace_starts
 
 __all__ = ["Metric", "Diagonal", "Dense", "Laplace", "shrinks"]
 
@@ -78,7 +78,11 @@ class Laplace(Metric):
 
     Args:
         adam_steps: Adam steps toward the mode before the quasi-Newton polish.
-        max_iterations: iterations of the quasi-Newton polish.
+        max_iterations: iterations of the polish after Adam.
+        polish: the search that polishes Adam's point into the mode: ``"newton"``
+            (Newton's method with backtracking, whose last Hessian is the metric's) or
+            ``"bfgs"`` (the lower end point of ``jax.scipy``'s and ``optimistix``'s
+            BFGS). :mod:`inference.laplace` compares them.
         average: where positive, the metric inverts the mean Hessian of the potential
             at this many draws of the mode's Laplace Gaussian instead of the mode's
             Hessian (:func:`~inference.laplace.mean_hessian`): in value space the
@@ -94,11 +98,14 @@ class Laplace(Metric):
 
     adam_steps: int = 500
     max_iterations: int = 1000
+    polish: str = "newton"
     adapt: bool = False
     average: int = 0
     sets_starts = True
 
     def __post_init__(self):
+        if self.polish not in POLISHES:
+            raise ValueError(f"Laplace(polish=...) is one of {POLISHES}, got {self.polish!r}")
         if isinstance(self.average, bool) or not isinstance(self.average, int) or self.average < 0:
             raise ValueError(
                 f"Laplace(average=...) is a number of draws (an int >= 0), got {self.average!r}"
@@ -118,6 +125,7 @@ class Laplace(Metric):
             z_start,
             adam_steps=self.adam_steps,
             max_iterations=self.max_iterations,
+            polish=self.polish,
             average=self.average,
             key=jax.random.fold_in(key, 1),  # the starts keep ``key``
         )

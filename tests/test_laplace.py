@@ -7,7 +7,13 @@ import pytest
 from conftest import mean_and_mcse, three_state_exact_posterior
 
 from inference import MAP, MH, NUTS, Dense, Laplace, PolicyWalk, Values, fit
-from inference.laplace import MAX_DIMENSION, laplace_approximation, laplace_starts, mean_hessian
+from inference.laplace import (
+    MAX_DIMENSION,
+    POLISHES,
+    laplace_approximation,
+    laplace_starts,
+    mean_hessian,
+)
 
 Z = 4.0
 
@@ -17,7 +23,8 @@ def exact():
     return three_state_exact_posterior()
 
 
-def test_gaussian_potential_gives_its_mean_and_covariance(rng):
+@pytest.mark.parametrize("polish", POLISHES)
+def test_gaussian_potential_gives_its_mean_and_covariance(rng, polish):
     mean = rng.normal(size=4)
     factor = rng.normal(size=(4, 4))
     covariance = factor @ factor.T + 0.1 * np.eye(4)
@@ -27,7 +34,9 @@ def test_gaussian_potential_gives_its_mean_and_covariance(rng):
         d = z["x"] - mean
         return 0.5 * d @ precision @ d
 
-    laplace = jax.jit(lambda z: laplace_approximation(potential, z))({"x": jnp.zeros(4)})
+    laplace = jax.jit(lambda z: laplace_approximation(potential, z, polish=polish))(
+        {"x": jnp.zeros(4)}
+    )
     assert bool(laplace.converged)
     assert int(laplace.num_clipped) == 0
     np.testing.assert_allclose(laplace.mode, mean, atol=1e-5)
@@ -201,9 +210,10 @@ def test_mass_matrix_is_checked(exact):
         fit(mdp, demo, prior, kernel=MAP(), metric=Laplace())
 
 
-def test_bfgs_on_a_kink_ends_no_higher_than_adam():
-    """A kinked potential (as the hard-max backup makes): BFGS may stop short of a
-    gradient tolerance, but its mode is never above the point Adam handed it."""
+@pytest.mark.parametrize("polish", POLISHES)
+def test_polish_on_a_kink_ends_no_higher_than_adam(polish):
+    """A kinked potential (as the hard-max backup makes): the polish may stop short of
+    its tolerance, but its mode is never above the point Adam handed it."""
     target = jnp.array([1.0, 0.8, -0.5])
 
     def potential(z):
@@ -212,8 +222,67 @@ def test_bfgs_on_a_kink_ends_no_higher_than_adam():
 
     start = {"x": jnp.zeros(3)}
     adam_only = laplace_approximation(potential, start, max_iterations=0)
-    laplace = jax.jit(lambda z: laplace_approximation(potential, z))(start)
+    laplace = jax.jit(lambda z: laplace_approximation(potential, z, polish=polish))(start)
     assert float(laplace.potential) <= float(adam_only.potential)
     # the minimiser sits on the kink x0 = x1 = (1 + 0.8 - 0.7) / 2, x2 = -0.5
     np.testing.assert_allclose(laplace.mode, [0.55, 0.55, -0.5], atol=1e-4)
     assert np.all(np.isfinite(np.asarray(laplace.inverse_mass_matrix)))
+
+
+def _cosh_potential(z):
+    """``sum cosh(z - 1)``: convex, not quadratic; gradient ``sinh``, Hessian ``diag(cosh)``."""
+    return jnp.sum(jnp.cosh(z["x"] - 1.0))
+
+
+def test_newton_ends_with_the_hessian_at_its_mode():
+    """Converged from Adam-free starts far out: the mode is 1 and the metric the inverse
+    of the Hessian there, computed anew (not the Hessian of an earlier iterate)."""
+    start = {"x": jnp.array([-1.5, 0.0, 2.5])}
+    laplace = jax.jit(
+        lambda z: laplace_approximation(_cosh_potential, z, adam_steps=0, polish="newton")
+    )(start)
+    assert bool(laplace.converged)
+    np.testing.assert_allclose(laplace.mode, 1.0, atol=1e-5)
+    expected = np.linalg.inv(
+        np.asarray(jax.hessian(lambda x: _cosh_potential({"x": x}))(laplace.mode))
+    )
+    np.testing.assert_allclose(laplace.inverse_mass_matrix, expected, rtol=1e-6)
+
+
+def test_newton_iteration_cap_keeps_the_hessian_of_its_last_point():
+    """One iteration allowed: one full Newton step ``x - tanh(x - 1)`` (it lowers every
+    ``cosh``), not converged, with the metric ``diag(1 / cosh)`` at that point."""
+    x = np.array([-1.0, 0.5, 2.0])
+    laplace = laplace_approximation(
+        _cosh_potential, {"x": jnp.asarray(x)}, adam_steps=0, max_iterations=1, polish="newton"
+    )
+    stepped = x - np.tanh(x - 1.0)
+    np.testing.assert_allclose(laplace.mode, stepped, rtol=1e-6)
+    assert not bool(laplace.converged)
+    np.testing.assert_allclose(
+        np.diag(laplace.inverse_mass_matrix), 1.0 / np.cosh(stepped - 1.0), rtol=1e-6
+    )
+
+
+def test_newton_descends_from_a_saddle_region():
+    """``x^2 / 2 - y^2 / 2 + y^4 / 4`` from a point where the Hessian is indefinite: the
+    floored ``|H|`` direction still descends, to the minimum at ``(0, 1)``."""
+
+    def potential(z):
+        x, y = z["x"]
+        return 0.5 * x**2 - 0.5 * y**2 + 0.25 * y**4
+
+    start = {"x": jnp.array([0.4, 0.2])}
+    laplace = laplace_approximation(potential, start, adam_steps=0, polish="newton")
+    assert bool(laplace.converged)
+    np.testing.assert_allclose(laplace.mode, [0.0, 1.0], atol=1e-5)
+    # the Hessian at the minimum, diag(1, 2), is positive definite: nothing clipped
+    assert int(laplace.num_clipped) == 0
+    np.testing.assert_allclose(np.diag(laplace.inverse_mass_matrix), [1.0, 0.5], rtol=1e-5)
+
+
+def test_polish_is_checked():
+    with pytest.raises(ValueError, match="polish"):
+        Laplace(polish="lbfgs")
+    with pytest.raises(ValueError, match="polish"):
+        laplace_approximation(lambda z: jnp.sum(z["x"] ** 2), {"x": jnp.zeros(2)}, polish="sgd")
