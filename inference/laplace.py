@@ -86,13 +86,13 @@ goal 7x7, rewards          102.5963 (105.0883)         102.5963 (105.0883)
 =========================  ==========================  ==========================
 
 Newton stops on a kink where no step along its direction lowers ``U`` (the 8x8 values
-row in float64, 0.013 above BFGS); in float32 it reached the lower mode at 145 and
-257 states, where BFGS stopped short. From Newton's mode at 145 states the adapted
-Laplace metric gave 0.0254 / 0.0233 / 0.0372 s per effective sample (seeds 0 / 1 / 2,
-benchmark defaults, compilation included) against 0.0351 / 0.0282 / 0.0345 from the
-BFGS mode. Nothing here is hand-written but the polishes, the choice between the
-BFGS end points and the metric's eigenvalue floor, for which no library has an
-equivalent.
+row in float64, 0.013 above BFGS; two other cells are 1e-4 and 2e-4 above); in float32
+it reached the lower mode at 145 and 257 states, where BFGS stopped short. From Newton's
+mode at 145 states the adapted Laplace metric gave 0.0254 / 0.0233 / 0.0372 s per
+effective sample (seeds 0 / 1 / 2, benchmark defaults, compilation included) against
+0.0351 / 0.0282 / 0.0345 from the BFGS mode. Nothing here is hand-written but the
+polishes, the choice between the BFGS end points and the metric's eigenvalue floor, for
+which no library has an equivalent.
 """
 
 from __future__ import annotations
