@@ -115,6 +115,7 @@ __all__ = [
     "mean_hessian",
     "MAX_DIMENSION",
     "POLISHES",
+    "DEFAULT_ITERATIONS",
 ]
 
 MAX_DIMENSION = 4096
@@ -122,6 +123,12 @@ MAX_DIMENSION = 4096
 
 POLISHES = ("newton", "bfgs")
 """The searches that polish Adam's point into the mode (:func:`laplace_approximation`)."""
+
+#: each polish's iteration cap where none is given. Newton's is lower: an iteration
+#: costs a Hessian, it converged in 2-19 iterations on the problems of the table above,
+#: and where it stops on kinks it can crawl along them (ValueWalk's 8x8 task in float64:
+#: 117 iterations of steps halved 7-28 times, decreases of 1e-9 to 1e-3 in ``U``)
+DEFAULT_ITERATIONS = {"newton": 100, "bfgs": 1000}
 
 
 class LaplaceApproximation(NamedTuple):
@@ -275,7 +282,7 @@ def laplace_approximation(
     *,
     adam_steps: int = 500,
     adam_learning_rate: float = 0.3,
-    max_iterations: int = 1000,
+    max_iterations: int | None = None,
     polish: str = "newton",
     floor: float = 1e-8,
     average: int = 0,
@@ -290,7 +297,8 @@ def laplace_approximation(
             BFGS. Started far from the mode, BFGS stops on the first kink of a hard-max
             backup whose line search fails; at 145 states of the ValueWalk task that
             left it 3 nats short and gave NUTS trees of 840 steps instead of 120.
-        max_iterations: iteration cap of the polish after Adam (0: none).
+        max_iterations: iteration cap of the polish after Adam (0: none; ``None``: the
+            polish's :data:`DEFAULT_ITERATIONS`).
         polish: ``"newton"`` (:func:`_newton`, the default) or ``"bfgs"`` (the lower
             end point of two BFGS searches, :func:`_bfgs`). Newton's method needs the
             Hessian at every iteration, which the metric needs anyway at the end.
@@ -302,6 +310,8 @@ def laplace_approximation(
     """
     if polish not in POLISHES:
         raise ValueError(f"polish must be one of {POLISHES}, got {polish!r}")
+    if max_iterations is None:
+        max_iterations = DEFAULT_ITERATIONS[polish]
     start, unravel = ravel_pytree(init_params)
     if start.shape[0] > MAX_DIMENSION:
         raise ValueError(

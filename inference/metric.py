@@ -77,8 +77,9 @@ class Laplace(Metric):
     Hessian is the same, and the determinant's jumps would stop the search.
 
     Args:
-        adam_steps: Adam steps toward the mode before the quasi-Newton polish.
-        max_iterations: iterations of the polish after Adam.
+        adam_steps: Adam steps toward the mode before the polish.
+        max_iterations: iteration cap of the polish after Adam (``None``: the polish's
+            own, :data:`inference.laplace.DEFAULT_ITERATIONS`).
         polish: the search that polishes Adam's point into the mode: ``"newton"``
             (Newton's method with backtracking, whose last Hessian is the metric's) or
             ``"bfgs"`` (the lower end point of ``jax.scipy``'s and ``optimistix``'s
@@ -97,7 +98,7 @@ class Laplace(Metric):
     """
 
     adam_steps: int = 500
-    max_iterations: int = 1000
+    max_iterations: int | None = None
     polish: str = "newton"
     adapt: bool = False
     average: int = 0

@@ -8,6 +8,7 @@ from conftest import mean_and_mcse, three_state_exact_posterior
 
 from inference import MAP, MH, NUTS, Dense, Laplace, PolicyWalk, Values, fit
 from inference.laplace import (
+    DEFAULT_ITERATIONS,
     MAX_DIMENSION,
     POLISHES,
     laplace_approximation,
@@ -286,3 +287,21 @@ def test_polish_is_checked():
         Laplace(polish="lbfgs")
     with pytest.raises(ValueError, match="polish"):
         laplace_approximation(lambda z: jnp.sum(z["x"] ** 2), {"x": jnp.zeros(2)}, polish="sgd")
+
+
+def test_newton_default_cap_is_the_polish_own():
+    """``sum x^8`` from 1: each Newton step multiplies ``x`` by 6/7, so 5 iterations stop
+    short; the default (``max_iterations=None``: :data:`DEFAULT_ITERATIONS`) converges."""
+
+    def potential(z):
+        return jnp.sum(z["x"] ** 8)
+
+    start = {"x": jnp.ones(2)}
+    capped = laplace_approximation(potential, start, adam_steps=0, max_iterations=5)
+    np.testing.assert_allclose(capped.mode, (6 / 7) ** 5, rtol=1e-6)
+    assert not bool(capped.converged)
+    default = laplace_approximation(potential, start, adam_steps=0)
+    assert bool(default.converged)
+    assert Laplace().max_iterations is None
+    assert DEFAULT_ITERATIONS["newton"] > 5
+    assert float(default.potential) < float(capped.potential)
