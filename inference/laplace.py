@@ -116,6 +116,7 @@ __all__ = [
     "MAX_DIMENSION",
     "POLISHES",
     "DEFAULT_ITERATIONS",
+    "check_polish",
 ]
 
 MAX_DIMENSION = 4096
@@ -123,6 +124,13 @@ MAX_DIMENSION = 4096
 
 POLISHES = ("newton", "bfgs")
 """The searches that polish Adam's point into the mode (:func:`laplace_approximation`)."""
+
+
+def check_polish(polish) -> None:
+    """Raise ``ValueError`` unless ``polish`` is one of :data:`POLISHES`."""
+    if polish not in POLISHES:
+        raise ValueError(f"polish must be one of {POLISHES}, got {polish!r}")
+
 
 #: each polish's iteration cap where none is given. Newton's is lower: an iteration
 #: costs a Hessian, it converged in 2-19 iterations on the problems of the table above,
@@ -308,8 +316,7 @@ def laplace_approximation(
             mode's Hessian.
         key: PRNG key of those draws (with ``average``).
     """
-    if polish not in POLISHES:
-        raise ValueError(f"polish must be one of {POLISHES}, got {polish!r}")
+    check_polish(polish)
     if max_iterations is None:
         max_iterations = DEFAULT_ITERATIONS[polish]
     start, unravel = ravel_pytree(init_params)
@@ -329,10 +336,9 @@ def laplace_approximation(
     if max_iterations and polish == "newton":
         mode, hessian, converged = _newton(flat_potential, start, max_iterations, floor)
     else:
+        mode, converged = start, jnp.array(False)
         if max_iterations:
             mode, converged = _bfgs(flat_potential, start, max_iterations)
-        else:
-            mode, converged = start, jnp.array(False)
         hessian = jax.hessian(flat_potential)(mode)
     inverse, num_clipped = _regularised_inverse(hessian, floor)
     if average:

@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 from jax.flatten_util import ravel_pytree
 
-from inference.laplace import POLISHES, laplace_approximation, laplace_starts
+from inference.laplace import check_polish, laplace_approximation, laplace_starts
 
 __all__ = ["Metric", "Diagonal", "Dense", "Laplace", "shrinks"]
 
@@ -105,8 +105,7 @@ class Laplace(Metric):
     sets_starts = True
 
     def __post_init__(self):
-        if self.polish not in POLISHES:
-            raise ValueError(f"Laplace(polish=...) is one of {POLISHES}, got {self.polish!r}")
+        check_polish(self.polish)
         if isinstance(self.average, bool) or not isinstance(self.average, int) or self.average < 0:
             raise ValueError(
                 f"Laplace(average=...) is a number of draws (an int >= 0), got {self.average!r}"
