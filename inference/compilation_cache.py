@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import os
+import stat
 from pathlib import Path
 
 import jax
@@ -45,6 +46,54 @@ def _listen() -> None:
         _listening = True
 
 
+def _writable_by_others(mode: int) -> bool:
+    return bool(mode & (stat.S_IWGRP | stat.S_IWOTH))
+
+
+def _check_private(path: Path) -> None:
+    """Raise ``ValueError`` unless ``path`` is this user's and writable by nobody else."""
+    info = path.lstat()
+    if info.st_uid != os.getuid():
+        raise ValueError(
+            f"compilation cache entry {str(path)!r} is owned by uid {info.st_uid}, not by "
+            f"this user (uid {os.getuid()}): a program loaded from it would run as this user"
+        )
+    if _writable_by_others(info.st_mode):
+        raise ValueError(
+            f"compilation cache entry {str(path)!r} is writable by group or others (mode "
+            f"{stat.S_IMODE(info.st_mode):04o}): anyone who can write it can plant a program "
+            f"that the next fit runs; use a directory only you can write (chmod go-w)"
+        )
+
+
+def _nearest_existing(path: Path) -> Path:
+    while not path.exists():
+        path = path.parent
+    return path
+
+
+def _check_creatable_under(parent: Path) -> None:
+    """Raise ``ValueError`` where a directory made in ``parent`` could be swapped by others."""
+    mode = parent.stat().st_mode
+    if _writable_by_others(mode) and not mode & stat.S_ISVTX:
+        raise ValueError(
+            f"the compilation cache would be created under {str(parent)!r}, which is writable "
+            f"by group or others (mode {stat.S_IMODE(mode):04o}) without the sticky bit: "
+            f"another user could replace it; choose a directory under one only you can write"
+        )
+
+
+def _make_private_directories(path: Path) -> None:
+    """``mkdir -p`` with every directory it creates at ``0o700`` (whatever the umask)."""
+    missing = []
+    while not path.exists():
+        missing.append(path)
+        path = path.parent
+    for directory in reversed(missing):
+        directory.mkdir(mode=0o700)
+        directory.chmod(0o700)  # mkdir's mode is masked by the umask
+
+
 def use_compilation_cache(directory, *, min_compile_time_s: float = 1.0) -> Path:
     """Save this process's compiled programs under ``directory``; load them from there.
 
@@ -54,7 +103,12 @@ def use_compilation_cache(directory, *, min_compile_time_s: float = 1.0) -> Path
     JAX, devices and options, loads the program instead of compiling it.
 
     The directory is trusted code: a program loaded from it runs as this user, so it
-    must not be writable by anyone else.
+    must not be writable by anyone else. It is refused where it, or an entry in it, is
+    not owned by this user or is writable by group or others; a missing directory is
+    refused where the directory it would be created under is writable by group or
+    others without the sticky bit (``/tmp``, sticky, is fine: nobody else can move an
+    entry of ours there). The directories it creates are owner-only (``0o700``), so the
+    files JAX writes in them are reachable by this user alone, whatever the umask.
 
     Args:
         directory: a directory, created if missing.
@@ -65,8 +119,9 @@ def use_compilation_cache(directory, *, min_compile_time_s: float = 1.0) -> Path
         the directory, resolved.
 
     Raises:
-        ValueError: ``directory`` is empty, is a file or cannot be written, or
-            ``min_compile_time_s`` is negative or not finite.
+        ValueError: ``directory`` is empty, is a file or cannot be written, is not
+            private to this user (above), or ``min_compile_time_s`` is negative or not
+            finite.
     """
     if not isinstance(directory, str | os.PathLike) or not str(directory):
         raise ValueError(f"directory must be a non-empty path, got {directory!r}")
@@ -80,10 +135,15 @@ def use_compilation_cache(directory, *, min_compile_time_s: float = 1.0) -> Path
     path = Path(directory).expanduser().resolve()
     if path.exists() and not path.is_dir():
         raise ValueError(f"compilation cache {str(path)!r} exists and is not a directory")
+    if not path.exists():
+        _check_creatable_under(_nearest_existing(path))
     try:
-        path.mkdir(parents=True, exist_ok=True)
+        _make_private_directories(path)
     except OSError as error:
         raise ValueError(f"cannot create the compilation cache {str(path)!r}: {error}") from None
+    _check_private(path)
+    for entry in path.iterdir():  # an entry planted before this process would be loaded
+        _check_private(entry)
     if not os.access(path, os.W_OK | os.X_OK):
         raise ValueError(f"compilation cache {str(path)!r} is not writable")
     jax.config.update("jax_compilation_cache_dir", str(path))

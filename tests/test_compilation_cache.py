@@ -99,6 +99,62 @@ def test_refuses_a_file(tmp_path):
         use_compilation_cache(path)
 
 
+@pytest.mark.parametrize("mode", [0o777, 0o770, 0o757])
+def test_refuses_a_directory_others_can_write(tmp_path, mode):
+    path = tmp_path / "cache"
+    path.mkdir()
+    path.chmod(mode)
+    with pytest.raises(ValueError, match="writable by group or others"):
+        use_compilation_cache(path)
+    assert not jax.config.jax_compilation_cache_dir  # nothing was changed
+
+
+def test_refuses_a_planted_entry_others_can_write(tmp_path):
+    path = tmp_path / "cache"
+    path.mkdir(mode=0o700)
+    (path / "program").write_bytes(b"")
+    (path / "program").chmod(0o666)
+    with pytest.raises(ValueError, match="program' is writable by group or others"):
+        use_compilation_cache(path)
+    assert not jax.config.jax_compilation_cache_dir
+
+
+@pytest.mark.skipif(os.getuid() != 0, reason="only root can give a directory to another user")
+def test_refuses_a_directory_of_another_user(tmp_path):
+    path = tmp_path / "cache"
+    path.mkdir(mode=0o700)
+    os.chown(path, 65534, 65534)
+    with pytest.raises(ValueError, match="owned by uid 65534, not by this user"):
+        use_compilation_cache(path)
+    assert not jax.config.jax_compilation_cache_dir
+
+
+def test_refuses_to_create_under_a_directory_others_can_write(tmp_path):
+    shared = tmp_path / "shared"
+    shared.mkdir()
+    shared.chmod(0o777)
+    with pytest.raises(ValueError, match="created under .* without the sticky bit"):
+        use_compilation_cache(shared / "a" / "cache")
+    assert not (shared / "a").exists()
+    assert not jax.config.jax_compilation_cache_dir
+
+
+def test_creates_owner_only_directories_under_a_sticky_one(tmp_path):
+    """Under a sticky world-writable directory (like /tmp), with a permissive umask, every
+    directory made is 0o700; run in a subprocess since success configures JAX."""
+    sticky = tmp_path / "sticky"
+    sticky.mkdir()
+    sticky.chmod(0o1777)
+    code = (
+        "import os, sys; os.umask(0)\n"
+        "from inference.compilation_cache import use_compilation_cache\n"
+        "use_compilation_cache(sys.argv[1])\n"
+    )
+    _run(["-c", code, str(sticky / "a" / "cache")])
+    for made in (sticky / "a", sticky / "a" / "cache"):
+        assert made.stat().st_mode & 0o777 == 0o700, oct(made.stat().st_mode)
+
+
 @pytest.mark.parametrize("seconds", [-1.0, math.nan, math.inf, "1"])
 def test_refuses_a_minimum_time_that_is_not_seconds(tmp_path, seconds):
     with pytest.raises(ValueError, match="min_compile_time_s"):

@@ -25,6 +25,9 @@ def test_notebook_runs_clean(path, monkeypatch):
     nbclient = pytest.importorskip("nbclient")
     monkeypatch.setenv("SOCIALLEARNING_QUICK", "1")
     monkeypatch.setenv("JAX_PLATFORMS", "cpu")
+    # a Jupyter kernel shows figures inline unless MPLBACKEND names another backend, as
+    # headless machines often set (Agg): the notebook's kernel must not inherit ours
+    monkeypatch.delenv("MPLBACKEND", raising=False)
     monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
     notebook = jupytext.read(path)
     client = nbclient.NotebookClient(
