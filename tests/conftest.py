@@ -75,6 +75,55 @@ def sd_and_mcse(draws):
     return _estimate_and_mcse(draws, "sd", lambda flat: flat.std(0))
 
 
+def whitened_chi_squares(draws_a, draws_b):
+    """Chi-square statistics of two samplers' disagreement in means and in sds.
+
+    The draws are whitened together (by the Cholesky factor of their pooled
+    covariance), so the components are uncorrelated under the posterior; each
+    whitened component's difference of means (and of sds) is divided by its combined
+    ArviZ MCSE, which counts each sampler's own autocorrelation. Where both samplers
+    draw from one posterior, each sum of squares is close to chi-square with as many
+    degrees of freedom as components, whatever the correlations of the raw components.
+
+    Args:
+        draws_a, draws_b: ``[chains, draws, k]``.
+
+    Returns:
+        ``(mean_statistic, sd_statistic, k)``.
+    """
+    a, b = np.asarray(draws_a, float), np.asarray(draws_b, float)
+    k = a.shape[-1]
+    pooled = np.concatenate([a.reshape(-1, k), b.reshape(-1, k)])
+    centre = pooled.mean(0)
+    unwhiten = np.linalg.cholesky(np.atleast_2d(np.cov(pooled, rowvar=False)))
+    whiten = np.linalg.inv(unwhiten).T
+    a, b = (a - centre) @ whiten, (b - centre) @ whiten
+
+    def statistic(summary):
+        (est_a, se_a), (est_b, se_b) = summary(a), summary(b)
+        return float(np.sum(((est_a - est_b) / np.hypot(se_a, se_b)) ** 2))
+
+    return statistic(mean_and_mcse), statistic(sd_and_mcse), k
+
+
+def assert_draws_agree(draws_a, draws_b, *, false_failure_rate: float = 1e-3, sds: bool = True):
+    """Assert that two samplers' draws have the same means (and sds), judged jointly.
+
+    Each of the two chi-square statistics of :func:`whitened_chi_squares` is compared
+    with its upper ``false_failure_rate / 2`` quantile (``false_failure_rate`` with
+    ``sds=False``), so that a pass does not hinge on the correlations of the components
+    or on one seed: the test fails wrongly at most that often, by design.
+    """
+    from scipy import stats
+
+    mean_stat, sd_stat, k = whitened_chi_squares(draws_a, draws_b)
+    rate = false_failure_rate / 2 if sds else false_failure_rate
+    bound = stats.chi2.ppf(1 - rate, k)
+    assert mean_stat <= bound, f"means differ: chi2 {mean_stat:.1f} > {bound:.1f} ({k} dof)"
+    if sds:
+        assert sd_stat <= bound, f"sds differ: chi2 {sd_stat:.1f} > {bound:.1f} ({k} dof)"
+
+
 def three_state_exact_posterior():
     """A 3-state, 2-action MDP with 4 pairs, prior ``N(0, 1)``, ``eta = 1``.
 

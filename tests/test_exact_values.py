@@ -12,7 +12,13 @@ import jax.numpy as jnp
 import numpy as np
 import numpyro.distributions as dist
 import pytest
-from conftest import THREE_STATE_TRANSITIONS, mean_and_mcse, random_mdp_arrays, sd_and_mcse
+from conftest import (
+    THREE_STATE_TRANSITIONS,
+    assert_draws_agree,
+    mean_and_mcse,
+    random_mdp_arrays,
+    sd_and_mcse,
+)
 from numpyro.infer.hmc_util import IntegratorState
 
 from inference import NUTS, Dense, Laplace, RefractiveNUTS, Rewards, Values, fit
@@ -269,16 +275,6 @@ def test_the_leapfrog_is_reversible_where_a_gridworlds_planes_coincide(box, kine
     assert particle.counts[:, :2].sum(1).min() > 5  # boundaries met on every run
 
 
-def expected_maximum_of_normals(count: int) -> float:
-    """``E max`` of ``count`` independent standard normals (by quadrature)."""
-    from scipy import integrate, stats
-
-    def integrand(x):
-        return x * count * stats.norm.pdf(x) * stats.norm.cdf(x) ** (count - 1)
-
-    return integrate.quad(integrand, -10.0, 10.0)[0]
-
-
 def _problem():
     mdp = MDP(THREE_STATE_TRANSITIONS, 0.9)
     return mdp, Demonstration(mdp, [0, 1, 1, 2], [1, 1, 1, 0])
@@ -423,9 +419,9 @@ def test_value_space_nuts_is_exact_for_the_soft_backup():
 @pytest.mark.slow
 @pytest.mark.parametrize("side, default", [(3, False), (6, True)])
 def test_refractive_nuts_agrees_with_nuts_on_rewards_on_the_valuewalk_task(side, default):
-    """10 and 37 states (the cells and the absorbing state): means and sds within the
-    expected maximum of that many standard normals plus 1 in combined MCSE; at 37 by
-    fit's default route (there the dense metric shrunk over the warm-up's windows)."""
+    """10 and 37 states (the cells and the absorbing state): means and sds agree by the
+    whitened chi-square tests (false-failure rate 1e-3 for both together); at 37 by fit's
+    default route (there the dense metric shrunk over the warm-up's windows)."""
     from experiments.benchmark import valuewalk_task
 
     mdp, demo, options = valuewalk_task(side, seed=0)
@@ -434,12 +430,9 @@ def test_refractive_nuts_agrees_with_nuts_on_rewards_on_the_valuewalk_task(side,
     exact = fit(mdp, demo, **({} if default else route), **options, **sizes)
     assert (exact.kernel, exact.parameterisation) == (RefractiveNUTS(), Values())
     assert exact.metric == (Dense(shrinkage=True) if default else Laplace())
-    # At 10 states a longer reference of more chains: the means of 2-chain references
-    # (4000 draws; seeds 0-3) moved together along the direction all nine rewards share
-    # by up to 2 of their MCSEs (every z of one sign against three seeds of the exact
-    # kernel and one 8000-draw chain), which a rule for independent values does not
-    # allow for; with 4 chains the largest |z| was 2.02 (seed 0) and 0.68 (seed 1). At 37
-    # states too the reference runs 4 chains: with 2 its R-hat was 1.012 on one machine.
+    # The rewards are correlated (at 10 states all nine share a direction in which the
+    # references' means moved together), so they are compared jointly, whitened. The
+    # reference runs 4 chains: with 2 its R-hat was 1.012 at 37 states on one machine.
     longer = {"num_samples": 4000} if side == 3 else {}
     longer |= {"num_chains": 4}
     reference = fit(
@@ -447,17 +440,7 @@ def test_refractive_nuts_agrees_with_nuts_on_rewards_on_the_valuewalk_task(side,
     )
     assert exact.diagnostics().max_rhat < 1.01
     assert reference.diagnostics().max_rhat < 1.01
-    mean_a, mcse_a = mean_and_mcse(exact.samples["theta"])
-    mean_b, mcse_b = mean_and_mcse(reference.samples["theta"])
-    z = np.abs(mean_a - mean_b) / np.hypot(mcse_a, mcse_b)
-    assert z.max() <= expected_maximum_of_normals(z.size) + 1.0, z
-    # the sds in their combined Monte Carlo standard errors too: at the reference's ESS
-    # (a few hundred) a fixed 10% is two or three standard errors of one sd, and there
-    # are up to 36 of them
-    sd_a, sd_mcse_a = sd_and_mcse(exact.samples["theta"])
-    sd_b, sd_mcse_b = sd_and_mcse(reference.samples["theta"])
-    z_sd = np.abs(sd_a - sd_b) / np.hypot(sd_mcse_a, sd_mcse_b)
-    assert z_sd.max() <= expected_maximum_of_normals(z_sd.size) + 1.0, z_sd
+    assert_draws_agree(exact.samples["theta"], reference.samples["theta"])
 
 
 @pytest.mark.slow  # 17 s, nearly all compiling

@@ -5,7 +5,12 @@ import jax.numpy as jnp
 import numpy as np
 import numpyro.distributions as dist
 import pytest
-from conftest import THREE_STATE_TRANSITIONS, mean_and_mcse, three_state_exact_posterior
+from conftest import (
+    THREE_STATE_TRANSITIONS,
+    assert_draws_agree,
+    mean_and_mcse,
+    three_state_exact_posterior,
+)
 from numpyro.infer import MCMC
 from scipy import stats
 
@@ -27,8 +32,10 @@ from models import MDP, BIRLProblem, Demonstration, birl_model
 from models.priors import uniform_box
 
 TRANSITIONS = THREE_STATE_TRANSITIONS
-# two-sided 99.9% normal quantile for a mean within its Monte Carlo standard error
-Z = stats.norm.ppf(1 - 0.001 / 2)
+# a mean within Z Monte Carlo standard errors: two-sided, Bonferroni over up to three
+# components, so a comparison fails wrongly at most 1e-3 of the time whatever their
+# correlation
+Z = stats.norm.ppf(1 - 0.001 / (2 * 3))
 
 
 def test_mh_with_a_potential_fn_under_numpyro_mcmc():
@@ -85,9 +92,7 @@ def test_policywalk_kernel_under_numpyro_mcmc_agrees_with_fit():
     post = fit(
         problem, demo, kernel=PolicyWalk(step_size=0.2), num_warmup=500, num_samples=4000, seed=3
     )
-    a, a_se = mean_and_mcse(direct)
-    b, b_se = mean_and_mcse(post.samples["reward"])
-    assert np.all(np.abs(a - b) < Z * np.hypot(a_se, b_se))
+    assert_draws_agree(direct, post.samples["reward"], sds=False)
 
 
 def test_map_gives_its_own_result_type():

@@ -4,14 +4,12 @@ import jax
 import numpy as np
 import numpyro.distributions as dist
 import pytest
-from conftest import mean_and_mcse
+from conftest import assert_draws_agree
 
 from inference import MAP, MH, NUTS, PolicyWalk, fit
 from models import Demonstration
 from models.planning import optimal_actions, value_iteration
 from models.worlds.gridworld import gridworld
-
-Z = 4.0
 
 
 @pytest.fixture(scope="module")
@@ -20,10 +18,6 @@ def world():
     # a demonstrator heading for the bottom-right cell (3), seen twice in each cell
     demo = Demonstration(mdp, [0, 0, 1, 1, 2, 2, 3, 3], [1, 2, 1, 1, 2, 2, 0, 0])
     return mdp, demo
-
-
-def _mean_and_mcse(post):
-    return mean_and_mcse(post.samples["reward"])
 
 
 @pytest.fixture(scope="module")
@@ -57,8 +51,7 @@ def test_mh_agrees_with_nuts(world, nuts):
         seed=1,
     )
     assert mh.diagnostics().max_rhat < 1.01
-    (m1, e1), (m2, e2) = _mean_and_mcse(nuts), _mean_and_mcse(mh)
-    assert np.all(np.abs(m1 - m2) <= Z * np.hypot(e1, e2)), (m1, m2)
+    assert_draws_agree(nuts.samples["reward"], mh.samples["reward"], sds=False)
 
 
 @pytest.mark.slow
@@ -81,8 +74,7 @@ def test_policywalk_agrees_with_nuts(world, nuts):
         seed=3,  # seed 2 now gives R-hat 1.013 (ESS 686); 3-6 give 1.004-1.009
     )
     assert pw.diagnostics().max_rhat < 1.01
-    (m1, e1), (m2, e2) = _mean_and_mcse(nuts), _mean_and_mcse(pw)
-    assert np.all(np.abs(m1 - m2) <= Z * np.hypot(e1, e2)), (m1, m2)
+    assert_draws_agree(nuts.samples["reward"], pw.samples["reward"], sds=False)
 
 
 def test_map_recovers_expert_policy():

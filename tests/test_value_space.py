@@ -5,7 +5,12 @@ import jax.numpy as jnp
 import numpy as np
 import numpyro.distributions as dist
 import pytest
-from conftest import mean_and_mcse, random_mdp_arrays, three_state_exact_posterior
+from conftest import (
+    assert_draws_agree,
+    mean_and_mcse,
+    random_mdp_arrays,
+    three_state_exact_posterior,
+)
 
 from inference import MAP, NUTS, PolicyWalk, Rewards, Values, fit
 from models import MDP, Demonstration
@@ -192,10 +197,7 @@ def test_partial_reward_with_absorbing_state_in_value_space():
     by_values = fit(mdp, demo, prior, parameterisation=Values(), seed=0, **kwargs)
     by_reward = fit(mdp, demo, prior, seed=1, **kwargs)
     assert np.all(by_values.reward_samples()[:, 4] == 0.0)
-    mean_a, mcse_a = mean_and_mcse(by_values.samples["theta"])
-    mean_b, mcse_b = mean_and_mcse(by_reward.samples["theta"])
-    diff = np.abs(mean_a - mean_b)
-    assert np.all(diff <= Z * np.hypot(mcse_a, mcse_b)), diff
+    assert_draws_agree(by_values.samples["theta"], by_reward.samples["theta"], sds=False)
     with pytest.raises(ValueError, match="absorbing"):
         fit(
             mdp,
