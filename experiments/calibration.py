@@ -57,8 +57,9 @@ from typing import NamedTuple
 import numpy as np
 
 from experiments.files import atomic_write_text, markdown_table, write_csv
+from experiments.settings import SamplerSettings
 from inference import MH, NUTS, PolicyWalk, RefractiveNUTS, Rewards, Values
-from models.checks import check_count, check_seed
+from models.checks import check_count
 
 __all__ = [
     "CalibrationConfig",
@@ -110,23 +111,31 @@ TABLE_COLUMNS = ["sampler", "component", "p_pot_c_fraction", "p_chi_square_fract
 
 
 @dataclass(frozen=True)
-class CalibrationConfig:
-    """Sizes of the calibration experiment."""
+class CalibrationConfig(SamplerSettings):
+    """Sizes of the calibration experiment.
 
-    num_simulations: int = 200
-    num_ranks: int = 99
+    Attributes:
+        num_simulations: truths drawn from the prior, each with its demonstration and fit.
+        num_ranks: draws kept per fit to rank the truth among.
+        num_warmup, num_samples, num_chains: MCMC sizes of each fit (the random walks
+            take :data:`DRAWS_FACTOR` times as many steps).
+        batch_size: fits run at once.
+        samplers: names from :data:`SAMPLERS`.
+        seed: master seed (truths, demonstrations and fits).
+    """
+
     num_warmup: int = 300
     num_samples: int = 500
+    num_chains: int = 1
+    num_simulations: int = 200
+    num_ranks: int = 99
     batch_size: int = 100
     samplers: tuple[str, ...] = tuple(SAMPLERS)
-    seed: int = 0
 
     def __post_init__(self):
-        for name in ("num_simulations", "num_ranks", "num_samples"):
+        super().__post_init__()
+        for name in ("num_simulations", "num_ranks", "batch_size"):
             check_count(name, getattr(self, name))
-        check_count("num_warmup", self.num_warmup, 0)
-        check_count("batch_size", self.batch_size)
-        check_seed(self.seed)
         unknown = [s for s in self.samplers if s not in SAMPLERS]
         if unknown or not self.samplers:
             raise ValueError(f"samplers must be some of {tuple(SAMPLERS)}, got {self.samplers}")
@@ -187,6 +196,7 @@ def run(config: CalibrationConfig) -> CalibrationResult:
             num_ranks=config.num_ranks,
             num_warmup=config.num_warmup * factor,
             num_samples=config.num_samples * factor,
+            num_chains=config.num_chains,
             batch_size=config.batch_size,
             quantities={QUANTITY: log_det_quantity(problem)},
             # common random numbers: every sampler ranks the same truths on the same

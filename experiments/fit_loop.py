@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from experiments.settings import SamplerSettings
+
 __all__ = ["FitLoopConfig", "KERNELS", "run", "write", "resident_mb", "memory_maps"]
 
 #: the kernels looped over (their ``fit`` options in :func:`_kernels`); ``nuts-values``
@@ -27,13 +29,22 @@ CHECKPOINTS = (1, 10, 100, 1000)
 
 
 @dataclass(frozen=True)
-class FitLoopConfig:
-    num_fits: int = 1000
-    num_warmup: int = 500
+class FitLoopConfig(SamplerSettings):
+    """The loop's settings.
+
+    Attributes:
+        num_warmup, num_samples, num_chains: the MCMC sizes of every fit.
+        num_fits: fits per kernel.
+        num_pairs: pairs of each demonstration.
+        kernels: names from :data:`KERNELS`.
+        seed: the demonstrations' seed (fit ``i`` has seed ``i``).
+    """
+
     num_samples: int = 2000
+    num_chains: int = 1
+    num_fits: int = 1000
     num_pairs: int = 6
     kernels: tuple[str, ...] = KERNELS
-    seed: int = 0
 
 
 def resident_mb() -> float:
@@ -99,8 +110,7 @@ def run(config: FitLoopConfig) -> list[dict]:
         options = _kernels(name, prior)
         sizes = {}
         if name != "map":
-            sizes = {"num_warmup": config.num_warmup, "num_samples": config.num_samples}
-            sizes["num_chains"] = 1
+            sizes = {k: getattr(config, k) for k in ("num_warmup", "num_samples", "num_chains")}
         traces_before = sum(trace_counts().values())
         row = {"kernel": name, "fits": config.num_fits}
         times = []

@@ -44,7 +44,8 @@ import numpy as np
 
 from experiments.files import atomic_write_bytes, atomic_write_netcdf, write_csv
 from experiments.light_box import LightBoxConfig, choice_seeds, derive_seeds, learner_utilities
-from models.checks import check_count, check_seed
+from experiments.settings import SamplerSettings
+from models.checks import check_count
 
 __all__ = [
     "CONDITIONS",
@@ -78,7 +79,7 @@ CSV_DIGITS = 6
 
 
 @dataclass(frozen=True)
-class FitWeightsConfig:
+class FitWeightsConfig(SamplerSettings):
     """Every setting of the weight fit (the defaults are the full-size run).
 
     Attributes:
@@ -95,22 +96,18 @@ class FitWeightsConfig:
     trials: tuple[int, ...] = tuple(GERGELY_2002[c][1] for c in CONDITIONS)
     num_warmup: int = 1000
     num_samples: int = 2000
-    num_chains: int = 2
     num_learners: int = 1000
     choice_temperature: float | None = None
-    seed: int = 0
     learner: LightBoxConfig = field(default_factory=LightBoxConfig)
 
     def __post_init__(self):
+        super().__post_init__()
         from models.weights import check_counts
 
         head, _ = check_counts(self.head, self.trials)
         if head.shape != (len(CONDITIONS),):
             raise ValueError(f"give counts for the {len(CONDITIONS)} conditions {CONDITIONS}")
-        check_count("num_warmup", self.num_warmup, minimum=0)
-        for name in ("num_samples", "num_chains", "num_learners"):
-            check_count(name, getattr(self, name))
-        check_seed(self.seed)
+        check_count("num_learners", self.num_learners)
         fixed = self.choice_temperature
         if fixed is not None and not (np.isfinite(fixed) and fixed > 0):
             raise ValueError(f"a fixed choice_temperature must be positive, got {fixed}")

@@ -39,9 +39,17 @@ from typing import NamedTuple
 import numpy as np
 
 from experiments.files import write_csv
-from models.checks import check_count, check_seed
+from experiments.settings import SamplerSettings
+from models.checks import check_count
 
-__all__ = ["JacobianConfig", "JacobianResult", "run", "write", "CELL_COLUMNS", "SUMMARY_COLUMNS"]
+__all__ = [
+    "JacobianConfig",
+    "JacobianResult",
+    "run",
+    "write",
+    "CELL_COLUMNS",
+    "SUMMARY_COLUMNS",
+]
 
 POSTERIORS = ("stated", "valuewalk")
 
@@ -72,23 +80,22 @@ SUMMARY_COLUMNS = (
 
 
 @dataclass(frozen=True)
-class JacobianConfig:
+class JacobianConfig(SamplerSettings):
     """The settings of the comparison.
 
     Attributes:
         size: the grid's side ``N`` (``N^2`` cells and the absorbing state).
-        num_warmup, num_samples: per chain, for both posteriors.
+        num_warmup, num_samples, num_chains: the MCMC sizes of both posteriors.
         seed: the demonstration's and the chains' seed.
     """
 
-    size: int = 6
     num_warmup: int = 300
-    num_samples: int = 1000
-    seed: int = 0
+    size: int = 6
 
     def __post_init__(self):
         from inference.shrinkage import shrinkage_window
 
+        super().__post_init__()
         check_count("size", self.size, minimum=2)
         check_count("num_warmup", self.num_warmup)
         if shrinkage_window(self.num_warmup) == (0, 0):
@@ -97,7 +104,6 @@ class JacobianConfig:
                 "stated posterior no warm-up window: use at least 15"
             )
         check_count("num_samples", self.num_samples, minimum=2)
-        check_seed(self.seed)
 
 
 class JacobianResult(NamedTuple):
@@ -120,7 +126,7 @@ def _fits(config: JacobianConfig) -> dict:
     from inference import NUTS, Laplace, RefractiveNUTS, Values, fit
 
     mdp, demo, options = valuewalk_task(config.size, config.seed)
-    sizes = {"num_warmup": config.num_warmup, "num_samples": config.num_samples}
+    sizes = {k: getattr(config, k) for k in ("num_warmup", "num_samples", "num_chains")}
     routes = {
         "stated": {"kernel": RefractiveNUTS(), "metric": Laplace(adapt=True)},
         "valuewalk": {"kernel": NUTS(), "metric": Laplace()},

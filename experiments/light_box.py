@@ -57,6 +57,7 @@ import numpy as np
 
 from experiments.files import atomic_write_netcdf, write_csv
 from experiments.intervals import wilson_interval
+from experiments.settings import SamplerSettings
 from models.checks import check_count, check_seed
 
 __all__ = [
@@ -105,7 +106,7 @@ CSV_DIGITS = 6
 
 
 @dataclass(frozen=True)
-class LightBoxConfig:
+class LightBoxConfig(SamplerSettings):
     """Every setting of the experiment (the defaults are the full-size figure).
 
     Attributes:
@@ -134,9 +135,6 @@ class LightBoxConfig:
     repetitions: int = 3
     prior_low: float = -1.0
     prior_high: float = 1.0
-    num_warmup: int = 500
-    num_samples: int = 1000
-    num_chains: int = 2
     target_accept_prob: float = 0.95
     draws_per_run: int = 3
     rule: str = "greedy"
@@ -148,11 +146,10 @@ class LightBoxConfig:
     hand_cost: float = 1.0
     normalisation: str = "minmax"
     runs: int = 2000
-    seed: int = 0
 
     def __post_init__(self):
+        super().__post_init__()
         check_count("num_lambdas", self.num_lambdas, minimum=2)
-        check_seed(self.seed)
         from models.social import NORMALISATIONS, RULES
 
         if self.rule not in RULES:
@@ -161,7 +158,7 @@ class LightBoxConfig:
             raise ValueError(
                 f"normalisation must be one of {NORMALISATIONS}, got {self.normalisation!r}"
             )
-        for name in ("draws_per_run", "repetitions", "num_samples", "num_chains", "runs"):
+        for name in ("draws_per_run", "repetitions", "runs"):
             check_count(name, getattr(self, name))
 
 

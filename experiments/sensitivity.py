@@ -47,7 +47,8 @@ from typing import NamedTuple
 import numpy as np
 
 from experiments.files import markdown_table, write_csv
-from models.checks import check_count, check_seed
+from experiments.settings import SamplerSettings
+from models.checks import check_count
 
 __all__ = [
     "WORLDS",
@@ -108,7 +109,7 @@ PSENSE_MODEL = "normal"
 
 
 @dataclass(frozen=True)
-class SensitivityConfig:
+class SensitivityConfig(SamplerSettings):
     """Every setting of the experiment (the defaults are the full size).
 
     Attributes:
@@ -127,9 +128,6 @@ class SensitivityConfig:
     """
 
     worlds: tuple[str, ...] = WORLDS
-    num_warmup: int = 500
-    num_samples: int = 1000
-    num_chains: int = 2
     grid_size: int = 4
     num_pairs: int = 40
     demonstrator_eta: float = 5.0
@@ -139,16 +137,13 @@ class SensitivityConfig:
     eta_prior_rate: float = 0.4
     prior_scale: float = 0.5
     goal_concentration: float = 0.5
-    seed: int = 0
 
     def __post_init__(self):
-        check_seed(self.seed)
+        super().__post_init__()
         unknown = [w for w in self.worlds if w not in WORLDS]
         if unknown or not self.worlds:
             raise ValueError(f"worlds must be some of {WORLDS}, got {self.worlds!r}")
-        for name in ("num_samples", "num_chains", "num_pairs"):
-            check_count(name, getattr(self, name))
-        check_count("num_warmup", self.num_warmup, minimum=0)
+        check_count("num_pairs", self.num_pairs)
         check_count("grid_size", self.grid_size, minimum=2)
         positive = {
             "demonstrator_eta": self.demonstrator_eta,
