@@ -63,8 +63,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments.files import atomic_write_text, markdown_table, write_csv
+from experiments.entry import Experiment
+from experiments.files import atomic_write_text, markdown_table, read_csv, write_csv
 from experiments.intervals import t_interval
+from experiments.piece import Piece, Run
+from experiments.settings import config_from_sizes
 from inference.active import (
     LaplaceDraws,
     expected_value_difference,
@@ -99,6 +102,7 @@ __all__ = [
     "paired_markdown",
     "figure",
     "write",
+    "EXPERIMENT",
 ]
 
 WORLDS = ("gridworld", "recycling")
@@ -589,3 +593,117 @@ def laplace_refit_study(
             }
         )
     return rows
+
+
+# -- the command's piece and report section -----------------------------------------------------
+
+OUTPUTS = tuple(
+    f"active-learning/{name}"
+    for name in (
+        "active_learning.csv",
+        "active_learning_paired.csv",
+        "active_learning_paired.md",
+        "active_learning.png",
+    )
+)
+
+
+def _runs_piece(command: Run) -> dict:
+    sizes = command.sizes["active-learning"]
+    result = run(config_from_sizes(ActiveLearningConfig, sizes, command.seed))
+    write(result, command.out / "active-learning")
+    return {
+        f"{row['world']}_{row['criterion']}_minus_random": round(
+            row["policy_loss_difference_fraction"], 4
+        )
+        for row in result.paired
+    }
+
+
+def pieces(sizes: dict) -> list[Piece]:
+    """One set of paired runs per criterion."""
+    return [Piece("active-learning/runs", OUTPUTS, _runs_piece, sizes["active-learning"])]
+
+
+def _verdict(row: dict) -> str:
+    low = row["policy_loss_difference_ci_low_fraction"]
+    high = row["policy_loss_difference_ci_high_fraction"]
+    if high < 0:
+        return "better than random"
+    if low > 0:
+        return "worse than random"
+    return "not distinguishable from random"
+
+
+def _difference(row: dict) -> str:
+    return (
+        f"{row['world']}, {row['criterion']}: {100 * row['policy_loss_difference_fraction']:+.1f}"
+        f" points [{100 * row['policy_loss_difference_ci_low_fraction']:+.1f}, "
+        f"{100 * row['policy_loss_difference_ci_high_fraction']:+.1f}], {_verdict(row)}"
+    )
+
+
+SHOWS = (
+    "**Shows:** a learner that chooses where to ask the demonstrator (a Boltzmann "
+    "demonstrator under the true reward) after a 4-pair demonstration, refitting a "
+    "Laplace approximation of the BIRL posterior after every answer; the policy loss "
+    "(fraction of the queryable states whose learned action is not optimal) and the "
+    "expected value difference of the learned policy against the number of queries, "
+    "per criterion (mean over paired runs, 95% t-interval bands). Gridworld: 8 x 8, "
+    "any state; recycling game: which of the 15 object configurations to ask about."
+)
+
+PAPER = (
+    "**Paper:** not in the paper, whose learner only watches; its authors' next step "
+    "(Lopes, Melo & Montesano, ECML PKDD 2009) let the learner ask where the posterior "
+    "policy is most uncertain (active sampling)."
+)
+
+
+def section(out: Path, manifest: dict) -> list[str]:
+    """The active learner's section of ``report.md``."""
+    from experiments.section import done, not_run, run_line
+
+    lines = ["## A learner that asks: active querying of the demonstrator (beyond the paper)", ""]
+    if not done(manifest, out, "active-learning/runs"):
+        return lines + [not_run("active-learning"), ""]
+    paired = read_csv(out / "active-learning/active_learning_paired.csv")
+    rows = read_csv(out / "active-learning/active_learning.csv")
+    found = "; ".join(_difference(row) for row in paired)
+    last = max(row["queries"] for row in rows)
+    final = "; ".join(
+        f"{row['world']}, {row['criterion']}: {row['mean_policy_loss_fraction']:.2f}"
+        for row in rows
+        if row["queries"] == last
+    )
+    return lines + [
+        "![policy loss and EVD against queries](active-learning/active_learning.png)",
+        "",
+        SHOWS,
+        "",
+        PAPER,
+        "",
+        f"**Here:** after {paired[0]['queries']} queries the paired difference in policy loss, "
+        f"criterion minus random, is {found}. After {last} queries the mean policy loss is "
+        f"{final}.",
+        "",
+        (out / "active-learning/active_learning_paired.md").read_text().strip(),
+        "",
+        "Data: [active_learning.csv](active-learning/active_learning.csv), "
+        "[active_learning_paired.csv](active-learning/active_learning_paired.csv). "
+        + run_line(manifest, "active-learning/runs"),
+        "",
+    ]
+
+
+EXPERIMENT = Experiment(
+    name="active-learning",
+    config=ActiveLearningConfig,
+    full={"runs": 50, "budget": 20, "num_draws": 64},
+    quick={"runs": 4, "budget": 10, "num_draws": 16},
+    pieces=pieces,
+    run=run,
+    write=write,
+    section=section,
+)
+"""The active learner's entry in :mod:`experiments.registry`."""

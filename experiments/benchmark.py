@@ -52,7 +52,7 @@ its leapfrog step and the fraction of it that the policy boundaries and box wall
 (:mod:`experiments.plane_time`).
 
 ``python -m experiments benchmark`` runs the goal task (one piece per size; sizes
-and kernels in ``experiments.__main__.SIZES``). Every option is an argument of
+and kernels in :data:`EXPERIMENT`). Every option is an argument of
 :func:`run`::
 
     from experiments.benchmark import run
@@ -72,6 +72,8 @@ from pathlib import Path
 
 import numpy as np
 
+from experiments.entry import Experiment
+from experiments.piece import Piece, Run
 from experiments.plane_time import PLANE_TIME_COLUMNS, plane_time
 from inference import (
     MAP,
@@ -878,3 +880,205 @@ OPTIONS = {
     "target_accept_prob": "target_accept_prob",
     "fits": "fits",
 }
+
+
+# -- the command's options, pieces and report section --------------------------------------------
+
+
+def command_sizes(defaults: dict, args) -> dict:
+    """The benchmark's sizes: ``defaults`` with the command's benchmark options.
+
+    A task other than the default ``goal`` keeps only the sizes of ``defaults``; its
+    kernels and run lengths are the task's (:data:`TASK_DEFAULTS`).
+    """
+    given = {key: getattr(args, name) for name, key in OPTIONS.items()}
+    given = {key: value for key, value in given.items() if value is not None}
+    if given.get("task", "goal") != "goal":
+        defaults = {"sizes": defaults["sizes"]}
+    return {**defaults, **given}
+
+
+def _flags(names) -> str:
+    return ", ".join("--" + name.replace("_", "-") for name in names)
+
+
+def check_command(args, names: list[str]) -> None:
+    """Refuse benchmark options without the benchmark, or with a task they do not fit."""
+    given = [name for name in OPTIONS if getattr(args, name) is not None]
+    if given and "benchmark" not in names:
+        raise ValueError(f"{_flags(given)} applies to the benchmark only; name it: benchmark")
+    if args.fits is not None and args.task != "fit-loop":
+        raise ValueError("--fits applies to --task fit-loop only")
+    if args.task == "fit-loop":
+        gridworld = [name for name in given if name not in ("task", "fits")]
+        if gridworld:
+            raise ValueError(
+                f"{_flags(gridworld)} applies to the gridworld tasks, not --task fit-loop"
+            )
+
+
+def _run_options(sizes: dict) -> dict:
+    """The benchmark's sizes that :func:`run` takes as keywords (and a size piece depends on)."""
+    return {k: v for k, v in sizes.items() if k not in ("sizes", "fits")}
+
+
+def _size_piece(size: int):
+    def compute(command: Run) -> dict:
+        import os
+        import shutil
+
+        from experiments.files import write_csv
+
+        options = _run_options(command.sizes["benchmark"])
+        methods = options.pop("methods", None)
+        folder = command.out / "benchmark"
+        stage = folder / f".stage-{size}"
+        shutil.rmtree(stage, ignore_errors=True)
+        (folder / "sizes").mkdir(parents=True, exist_ok=True)
+        rows = run(
+            [size],
+            None if methods is None else list(methods),
+            stage,
+            seed=command.seed,
+            quiet=True,  # its own table and lines; the command says when a piece is done
+            **options,
+        )
+        # each kernel's posterior against a reference on the same target (needs the
+        # draws' moments, which the rows' CSV does not keep: written per size here)
+        write_csv(stage / "agreement.csv", agreement(rows), AGREEMENT_COLUMNS)
+        os.replace(stage / "agreement.csv", folder / f"sizes/{size}-agreement.csv")
+        # the staged CSV is complete now; one rename puts it in place
+        os.replace(stage / "benchmark.csv", folder / f"sizes/{size}.csv")
+        shutil.rmtree(stage, ignore_errors=True)
+        return {"states": rows[0]["states"]}
+
+    return compute
+
+
+def _table_piece(command: Run) -> dict:
+    from experiments import plots
+    from experiments.files import atomic_write_text, markdown_table, read_csv, write_csv
+
+    folder = command.out / "benchmark"
+    rows, agreeing = [], []
+    for size in command.sizes["benchmark"]["sizes"]:
+        rows += read_csv(folder / f"sizes/{size}.csv")
+        agreeing += read_csv(folder / f"sizes/{size}-agreement.csv")
+    write_csv(folder / "benchmark.csv", rows, COLUMNS)
+    atomic_write_text(folder / "benchmark.md", markdown_table(rows, TABLE_COLUMNS) + "\n")
+    write_csv(folder / "agreement.csv", agreeing, AGREEMENT_COLUMNS)
+    atomic_write_text(
+        folder / "agreement.md",
+        (markdown_table(agreeing, AGREEMENT_COLUMNS) if agreeing else "") + "\n",
+    )
+    plots.save_figure(plots.benchmark_figure(rows), folder / "benchmark.png")
+    return {"rows": len(rows)}
+
+
+def _fit_loop_piece(command: Run) -> dict:
+    from experiments import fit_loop
+
+    fits = command.sizes["benchmark"].get("fits", 1000)
+    rows = fit_loop.run(fit_loop.FitLoopConfig(num_fits=fits, seed=command.seed))
+    fit_loop.write(rows, command.out / "benchmark")
+    return {row["kernel"]: row["later_fit_median_s"] for row in rows}
+
+
+TABLE_OUTPUTS = tuple(
+    f"benchmark/{name}"
+    for name in ("benchmark.csv", "benchmark.md", "benchmark.png", "agreement.csv", "agreement.md")
+)
+
+
+def pieces(sizes: dict) -> list[Piece]:
+    """One piece per size, then the table of all; with ``task`` ``fit-loop``, the loop."""
+    bm = sizes["benchmark"]
+    if bm.get("task") == "fit-loop":
+        settings = {"fits": bm.get("fits", 1000)}
+        outputs = ("benchmark/fit_loop.csv", "benchmark/fit_loop.md")
+        return [Piece("benchmark/fit-loop", outputs, _fit_loop_piece, settings)]
+    options = _run_options(bm)
+    out = [
+        Piece(
+            f"benchmark/size-{size}",
+            (f"benchmark/sizes/{size}.csv", f"benchmark/sizes/{size}-agreement.csv"),
+            _size_piece(size),
+            options,
+        )
+        for size in bm["sizes"]
+    ]
+    table = Piece(
+        "benchmark/table",
+        TABLE_OUTPUTS,
+        _table_piece,
+        {**options, "sizes": list(bm["sizes"])},
+        after=tuple(piece.name for piece in out),
+    )
+    return out + [table]
+
+
+SHOWS = (
+    "**Shows:** for NUTS, random-walk MH and PolicyWalk on N x N goal gridworlds, the "
+    "wall time of a fit (compilation included; `compile_s` is the part of it spent "
+    "tracing and compiling) and the seconds per effective sample (minimum bulk ESS "
+    "over the reward components), with the planning speed."
+)
+
+AGREEMENT_INTRODUCTION = (
+    "Each kernel's posterior mean (largest difference over the rewards, in units of "
+    "the combined Monte Carlo standard error) and sd against the converged kernel "
+    "with the largest ESS that samples the same posterior:"
+)
+
+
+def section(out: Path, manifest: dict) -> list[str]:
+    """The benchmark's section of ``report.md``."""
+    from experiments.section import done, not_run, run_line
+
+    lines = ["## Sampler speed on gridworlds (beyond the paper)", ""]
+    if not done(manifest, out, "benchmark/table"):
+        return lines + [not_run("benchmark"), ""]
+    lines += [
+        "![wall time and seconds per effective sample](benchmark/benchmark.png)",
+        "",
+        SHOWS,
+        "",
+        "**Paper:** no timings (the paper uses MCMC without reporting its cost).",
+        "",
+        (out / "benchmark/benchmark.md").read_text().strip(),
+        "",
+    ]
+    agreeing = (out / "benchmark/agreement.md").read_text().strip()
+    if agreeing:
+        lines += [AGREEMENT_INTRODUCTION, "", agreeing, ""]
+    return lines + [
+        "Data: [benchmark.csv](benchmark/benchmark.csv), [agreement.csv](benchmark/agreement.csv). "
+        + run_line(manifest, "benchmark/table"),
+        "",
+    ]
+
+
+EXPERIMENT = Experiment(
+    name="benchmark",
+    config=None,  # run takes its settings as keywords (OPTIONS)
+    full={
+        "sizes": [3, 6, 12, 32],
+        "methods": ["nuts", "mh", "policywalk"],
+        "warmup": 500,
+        "samples": 1000,
+    },
+    quick={
+        "sizes": [3, 6],
+        "methods": ["nuts", "mh", "policywalk"],
+        "warmup": 200,
+        "samples": 300,
+    },
+    pieces=pieces,
+    run=run,
+    write=None,  # run writes its own tables
+    section=section,
+    add_arguments=add_arguments,
+    options=command_sizes,
+    check=check_command,
+)
+"""The benchmark's entry in :mod:`experiments.registry`."""

@@ -56,8 +56,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-from experiments.files import atomic_write_text, markdown_table, write_csv
-from experiments.settings import SamplerSettings
+from experiments.entry import Experiment
+from experiments.files import atomic_write_text, markdown_table, read_csv, write_csv
+from experiments.piece import Piece, Run
+from experiments.settings import SamplerSettings, config_from_sizes
 from inference import MH, NUTS, PolicyWalk, RefractiveNUTS, Rewards, Values
 from models.checks import check_count
 
@@ -70,6 +72,7 @@ __all__ = [
     "TABLE_COLUMNS",
     "run",
     "write",
+    "EXPERIMENT",
 ]
 
 #: times each state is shown in a simulated demonstration
@@ -296,3 +299,98 @@ def write(result: CalibrationResult, out) -> None:
     write_csv(
         out / "ranks.csv", ranks, ["sampler", "simulation", "component", "rank", "pit_fraction"]
     )
+
+
+# -- the command's piece and report section -----------------------------------------------------
+
+
+def _sbc_piece(command: Run) -> dict:
+    config = config_from_sizes(CalibrationConfig, command.sizes["calibration"], command.seed)
+    result = run(config)
+    write(result, command.out / "calibration")
+    # the smallest p-value over components, per sampler
+    return {name: round(float(min(sbc.p_values)), 4) for name, sbc in result.calibrations.items()}
+
+
+def pieces(sizes: dict) -> list[Piece]:
+    """One calibration of every sampler."""
+    settings = sizes["calibration"]
+    samplers = tuple(settings.get("samplers", SAMPLERS))
+    outputs = (
+        "calibration/calibration.csv",
+        "calibration/calibration.md",
+        "calibration/ranks.csv",
+    ) + tuple(f"calibration/ecdf_{name}.png" for name in samplers)
+    return [Piece("calibration/sbc", outputs, _sbc_piece, settings)]
+
+
+SHOWS = (
+    "**Shows:** for truths drawn from the prior and a demonstration simulated from each "
+    "(the 3-state cycle MDP, 4 Boltzmann actions per state, eta = 1), the rank of each true "
+    "reward component, and of the log Jacobian log det(I - gamma P_pi) of its greedy "
+    "policy, among L draws kept from the sampler's fit. A calibrated sampler gives "
+    "uniform ranks: the rank ECDF minus the uniform CDF stays inside the grey "
+    "simultaneous 95% band. All samplers see the same truths and demonstrations, "
+    "except PolicyWalk, ranked against its lattice prior. ValueWalk's target (without "
+    "that Jacobian) is ranked against the stated Normal prior, which it does not "
+    "sample; on this symmetric MDP it leaves the rewards' marginals alone and shows in "
+    "the policy's quantity."
+)
+
+SECTION_COLUMNS = [
+    "sampler",
+    "component",
+    "p_pot_c_fraction",
+    "p_chi_square_fraction",
+    "median_min_ess_draws",
+    "fits_ess_below_kept_percent",
+]
+"""The columns of the report's table."""
+
+
+def section(out: Path, manifest: dict) -> list[str]:
+    """The calibration's section of ``report.md``."""
+    from experiments.section import done, not_run, run_line
+
+    lines = ["## Simulation-based calibration of the samplers (beyond the paper)", ""]
+    if not done(manifest, out, "calibration/sbc"):
+        return lines + [not_run("calibration"), ""]
+    table = read_csv(out / "calibration/calibration.csv")
+    samplers = list(dict.fromkeys(r["sampler"] for r in table))
+    worst = {s: min(r["p_pot_c_fraction"] for r in table if r["sampler"] == s) for s in samplers}
+    found = "; ".join(
+        f"{s} {'calibrated' if worst[s] > 0.01 else 'off'} (min p {worst[s]:.3g})" for s in samplers
+    )
+    simulations = table[0]["simulations"]
+    lines += [
+        SHOWS,
+        "",
+        "**Paper:** no calibration (the paper samples with PolicyWalk's MCMC).",
+        "",
+        f"**Here** ({simulations} simulations per sampler; a sampler counts as calibrated "
+        f"when the smallest pot_c p-value over its components is above 0.01): "
+        f"{found}.",
+        "",
+        markdown_table(table, SECTION_COLUMNS),
+        "",
+    ]
+    for s in samplers:
+        lines += [f"![rank ECDF of {s}](calibration/ecdf_{s}.png)", ""]
+    return lines + [
+        "Data: [calibration.csv](calibration/calibration.csv), "
+        "[ranks.csv](calibration/ranks.csv). " + run_line(manifest, "calibration/sbc"),
+        "",
+    ]
+
+
+EXPERIMENT = Experiment(
+    name="calibration",
+    config=CalibrationConfig,
+    full={"num_simulations": 200, "num_ranks": 99, "num_warmup": 300, "num_samples": 500},
+    quick={"num_simulations": 40, "num_ranks": 19, "num_warmup": 100, "num_samples": 100},
+    pieces=pieces,
+    run=run,
+    write=write,
+    section=section,
+)
+"""The calibration's entry in :mod:`experiments.registry`."""

@@ -42,9 +42,12 @@ from pathlib import Path
 
 import numpy as np
 
+from experiments import light_box
+from experiments.entry import Experiment
 from experiments.files import atomic_write_bytes, atomic_write_netcdf, write_csv
 from experiments.light_box import LightBoxConfig, choice_seeds, derive_seeds, learner_utilities
-from experiments.settings import SamplerSettings
+from experiments.piece import Piece, Run
+from experiments.settings import SamplerSettings, config_from_sizes
 from models.checks import check_count
 
 __all__ = [
@@ -59,6 +62,7 @@ __all__ = [
     "run",
     "write",
     "summary_csv",
+    "EXPERIMENT",
 ]
 
 CONDITIONS = ("hands_free", "hands_occupied")
@@ -275,3 +279,90 @@ def write(result: WeightFit, out_dir) -> list[Path]:
         plots.save_figure(plots.fit_weights_figure(result), out_dir / "fit_weights.png"),
         atomic_write_netcdf(out_dir / "fit_weights_posterior.nc", result.idata),
     ]
+
+
+# -- the command's piece and report section -----------------------------------------------------
+
+OUTPUTS = tuple(
+    f"fit-weights/{name}"
+    for name in (
+        "fit_weights_summary.csv",
+        "fit_weights.csv",
+        "fit_weights.png",
+        "fit_weights_posterior.nc",
+    )
+)
+
+
+def _fit_piece(command: Run) -> dict:
+    config = config_from_sizes(
+        FitWeightsConfig,
+        command.sizes["fit-weights"],
+        command.seed,
+        learner=light_box.config_of(command),
+    )
+    # the light box's posteriors piece is finished (it comes first): its files are the input
+    draws = light_box.read_reward_samples(command.out / "light-box")
+    result = run(config, reward_samples=draws)
+    write(result, command.out / "fit-weights")
+    return {"lambda_mean": [float(v) for v in result.samples["lambda"].mean(axis=0)]}
+
+
+def pieces(sizes: dict) -> list[Piece]:
+    """One fit, on the light box's posteriors."""
+    settings = {**sizes["fit-weights"], "light_box": light_box.fit_settings(sizes)}
+    return [
+        Piece(
+            "fit-weights/fit",
+            OUTPUTS,
+            _fit_piece,
+            settings,
+            after=(light_box.POSTERIORS_PIECE,),
+        )
+    ]
+
+
+def section(out: Path, manifest: dict) -> list[str]:
+    """The weight fit's section of ``report.md``."""
+    from experiments.files import markdown_table, read_csv
+    from experiments.section import done, not_run, run_line
+
+    lines = ["## Social-learning weights fitted to infant data (beyond the paper)", ""]
+    if not done(manifest, out, "fit-weights/fit"):
+        return lines + [not_run("fit-weights"), ""]
+    summary = read_csv(out / "fit-weights/fit_weights_summary.csv")
+    fits = read_csv(out / "fit-weights/fit_weights.csv")
+    columns = ["parameter", "mean", "sd", "eti95_lb", "eti95_ub", "ess_bulk", "r_hat"]
+    return lines + [
+        "![lambda and choice temperature posteriors, predictive check]"
+        "(fit-weights/fit_weights.png)",
+        "",
+        "**Shows:** the posterior of the weights (lambda_A, lambda_E, lambda_G) and of the "
+        "learner's choice temperature given the head-use counts of the two conditions, and "
+        "the posterior predictive proportion of head users next to the observed one.",
+        "",
+        "**Paper:** not in the paper, which sets lambda by hand. The counts (9 of 13 hands "
+        "free, 3 of 14 hands occupied) are reconstructed from the percentages of Gergely, "
+        "Bekkering and Király (2002): about 69% and 21%.",
+        "",
+        markdown_table(summary, [c for c in columns if c in summary[0]]),
+        "",
+        markdown_table(fits, list(fits[0])),
+        "",
+        "Posterior: [fit_weights_posterior.nc](fit-weights/fit_weights_posterior.nc). "
+        + run_line(manifest, "fit-weights/fit"),
+        "",
+    ]
+
+
+EXPERIMENT = Experiment(
+    name="fit-weights",
+    config=FitWeightsConfig,
+    full={"num_warmup": 1000, "num_samples": 2000, "num_learners": 1000},
+    quick={"num_warmup": 300, "num_samples": 500, "num_learners": 300},
+    pieces=pieces,
+    run=run,
+    write=write,
+    section=section,
+)
+"""The weight fit's entry in :mod:`experiments.registry`."""

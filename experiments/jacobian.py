@@ -38,8 +38,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-from experiments.files import write_csv
-from experiments.settings import SamplerSettings
+from experiments.entry import Experiment
+from experiments.files import read_csv, write_csv
+from experiments.piece import Piece, Run
+from experiments.settings import SamplerSettings, config_from_sizes
 from models.checks import check_count
 
 __all__ = [
@@ -49,6 +51,7 @@ __all__ = [
     "write",
     "CELL_COLUMNS",
     "SUMMARY_COLUMNS",
+    "EXPERIMENT",
 ]
 
 POSTERIORS = ("stated", "valuewalk")
@@ -204,3 +207,71 @@ def write(result: JacobianResult, out_dir) -> list[Path]:
         write_csv(out_dir / "summary.csv", [result.summary], SUMMARY_COLUMNS),
         plots.save_figure(figure, out_dir / "jacobian.png", dpi=130),
     ]
+
+
+# -- the command's piece and report section -----------------------------------------------------
+
+OUTPUTS = tuple(f"jacobian/{name}" for name in ("cells.csv", "summary.csv", "jacobian.png"))
+
+
+def _posteriors_piece(command: Run) -> dict:
+    result = run(config_from_sizes(JacobianConfig, command.sizes["jacobian"], command.seed))
+    write(result, command.out / "jacobian")
+    return {"wasserstein": round(result.summary["wasserstein"], 4)}
+
+
+def pieces(sizes: dict) -> list[Piece]:
+    """Both posteriors and their comparison, in one piece."""
+    return [Piece("jacobian/posteriors", OUTPUTS, _posteriors_piece, sizes["jacobian"])]
+
+
+SHOWS = (
+    "with the change of variables' Jacobian `det(I − γP_π)` (the posterior stated by "
+    "the prior, `RefractiveNUTS()`) and without it (ValueWalk's target, value-space "
+    "NUTS): means, sds, the difference of the means in stated sds and the sds' ratio."
+)
+
+
+def section(out: Path, manifest: dict) -> list[str]:
+    """The comparison's section of ``report.md``."""
+    from experiments.section import done, not_run, run_line
+
+    lines = ["## What dropping the Jacobian costs (value space)", ""]
+    if not done(manifest, out, "jacobian/posteriors"):
+        return lines + [not_run("jacobian"), ""]
+    summary = read_csv(out / "jacobian/summary.csv")[0]
+    ratios = [c["sd_ratio"] for c in read_csv(out / "jacobian/cells.csv")]
+    return lines + [
+        "![The stated posterior next to ValueWalk's, per cell](jacobian/jacobian.png)",
+        "",
+        f"**Shows:** on ValueWalk's task ({summary['states']} states) the reward posterior "
+        + SHOWS,
+        "",
+        "**Paper:** not in the paper (it samples rewards; ValueWalk, Bajgar et al. 2024, "
+        "samples values without the Jacobian).",
+        "",
+        f"**Here:** diagonal-Gaussian 2-Wasserstein distance {summary['wasserstein']:.2f} "
+        "(reward units); the means differ by up to "
+        f"{summary['max_abs_mean_difference_sd']:.2f} stated sds, "
+        f"{summary['max_abs_mean_difference_z']:.1f} Monte Carlo standard errors (about 3 "
+        "is what sampling noise alone reaches over a grid's cells); ValueWalk's sds are "
+        f"{min(ratios):.2f}–{max(ratios):.2f} times the stated ones. R-hat "
+        f"{summary['stated_max_rhat']:.3f} (stated) and {summary['valuewalk_max_rhat']:.3f}.",
+        "",
+        "Data: [cells.csv](jacobian/cells.csv), [summary.csv](jacobian/summary.csv). "
+        + run_line(manifest, "jacobian/posteriors"),
+        "",
+    ]
+
+
+EXPERIMENT = Experiment(
+    name="jacobian",
+    config=JacobianConfig,
+    full={"size": 6, "num_warmup": 300, "num_samples": 1000},
+    quick={"size": 3, "num_warmup": 200, "num_samples": 500},
+    pieces=pieces,
+    run=run,
+    write=write,
+    section=section,
+)
+"""The comparison's entry in :mod:`experiments.registry`."""

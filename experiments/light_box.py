@@ -55,9 +55,11 @@ from typing import NamedTuple
 
 import numpy as np
 
+from experiments.entry import Experiment
 from experiments.files import atomic_write_netcdf, write_csv
 from experiments.intervals import wilson_interval
-from experiments.settings import SamplerSettings
+from experiments.piece import Piece, Run
+from experiments.settings import SamplerSettings, config_from_sizes
 from models.checks import check_count, check_seed
 
 __all__ = [
@@ -78,6 +80,7 @@ __all__ = [
     "run",
     "write",
     "switch_lambda",
+    "EXPERIMENT",
 ]
 
 PANELS = ("effect", "goal")
@@ -424,3 +427,125 @@ def write(result: LightBoxResult, out_dir) -> list[Path]:
         ),
         plots.save_figure(plots.light_box_figure(result.rows), out_dir / "light_box.png"),
     ]
+
+
+# -- the command's pieces and report section ----------------------------------------------------
+
+FIT_SETTINGS = ("num_warmup", "num_samples", "num_chains")
+"""The sizes the posteriors depend on (the figure depends on all of them)."""
+
+POSTERIORS_PIECE = "light-box/posteriors"
+"""The piece that writes the posteriors (other experiments read them)."""
+
+
+def config_of(command: Run) -> LightBoxConfig:
+    """The config at a command's sizes and seed."""
+    return config_from_sizes(LightBoxConfig, command.sizes["light-box"], command.seed)
+
+
+def fit_settings(sizes: dict) -> dict:
+    """The light box's sizes that its posteriors depend on (``sizes``: of every experiment)."""
+    return {key: sizes["light-box"][key] for key in FIT_SETTINGS}
+
+
+def _posteriors_piece(command: Run) -> dict:
+    from experiments.files import read_csv
+
+    config = config_of(command)
+    posteriors = fit_goal_posteriors(config, fit_seed(config.seed))
+    write_posteriors(posteriors, command.out / "light-box")
+    rows = read_csv(command.out / "light-box/posterior_diagnostics.csv")
+    return {"max_rhat": max(r["max_rhat"] for r in rows)}
+
+
+def _figure_piece(command: Run) -> dict:
+    # the posteriors piece is finished (it comes first): its files are the input
+    draws = read_reward_samples(command.out / "light-box")
+    result = run(config_of(command), reward_samples=draws)
+    write(result, command.out / "light-box")
+    return {
+        f"switch_{panel}_{teacher}": switch_lambda(result.rows, panel, teacher)
+        for panel in PANELS
+        for teacher in TEACHERS
+    }
+
+
+def pieces(sizes: dict) -> list[Piece]:
+    """The posteriors, then the figure that reads them."""
+    posteriors = tuple(f"light-box/{_posterior_file(t)}" for t in ("restricted", "unrestricted"))
+    return [
+        Piece(
+            POSTERIORS_PIECE,
+            posteriors + ("light-box/posterior_diagnostics.csv",),
+            _posteriors_piece,
+            fit_settings(sizes),
+        ),
+        Piece(
+            "light-box/figure",
+            ("light-box/light_box.csv", "light-box/light_box.png"),
+            _figure_piece,
+            sizes["light-box"],
+            after=(POSTERIORS_PIECE,),
+        ),
+    ]
+
+
+def _lambda(value) -> str:
+    return "never" if value == float("inf") or value == "inf" else f"{float(value):.1f}"
+
+
+def section(out: Path, manifest: dict) -> list[str]:
+    """The light box's section of ``report.md``."""
+    from experiments.files import markdown_table, read_csv
+    from experiments.section import done, not_run, run_line
+
+    lines = ["## Light box: imitation or emulation (Fig. 2)", ""]
+    if not done(manifest, out, "light-box/figure", POSTERIORS_PIECE):
+        return lines + [not_run("light-box"), ""]
+    rows = read_csv(out / "light-box/light_box.csv")
+    effect = {t: switch_lambda(rows, "effect", t) for t in TEACHERS}
+    goal = {t: switch_lambda(rows, "goal", t) for t in TEACHERS}
+    diagnostics = read_csv(out / "light-box/posterior_diagnostics.csv")
+    return lines + [
+        "![Fig. 2: fraction of runs using the head per lambda](light-box/light_box.png)",
+        "",
+        "**Shows:** the fraction of simulated learners that press the light with the head "
+        "(imitation) rather than the hand (emulation), after a demonstrator whose hands were "
+        "free (blue) or occupied (red); left: more weight on replicating the effect "
+        "(lambda_E, with lambda_A = 0); right: more weight on the inferred goal (lambda_G, "
+        "with lambda_E = 0). Whiskers: 95% Wilson intervals.",
+        "",
+        "**Paper:** after a restricted teacher (hands occupied) the learner switches to "
+        "emulation much sooner as lambda_E grows, as the infants of Gergely et al. did; on "
+        "the right the learner tends to replicate the effect and disregard the actions, "
+        "most clearly after a restricted teacher (2,000 runs per bar).",
+        "",
+        f"**Here:** the majority switches to the hand at lambda_E = "
+        f"{_lambda(effect['restricted'])} after the restricted teacher and at "
+        f"{_lambda(effect['unrestricted'])} after the unrestricted one; on the right it "
+        f"imitates from lambda_G = {_lambda(goal['restricted'])} (restricted) and "
+        f"{_lambda(goal['unrestricted'])} (unrestricted).",
+        "",
+        "BIRL posteriors of the teacher's reward (NUTS; netCDF "
+        "[restricted](light-box/posterior_restricted.nc), "
+        "[unrestricted](light-box/posterior_unrestricted.nc)):",
+        "",
+        markdown_table(diagnostics, list(diagnostics[0])),
+        "",
+        "Data: [light_box.csv](light-box/light_box.csv). "
+        + run_line(manifest, POSTERIORS_PIECE, "light-box/figure"),
+        "",
+    ]
+
+
+EXPERIMENT = Experiment(
+    name="light-box",
+    config=LightBoxConfig,
+    full={"num_warmup": 500, "num_samples": 1000, "num_chains": 2, "runs": 2000},
+    quick={"num_warmup": 300, "num_samples": 500, "num_chains": 2, "runs": 200},
+    pieces=pieces,
+    run=run,
+    write=write,
+    section=section,
+)
+"""The light box's entry in :mod:`experiments.registry`."""

@@ -47,8 +47,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments.files import write_csv
+from experiments.entry import Experiment
+from experiments.files import read_csv, write_csv
 from experiments.intervals import t_interval
+from experiments.piece import Piece, Run
 from experiments.recycling import (
     ETA,
     MAP_LEARNING_RATE,
@@ -56,6 +58,7 @@ from experiments.recycling import (
     MAP_STEPS,
     birl_problem,
 )
+from experiments.settings import config_from_sizes
 from inference import MAP, fit_batch
 from models.checks import check_count, check_seed
 from models.demonstration import Demonstration
@@ -78,6 +81,7 @@ __all__ = [
     "summarise",
     "run",
     "write",
+    "EXPERIMENT",
 ]
 
 ERROR_RATES = tuple(round(0.05 * i, 2) for i in range(11))
@@ -312,3 +316,82 @@ def write(result: RecognitionErrorsResult, out_dir) -> list[Path]:
         write_csv(out_dir / "recognition_errors.csv", result.rows, CSV_COLUMNS),
         plots.save_figure(figure, out_dir / "recognition_errors.png", dpi=150),
     ]
+
+
+# -- the command's piece and report section -----------------------------------------------------
+
+OUTPUTS = (
+    "recognition-errors/recognition_errors.csv",
+    "recognition-errors/recognition_errors.png",
+)
+
+
+def _figure_piece(command: Run) -> dict:
+    sizes = command.sizes["recognition-errors"]
+    result = run(config_from_sizes(RecognitionErrorsConfig, sizes, command.seed))
+    write(result, command.out / "recognition-errors")
+    return {
+        f"error_at_{r['error_rate_fraction']:g}": round(r["mean_policy_error_percent"], 3)
+        for r in result.rows
+    }
+
+
+def pieces(sizes: dict) -> list[Piece]:
+    """One figure."""
+    piece = Piece("recognition-errors/figure", OUTPUTS, _figure_piece, sizes["recognition-errors"])
+    return [piece]
+
+
+def _at(rows: dict, rate: float) -> str:
+    r = rows.get(rate)
+    if r is None:
+        return "n/a"
+    mean, low, high = (
+        r[c] for c in ("mean_policy_error_percent", "ci_low_percent", "ci_high_percent")
+    )
+    return f"{mean:.1f}% [{low:.1f}, {high:.1f}]"
+
+
+def section(out: Path, manifest: dict) -> list[str]:
+    """Fig. 5's section of ``report.md``."""
+    from experiments.section import done, not_run, run_line
+
+    lines = ["## Recycling game under action-recognition errors (Fig. 5)", ""]
+    if not done(manifest, out, "recognition-errors/figure"):
+        return lines + [not_run("recognition-errors"), ""]
+    rows = {
+        round(r["error_rate_fraction"], 4): r
+        for r in read_csv(out / "recognition-errors/recognition_errors.csv")
+    }
+    trials = next(iter(rows.values()))["trials"]
+    return lines + [
+        "![Fig. 5: policy error vs recognition error rate]"
+        "(recognition-errors/recognition_errors.png)",
+        "",
+        "**Shows:** the percentage of the 15 states in which the learned action is wrong, "
+        "against the rate at which demonstrated actions are misrecognised (three optimal "
+        f"demonstrations, 45 pairs, per trial; mean of {trials} trials, 95% t-interval).",
+        "",
+        "**Paper:** the policy error grows with the recognition error, but for rates of at "
+        "most 15% the robot recovers the policy with about 1% error (100 trials per rate).",
+        "",
+        f"**Here:** {_at(rows, 0.1)} at 10%, {_at(rows, 0.15)} at 15%, {_at(rows, 0.3)} at "
+        f"30% and {_at(rows, 0.5)} at 50% recognition errors.",
+        "",
+        "Data: [recognition_errors.csv](recognition-errors/recognition_errors.csv). "
+        + run_line(manifest, "recognition-errors/figure"),
+        "",
+    ]
+
+
+EXPERIMENT = Experiment(
+    name="recognition-errors",
+    config=RecognitionErrorsConfig,
+    full={"trials": 100},
+    quick={"trials": 10},
+    pieces=pieces,
+    run=run,
+    write=write,
+    section=section,
+)
+"""Fig. 5's entry in :mod:`experiments.registry`."""

@@ -44,7 +44,10 @@ from typing import NamedTuple
 import jax
 import numpy as np
 
-from experiments.files import atomic_write_text, markdown_table, write_csv
+from experiments.entry import Experiment
+from experiments.files import atomic_write_text, markdown_table, read_csv, write_csv
+from experiments.piece import Piece, Run
+from experiments.settings import config_from_sizes
 from inference.map_estimate import find_map
 from models.birl import BIRLProblem
 from models.checks import check_seed
@@ -76,6 +79,7 @@ __all__ = [
     "run",
     "table_markdown",
     "write",
+    "EXPERIMENT",
 ]
 
 ETA = 2.0
@@ -288,3 +292,66 @@ def write(result: Table1Result, out_dir) -> list[Path]:
         write_csv(out_dir / "table1.csv", result.rows, CSV_COLUMNS),
         atomic_write_text(out_dir / "table1.md", table_markdown(result.rows)),
     ]
+
+
+# -- the command's piece and report section -----------------------------------------------------
+
+
+def _table_piece(command: Run) -> dict:
+    config = config_from_sizes(Table1Config, command.sizes["table1"], command.seed)
+    write(run(config), command.out / "table1")
+    return {}
+
+
+def pieces(sizes: dict) -> list[Piece]:
+    """One table."""
+    outputs = ("table1/table1.csv", "table1/table1.md")
+    return [Piece("table1/table", outputs, _table_piece, sizes["table1"])]
+
+
+def _optimal_states(rows: list[dict], column: str) -> int:
+    # Demo 1 lists every optimal action of each state
+    return sum(
+        bool(row[column]) and set(str(row[column]).split("|")) <= set(str(row["demo1"]).split("|"))
+        for row in rows
+    )
+
+
+def section(out: Path, manifest: dict) -> list[str]:
+    """Table 1's section of ``report.md``."""
+    from experiments.section import done, not_run, run_line
+
+    lines = ["## Recycling game: imitation from two demonstrations (Table 1)", ""]
+    if not done(manifest, out, "table1/table"):
+        return lines + [not_run("table1"), ""]
+    rows = read_csv(out / "table1/table1.csv")
+    table = (out / "table1/table1.md").read_text().strip()
+    return lines + [
+        table,
+        "",
+        "**Shows:** for each of the 15 states, the demonstrated actions and the policy "
+        "learned from them by BIRL (MAP reward, uniform prior, eta = 2).",
+        "",
+        "**Paper:** the learned policy is optimal for both demonstrations — for Demo 2 also "
+        "in (∅, Ball), never shown, and in (Ball, Ball), shown wrongly.",
+        "",
+        f"**Here:** learned actions optimal in {_optimal_states(rows, 'learned1')} of "
+        f"{len(rows)} states for Demo 1 and {_optimal_states(rows, 'learned2')} of "
+        f"{len(rows)} for Demo 2.",
+        "",
+        "Data: [table1.csv](table1/table1.csv). " + run_line(manifest, "table1/table"),
+        "",
+    ]
+
+
+EXPERIMENT = Experiment(
+    name="table1",
+    config=Table1Config,
+    full={},
+    quick={},
+    pieces=pieces,
+    run=run,
+    write=write,
+    section=section,
+)
+"""Table 1's entry in :mod:`experiments.registry`."""

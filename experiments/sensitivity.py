@@ -46,8 +46,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-from experiments.files import markdown_table, write_csv
-from experiments.settings import SamplerSettings
+from experiments.entry import Experiment
+from experiments.files import markdown_table, read_csv, write_csv
+from experiments.piece import Piece, Run
+from experiments.settings import SamplerSettings, config_from_sizes
 from models.checks import check_count
 
 __all__ = [
@@ -71,6 +73,7 @@ __all__ = [
     "run",
     "outputs",
     "write",
+    "EXPERIMENT",
 ]
 
 WORLDS = ("gridworld", "light-box")
@@ -657,3 +660,165 @@ def write(result: SensitivityResult, out_dir) -> list[Path]:
                 )
             )
     return paths
+
+
+# -- the command's pieces and report section ----------------------------------------------------
+
+
+def _world_piece(world: str):
+    def compute(command: Run) -> dict:
+        sizes = command.sizes["sensitivity"]
+        config = config_from_sizes(SensitivityConfig, sizes, command.seed, worlds=(world,))
+        result = run(config)
+        write(result, command.out / "sensitivity")
+        best = {r["comparison"]: r["model"] for r in result.loo[world] if r["rank"] == 0}
+        return {f"best_{comparison}": model for comparison, model in best.items()}
+
+    return compute
+
+
+def pieces(sizes: dict) -> list[Piece]:
+    """One piece per world."""
+    return [
+        Piece(
+            f"sensitivity/{world}",
+            tuple(f"sensitivity/{name}" for name in outputs(world)),
+            _world_piece(world),
+            sizes["sensitivity"],
+        )
+        for world in WORLDS
+    ]
+
+
+def _best(rows: list[dict], comparison: str) -> str:
+    ranked = sorted((r for r in rows if r["comparison"] == comparison), key=lambda r: r["rank"])
+    if len(ranked) < 2:
+        return "n/a"
+    first, second = ranked[0], ranked[1]
+    return (
+        f"{first['model']} (elpd {first['elpd_loo_nats']:.1f} nats; next {second['model']}, "
+        f"{second['elpd_diff_nats']:.2f} ± {second['dse_nats']:.2f})"
+    )
+
+
+SECTION_LOO_COLUMNS = [
+    "comparison", "model", "rank", "elpd_loo_nats", "se_nats", "elpd_diff_nats",
+    "dse_nats", "p_loo", "weight_fraction", "max_pareto_k", "bad_pareto_k_fraction",
+    "max_rhat", "divergences",
+]  # fmt: skip
+"""The columns of the report's PSIS-LOO tables."""
+
+INTRODUCTION = [
+    "One demonstration per world (a 4 x 4 gridworld, 40 pairs from a demonstrator with "
+    "eta = 5; the light box's restricted teacher, (off, head) three times), fitted by "
+    "NUTS under four priors at eta = 5 (uniform box [-1, 1], Normal(0, 0.5), "
+    "Laplace(0, 0.5), the goal prior on the simplex) and, with the uniform box, at "
+    "eta = 1, 20 and eta latent (Gamma(2, 0.4)). Every model sees the same pairs, so "
+    "their PSIS-LOO elpd compare.",
+    "",
+    "**Sensitivity** (power-scaling, `arviz_stats.psense`): per model, the largest "
+    "prior and likelihood sensitivity over the reward components (and eta), and how "
+    "many components are flagged (above 0.05: prior-data conflict when both are, "
+    "strong prior / weak likelihood when only the prior is). The uniform box with a fixed "
+    "eta is flat, so its prior sensitivity is 0: power-scaling cannot see a box's "
+    "bounds.",
+    "",
+]
+
+GRIDWORLD_CHECKS = [
+    "![gridworld: posterior predictive check](sensitivity/gridworld_ppc.png)",
+    "",
+    "**Shows:** how many of the 40 pairs show each action, in the demonstration "
+    "(observed) and in replicated demonstrations at the same states (one per "
+    "posterior draw of the uniform-prior, eta = 5 model: mean and interval).",
+    "",
+    "![gridworld: LOO-PIT](sensitivity/gridworld_loo_pit.png)",
+    "",
+    "**Shows:** the ECDF of the LOO-PIT values of the 40 demonstrated actions minus "
+    "the uniform CDF (same model), randomised within each action's step as the "
+    "actions are discrete, and the p-value of ArviZ's uniformity test (`prit_c`; "
+    "points that make it fail are marked): p above 0.01 says the leave-one-out "
+    "predictions are calibrated for these pairs. The PIT orders the actions by "
+    "index, which changes the curve's shape, not its uniformity under the model.",
+    "",
+]
+
+
+def _psense_lines(world: str) -> list[str]:
+    return [
+        f"![{world}: power-scaled posteriors](sensitivity/{world}_psense.png)",
+        "",
+        f"**Shows ({world}):** the posterior of the reward components most sensitive to "
+        "the prior (at most four; Normal prior, eta = 5) with the prior (left) or the "
+        "likelihood (right) raised to the powers 0.8 and 1.25: curves that move apart "
+        "mark a component the prior, or the data, decides.",
+        "",
+    ]
+
+
+def _loo_lines(out: Path, world: str) -> list[str]:
+    rows = read_csv(out / f"sensitivity/{world}_loo.csv")
+    no_spread = (
+        " The demonstration repeats one pair, so the pointwise elpd has no spread "
+        "and its standard errors are 0."
+        if all(r["se_nats"] == 0 for r in rows)
+        else ""
+    )
+    return [
+        f"**PSIS-LOO, {world}** (`arviz_stats.compare`, stacking weights; Pareto k above "
+        f"{rows[0]['pareto_k_threshold']:.2f} makes a pair's elpd term unreliable):",
+        "",
+        markdown_table(rows, SECTION_LOO_COLUMNS),
+        "",
+        f"**Here ({world}):** best prior {_best(rows, 'prior')}; best eta model "
+        f"{_best(rows, 'eta')}." + no_spread,
+        "",
+    ]
+
+
+def section(out: Path, manifest: dict) -> list[str]:
+    """The comparison's section of ``report.md`` (the worlds finished so far)."""
+    from experiments.section import done, not_run, run_line
+
+    lines = ["## Priors and eta compared (beyond the paper)", ""]
+    worlds = [w for w in WORLDS if done(manifest, out, f"sensitivity/{w}")]
+    if not worlds:
+        return lines + [not_run("sensitivity"), ""]
+    psense = [row for w in worlds for row in read_csv(out / f"sensitivity/{w}_psense.csv")]
+    overview = psense_overview(psense)
+    lines += INTRODUCTION + [
+        markdown_table(overview, list(overview[0])),
+        "",
+        "Per component: "
+        + ", ".join(f"[{w}_psense.csv](sensitivity/{w}_psense.csv)" for w in worlds)
+        + ".",
+        "",
+    ]
+    for world in worlds:
+        lines += _psense_lines(world)
+    for world in worlds:
+        lines += _loo_lines(out, world)
+    if "gridworld" in worlds:
+        lines += GRIDWORLD_CHECKS
+    return lines + [
+        "**Paper:** not in the paper, which uses the uniform box and a fixed eta.",
+        "",
+        "Data: "
+        + ", ".join(f"[{w}_loo.csv](sensitivity/{w}_loo.csv)" for w in worlds)
+        + ". "
+        + run_line(manifest, *(f"sensitivity/{w}" for w in worlds)),
+        "",
+    ]
+
+
+EXPERIMENT = Experiment(
+    name="sensitivity",
+    config=SensitivityConfig,
+    full={"num_warmup": 500, "num_samples": 1000, "num_chains": 2},
+    quick={"num_warmup": 150, "num_samples": 250, "num_chains": 2},
+    pieces=pieces,
+    run=run,
+    write=write,
+    section=section,
+)
+"""The comparison's entry in :mod:`experiments.registry`."""
