@@ -38,19 +38,19 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import numpyro.distributions as dist
-from numpyro.distributions import constraints
 
 from inference.distributed import run_batched
-from inference.kernels import NUTS, MCMCKernelSpec, PolicyWalk
+from inference.fit import check_combination, plan_chains
+from inference.kernels import NUTS, Kernel, MCMCKernelSpec
 from inference.metric import Diagonal
 from inference.parameterisation import Parameterisation, Rewards
-from inference.policywalk import lattice_origin
+from inference.policywalk import LatticeUniform, lattice_prior
 from inference.programs import count_trace
-from inference.sampling import Plan, _batch_program
+from inference.sampling import Plan, batch_program
 from models.birl import BIRLProblem
 from models.checks import check_count, check_seed
 from models.demonstration import Demonstration
-from models.priors import box_bounds, prior_for_shape
+from models.priors import prior_for_shape
 
 __all__ = [
     "Calibration",
@@ -106,59 +106,6 @@ class Calibration(NamedTuple):
 
 
 # -- the truths ------------------------------------------------------------------------------------
-
-
-class LatticeUniform(dist.Distribution):
-    """Uniform on the lattice points ``low + step * (k + 1/2)``, ``k = 0..num_points - 1``.
-
-    Each of the ``event_shape`` components independently; PolicyWalk's prior on a box.
-    """
-
-    arg_constraints = {}
-    pytree_data_fields = ("low", "step")
-    pytree_aux_fields = ("num_points",)
-
-    def __init__(self, low, step, num_points: tuple[int, ...]):
-        self.low = jnp.asarray(low)
-        self.step = jnp.asarray(step)
-        self.num_points = tuple(int(n) for n in num_points)
-        super().__init__(batch_shape=(), event_shape=self.low.shape)
-
-    @constraints.dependent_property(is_discrete=True, event_dim=1)
-    def support(self):
-        high = self.low + self.step * jnp.asarray(self.num_points)
-        return constraints.independent(constraints.interval(self.low, high), 1)
-
-    def sample(self, key, sample_shape=()):
-        shape = tuple(sample_shape) + self.event_shape
-        index = jax.random.randint(key, shape, 0, jnp.asarray(self.num_points))
-        return self.low + self.step * (index + 0.5)
-
-    def log_prob(self, value):
-        return jnp.broadcast_to(
-            -jnp.sum(jnp.log(jnp.asarray(self.num_points, float))), jnp.shape(value)[:-1]
-        )
-
-
-def lattice_prior(problem: BIRLProblem, step_size: float) -> LatticeUniform:
-    """PolicyWalk's prior: the problem's uniform box prior restricted to its lattice.
-
-    The lattice is the one PolicyWalk walks on (:func:`~inference.policywalk.lattice_origin`
-    plus multiples of ``step_size``); its points inside the box are the cell centres
-    ``low + step_size * (k + 1/2)``, each equally likely.
-    """
-    box = box_bounds(problem.prior.support)
-    base = problem.prior
-    while hasattr(base, "base_dist"):  # Independent, ExpandedDistribution
-        base = base.base_dist
-    if box is None or not isinstance(base, dist.Uniform):
-        raise ValueError("PolicyWalk's lattice prior needs a uniform box prior")
-    shape = problem.reward_model.param_shape
-    low, high = (np.broadcast_to(np.asarray(b, float), shape) for b in box)
-    lattice_origin(problem, step_size)  # checks that every component has a cell
-    # points low + step (k + 1/2) <= high
-    num_points = np.floor((high - low) / step_size + 0.5 + 1e-9).astype(int)
-    return LatticeUniform(low, step_size, tuple(num_points.ravel()))
 
 
 def _check_sampleable(prior, what: str, shape: tuple[int, ...]):
@@ -229,7 +176,7 @@ def simulate_demonstrations(problem: BIRLProblem, truths: dict, states, key) -> 
 
 def _fit_block(plan: Plan, problem, init_theta, demonstrations, keys) -> dict:
     """``{site: [b, chains, draws, ...]}``: one device's block of fits (for ``run_batched``)."""
-    return _batch_program(plan, problem, demonstrations, keys, init_theta).samples
+    return batch_program(plan, problem, demonstrations, keys, init_theta).samples
 
 
 def fit_demonstrations(plan: Plan, problem, demonstrations, keys, *, batch_size: int, init_theta):
@@ -384,15 +331,13 @@ def calibrate(
     Returns:
         a :class:`Calibration`.
     """
-    from inference.fit import _check_combination
-
     if not isinstance(problem, BIRLProblem):
         raise ValueError(f"problem must be a BIRLProblem, got {type(problem).__name__}")
     kernel = NUTS() if kernel is None else kernel
-    if not isinstance(kernel, MCMCKernelSpec):
+    if not isinstance(kernel, Kernel) or not kernel.runs_chains:
         raise ValueError(f"calibrate needs an MCMC kernel (NUTS, MH, PolicyWalk), got {kernel!r}")
     parameterisation = Rewards() if parameterisation is None else parameterisation
-    _check_combination(kernel, parameterisation, problem)
+    check_combination(kernel, parameterisation, problem)
     num_simulations = check_count("num_simulations", num_simulations)
     num_ranks = check_count("num_ranks", num_ranks)
     num_warmup = check_count("num_warmup", num_warmup, 0)
@@ -411,8 +356,8 @@ def calibrate(
         if not isinstance(name, str) or not callable(quantity):
             raise ValueError(f"quantities maps names to functions of theta, got {name!r}")
     shape = problem.reward_model.param_shape
-    if prior is None and isinstance(kernel, PolicyWalk):
-        prior = lattice_prior(problem, kernel.step_size)
+    if prior is None:
+        prior = kernel.truth_prior(problem)
     prior = _check_sampleable(problem.prior if prior is None else prior, "prior", shape)
     if problem.latent_eta:
         _check_sampleable(problem.eta_prior, "eta_prior", ())
@@ -424,18 +369,15 @@ def calibrate(
         raise ValueError("the prior gives truths outside the support of the problem's prior")
     demonstrations = simulate_demonstrations(problem, truths, states, key_demo)
 
-    init_theta = (
-        lattice_origin(problem, kernel.step_size) if isinstance(kernel, PolicyWalk) else None
-    )
-    plan = Plan(
+    plan, init_theta = plan_chains(
+        problem,
         kernel,
         parameterisation,
-        Diagonal(),
-        num_warmup,
-        num_samples,
-        num_chains,
-        "sequential",
-        init_theta is not None,
+        metric=Diagonal(),
+        num_warmup=num_warmup,
+        num_samples=num_samples,
+        num_chains=num_chains,
+        chain_method="sequential",
     )
     keys = jax.random.split(key_fit, num_simulations)
     samples = fit_demonstrations(
@@ -455,7 +397,7 @@ def calibrate(
     pooled = draws.reshape(num_simulations, num_chains * num_samples, -1)
     keep = (np.arange(num_ranks) * pooled.shape[1]) // num_ranks
     kept = pooled[:, keep]
-    atol = np.full(truth.shape[1], kernel.step_size / 4 if isinstance(kernel, PolicyWalk) else 0.0)
+    atol = np.full(truth.shape[1], kernel.tie_tolerance)
     if quantities:
         theta = samples[problem.param_site].reshape((num_simulations, -1) + shape)[:, keep]
         names = tuple(quantities)

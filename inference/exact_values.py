@@ -33,13 +33,18 @@ import jax
 import jax.numpy as jnp
 from jax import random
 from numpyro.distributions import constraints
+from numpyro.infer import init_to_uniform
 from numpyro.infer.hmc import momentum_generator
 from numpyro.infer.hmc_util import IntegratorState, dual_averaging, warmup_adapter
 from numpyro.infer.mcmc import MCMCKernel
+from numpyro.infer.util import initialize_model
 
+from inference.metric import zeros_like_sites
 from inference.metropolis import running_mean
 from inference.nuts_tree import build_trajectory
+from inference.parameterisation import Values
 from inference.refraction import PiecewiseTarget, refractive_leapfrog
+from inference.sampling import Draws, map_chains, run_chain, scored
 from inference.shrinkage import (
     adaptation_windows,
     dense_factors,
@@ -51,7 +56,13 @@ from models.planning import value_iteration
 from models.priors import box_bounds
 from models.value_space import check_state_reward
 
-__all__ = ["RefractiveNUTSKernel", "RefractiveState", "check_refractive", "refractive_starts"]
+__all__ = [
+    "RefractiveNUTSKernel",
+    "RefractiveState",
+    "check_refractive",
+    "refractive_chains",
+    "refractive_starts",
+]
 
 
 def check_refractive(problem) -> None:
@@ -115,6 +126,62 @@ def box_start(problem, target: PiecewiseTarget, theta):
         theta = jnp.clip(theta, low + margin, high - margin)
     values = value_iteration(problem.mdp, problem.reward(theta), **problem.planning).values
     return values[jnp.asarray(target.free)]
+
+
+def refractive_chains(plan, args, key, keys, init_theta) -> Draws:
+    """The :class:`~inference.sampling.Draws` of :class:`RefractiveNUTSKernel` chains.
+
+    The kernel samples the free values of a :class:`~inference.refraction.PiecewiseTarget`;
+    NumPyro's model adds the deterministic sites, and the no-Jacobian model (the same
+    model for ValueWalk's posterior) gives the Laplace metric's potential.
+
+    Args:
+        plan: the run's static part (:class:`~inference.sampling.Plan`).
+        args: ``(problem, demonstration)``.
+        key: PRNG key of the initialisation and the metric.
+        keys: ``[chains]`` PRNG keys of the chains.
+        init_theta: the reward parameters every chain starts at (with ``plan.start``).
+    """
+    problem = args[0]
+    model = plan.parameterisation.model()
+    target = PiecewiseTarget(*args, jacobian=plan.parameterisation.posterior == "stated")
+    info, potential_fn, postprocess, _ = initialize_model(
+        key, model, model_args=args, init_strategy=init_to_uniform
+    )
+    if plan.start:
+        start = box_start(problem, target, init_theta)
+        starts = jnp.broadcast_to(start, (plan.num_chains,) + start.shape)
+    else:
+        starts = refractive_starts(problem, target, keys)
+    options, laplace = {}, None
+    if plan.metric.sets_starts:
+        # The Laplace metric of the posterior without the determinant. Its Hessian is the
+        # same (the determinant is piecewise constant), but searched with the jumps, BFGS
+        # stops where they wall it in: at 145 states of ValueWalk's task the stated
+        # posterior, whitened by that metric, has a condition number (of the square
+        # root) of 37.5, against 11.9 for the metric found without them.
+        smooth = potential_fn
+        if plan.parameterisation.posterior == "stated":
+            smooth = initialize_model(
+                key,
+                Values(posterior="valuewalk").model(),
+                model_args=args,
+                init_strategy=init_to_uniform,
+            )[1]
+        options, laplace_starts, laplace = plan.metric.prepare(
+            smooth, zeros_like_sites(info.z), key, plan.num_chains
+        )
+        if target.box is None:  # a box's Laplace draws may fall outside it
+            starts = laplace_starts["values"]
+    kernel = plan.kernel.mcmc_kernel(target=target, metric=plan.metric, **options)
+
+    def chain(key, start):
+        return run_chain(
+            kernel, plan, key, start, (), lambda values: postprocess({"values": values})
+        )
+
+    samples, stats, pointwise = map_chains(scored(chain, model, args), plan, keys, starts)
+    return Draws(samples, stats, pointwise, laplace)
 
 
 RefractiveState = namedtuple(

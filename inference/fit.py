@@ -22,12 +22,11 @@ import numpy as np
 import numpyro.distributions as dist
 
 from inference.distributed import run_batched
-from inference.kernels import MAP, NUTS, Kernel, MCMCKernelSpec, PolicyWalk, RefractiveNUTS
+from inference.kernels import MAP, NUTS, Kernel, MAPPlan, MCMCKernelSpec, RefractiveNUTS
 from inference.laplace import MAX_DIMENSION
 from inference.map_estimate import find_map, find_value_space_map
 from inference.metric import Dense, Diagonal, Laplace, Metric
 from inference.parameterisation import Parameterisation, Rewards, Values
-from inference.policywalk import lattice_origin
 from inference.posterior import MAPFit, Posterior
 from inference.programs import count_trace
 from inference.sampling import Plan, sample_chains
@@ -42,8 +41,12 @@ from models.rewards import RewardModel
 __all__ = [
     "fit",
     "fit_batch",
+    "default_choice",
     "default_route",
     "default_metric",
+    "Route",
+    "check_combination",
+    "plan_chains",
     "BatchMAP",
     "make_problem",
     "resolve_chain_method",
@@ -98,108 +101,129 @@ def make_problem(
     )
 
 
-#: the fewest free values for which :func:`default_route` picks RefractiveNUTS: on a
-#: 3-state MDP NUTS on the rewards is faster (its program compiles in half the time and
-#: both mix well); on the 10-state ValueWalk task (9 free values) NUTS is 2.3x slower per
-#: effective sample; sizes between were not measured
+#: the fewest free values of the default route's RefractiveNUTS row for a Normal prior
+#: (:func:`default_choice`'s table)
 MIN_REFRACTIVE_VALUES = 8
 
-#: the fewest free values for which :func:`default_route` picks RefractiveNUTS under a
-#: uniform box prior (with ``Dense(shrinkage=True)``: the Laplace Gaussian ignores the
-#: walls). On the goal task of ``experiments/benchmark.py`` (500 warm-up steps, 2 x 1000
-#: draws, one sitting) it took 0.021 / 0.011 / 0.013 / 0.028 s per effective sample at
-#: 36 / 64 / 100 / 144 states, NUTS on the rewards 0.018 / 0.051 / 0.053 / 0.103; sizes
-#: between 36 and 64 were not measured
+#: the fewest free values of the default route's RefractiveNUTS row for a uniform box
 MIN_REFRACTIVE_BOX_VALUES = 64
 
-#: from this many free values fit's default RefractiveNUTS route (a Normal prior) takes a
-#: Laplace metric; below it ``Dense(shrinkage=True)``, which needs no Laplace search (about
-#: half the program's compilation). On ValueWalk's task (``experiments/benchmark.py``, 500
-#: warm-up steps, 2 x 1000 draws, seeds 0 / 1 / 2) s per effective sample, dense-shrunk
-#: against Laplace(adapt=True): 9 free values 0.0077 / 0.0090 / 0.0095 against 0.0126 /
-#: 0.0136 / 0.0097; 36: 0.0068 / 0.0090 / 0.0086 against 0.0098 / 0.0185 / 0.0163; 64:
-#: 0.0074 / 0.0083 / 0.0140 against 0.0123 / 0.0126 / 0.0180; 80: 0.0138 / 0.0129 / 0.0127
-#: against 0.0206 / 0.0185 / 0.0173; 100: 0.0326 / 0.0256 / 0.0192 against 0.0314 / 0.0228
-#: / 0.0189; 144 (another sitting): 0.035 / 0.059 / 0.043 against 0.044 / 0.038 / 0.033.
-#: Some of the runs shared the machine with other work
+#: from this many free values the default route's metric (a Normal prior) is Laplace's
 MIN_LAPLACE_METRIC_VALUES = 100
 
-#: from this many free values fit's default RefractiveNUTS route (a Normal prior) takes
-#: the averaged Laplace metric, ``Laplace(average=AVERAGED_LAPLACE_DRAWS)``, instead of
-#: ``Laplace(adapt=True)``. On ValueWalk's task (``experiments/benchmark.py``, 100
-#: warm-up steps, seed 0) at 1025 states (2 x 400 draws) the averaged metric took 14.8 s
-#: per effective sample, the adapted one 95.6 (every tree at the depth cap); at 577
-#: states (2 x 1000 draws) 1.81 against 2.10 (175 s and R-hat 1.028 against 623 s and
-#: 1.009); at 257 states two seeds split (0.135 and 0.148 against 0.219 and 0.118),
-#: and at 145 states the adapted one was faster for three seeds of four.
+#: from this many free values the default route's metric (a Normal prior) is the averaged
+#: Laplace metric, ``Laplace(average=AVERAGED_LAPLACE_DRAWS)``
 MIN_AVERAGED_METRIC_VALUES = 513
 
 #: the draws of the mode's Laplace Gaussian whose mean Hessian the averaged metric inverts
 AVERAGED_LAPLACE_DRAWS = 32
 
-_DEFAULT_HINT = (
-    " (RefractiveNUTS() is fit's default for this problem: pass kernel=NUTS() for NUTS "
-    "on the rewards)"
-)
+
+class Route(NamedTuple):
+    """What :func:`fit` runs when neither a kernel nor a parameterisation is given."""
+
+    kernel: Kernel
+    parameterisation: Parameterisation
+    metric: Metric
 
 
-def _is_normal(prior: dist.Distribution) -> bool:
+#: the route of every problem outside the table's RefractiveNUTS rows
+ON_REWARDS = Route(NUTS(), Rewards(), Diagonal())
+
+
+def _prior_kind(prior: dist.Distribution) -> str | None:
+    """``"normal"``, ``"box"`` (a uniform box) or ``None``: the column of the route's table."""
     base = prior
     while isinstance(base, (dist.Independent, dist.ExpandedDistribution)):
         base = base.base_dist
-    return type(base) is dist.Normal
+    if type(base) is dist.Normal:
+        return "normal"
+    return "box" if box_bounds(prior.support) is not None else None
 
 
-def default_route(problem: BIRLProblem) -> tuple[Kernel, Parameterisation]:
-    """``(kernel, parameterisation)`` that :func:`fit` uses when neither is given.
+#: the fewest free values of the table's RefractiveNUTS rows, by prior
+_FEWEST_REFRACTIVE = {"normal": MIN_REFRACTIVE_VALUES, "box": MIN_REFRACTIVE_BOX_VALUES}
 
-    The exact value-space sampler, ``RefractiveNUTS()`` in ``Values()``, where it applies
-    and was measured faster per effective sample than NUTS on the rewards: a state
-    reward (or fixed absorbing states), the hard backup, a fixed ``eta``, and a Normal
-    prior with from :data:`MIN_REFRACTIVE_VALUES` (a uniform box: from
-    :data:`MIN_REFRACTIVE_BOX_VALUES`) to :data:`~inference.laplace.MAX_DIMENSION` free
-    values (where its Laplace metric applies; beyond, each boundary crossing updates a
-    dense inverse of that size). Everywhere else ``NUTS()`` on the rewards. Both sample
-    the stated posterior.
+
+def default_choice(problem: BIRLProblem, num_warmup: int = 500) -> Route:
+    """The :class:`Route` -- kernel, parameterisation, metric -- of :func:`fit`'s default.
+
+    By the problem (and the warm-up's length) alone, never by the other options. With
+    ``F`` free values (as the Laplace metric counts them), the RefractiveNUTS rows
+    where :func:`~inference.exact_values.check_refractive` accepts the problem (a
+    state reward or fixed absorbing states, the hard backup, no policy boundary of
+    three states) and ``eta`` is fixed; the stated posterior on every row:
+
+    ======  ==============  ======================  ==================================  =====
+    prior   free values F   kernel, parameterisation  metric                              seen
+    ======  ==============  ======================  ==================================  =====
+    Normal  8 <= F < 100    RefractiveNUTS, Values  ``Dense(shrinkage=True)`` [1]         a, c
+    Normal  100 <= F < 513  RefractiveNUTS, Values  ``Laplace(adapt=True)`` [2]           c, d
+    Normal  513 <= F        RefractiveNUTS, Values  ``Laplace(average=32)``               d
+    box     64 <= F         RefractiveNUTS, Values  ``Dense(shrinkage=True)`` [3]         b, e
+    other   any             NUTS, Rewards           ``Diagonal()``                        a, b
+    ======  ==============  ======================  ==================================  =====
+
+    ``F`` at most :data:`~inference.laplace.MAX_DIMENSION` (4096) on every RefractiveNUTS
+    row (beyond, each boundary crossing updates a dense inverse of that size); "box" is
+    a uniform box prior (``uniform_box``), "other" every other problem. [1] where the
+    warm-up has one of NumPyro's adaptation windows, else ``Laplace()``; [2] where it
+    has a :func:`~inference.shrinkage.shrinkage_window`, else ``Laplace()``; [3] where
+    it has an adaptation window, else ``Diagonal()`` (the Laplace Gaussian ignores the
+    walls). Measured (seconds per effective sample; ``experiments/benchmark.py``):
+
+    a. 3 states: NUTS on the rewards compiles in half the time, both mix well; the
+       10-state ValueWalk task (9 free values): NUTS 2.3x slower. 4-7 not measured.
+    b. The goal task, 500 warm-up steps, 2 x 1000 draws, one sitting, at 36 / 64 /
+       100 / 144 states: RefractiveNUTS 0.021 / 0.011 / 0.013 / 0.028, NUTS on the
+       rewards 0.018 / 0.051 / 0.053 / 0.103. 37-63 not measured.
+    c. ValueWalk's task, 500 warm-up steps, 2 x 1000 draws, seeds 0 / 1 / 2,
+       dense-shrunk against ``Laplace(adapt=True)``: 9 free values 0.0077 / 0.0090 /
+       0.0095 against 0.0126 / 0.0136 / 0.0097; 36: 0.0068 / 0.0090 / 0.0086 against
+       0.0098 / 0.0185 / 0.0163; 64: 0.0074 / 0.0083 / 0.0140 against 0.0123 / 0.0126
+       / 0.0180; 80: 0.0138 / 0.0129 / 0.0127 against 0.0206 / 0.0185 / 0.0173; 100:
+       0.0326 / 0.0256 / 0.0192 against 0.0314 / 0.0228 / 0.0189; 144 (another
+       sitting): 0.035 / 0.059 / 0.043 against 0.044 / 0.038 / 0.033. Some of the runs
+       shared the machine with other work.
+    d. ValueWalk's task, 100 warm-up steps, seed 0, averaged against adapted Laplace:
+       1025 states (2 x 400 draws) 14.8 against 95.6 (every tree at the depth cap);
+       577 states (2 x 1000) 1.81 against 2.10 (175 s and R-hat 1.028 against 623 s
+       and 1.009); 257 states two seeds split (0.135 and 0.148 against 0.219 and
+       0.118); 145 states the adapted one faster for three seeds of four.
+    e. The goal task at 144 states, 500 warm-up steps, three seeds: dense-shrunk
+       0.024-0.032 with trees of 42-46 leaves, the adapted diagonal metric
+       0.036-0.047 and 112-140 leaves.
+
+    The thresholds are :data:`MIN_REFRACTIVE_VALUES`, :data:`MIN_REFRACTIVE_BOX_VALUES`,
+    :data:`MIN_LAPLACE_METRIC_VALUES`, :data:`MIN_AVERAGED_METRIC_VALUES` and
+    :data:`AVERAGED_LAPLACE_DRAWS`.
     """
     from inference.exact_values import check_refractive
 
+    fewest = _FEWEST_REFRACTIVE.get(_prior_kind(problem.prior))
+    if fewest is None or problem.latent_eta:
+        return ON_REWARDS
+    if not fewest <= Values().size(problem) <= MAX_DIMENSION:
+        return ON_REWARDS
     try:
-        check_refractive(problem)
+        check_refractive(problem)  # last: it reads the MDP's plane tables
     except ValueError:
-        return NUTS(), Rewards()
-    if problem.latent_eta:
-        return NUTS(), Rewards()
-    if _is_normal(problem.prior):
-        fewest = MIN_REFRACTIVE_VALUES
-    elif box_bounds(problem.prior.support) is not None:
-        fewest = MIN_REFRACTIVE_BOX_VALUES
-    else:
-        return NUTS(), Rewards()
-    # the free values, counted as fit's Laplace-metric size check counts them
-    if not fewest <= _num_params(problem, Values()) <= MAX_DIMENSION:
-        return NUTS(), Rewards()
-    return RefractiveNUTS(), Values()
+        return ON_REWARDS
+    return Route(RefractiveNUTS(), Values(), default_metric(problem, num_warmup))
+
+
+def default_route(problem: BIRLProblem) -> tuple[Kernel, Parameterisation]:
+    """``(kernel, parameterisation)`` of :func:`default_choice`: what :func:`fit` runs when
+    neither is given."""
+    return default_choice(problem)[:2]
 
 
 def default_metric(problem: BIRLProblem, num_warmup: int) -> Metric:
-    """The metric :func:`fit` gives the default ``RefractiveNUTS()`` route when none is given.
-
-    Under a uniform box, and for a Normal prior below :data:`MIN_LAPLACE_METRIC_VALUES`
-    free values, a dense metric adapted over the warm-up's windows by shrinkage toward
-    each window's diagonal, ``Dense(shrinkage=True)`` (the Laplace Gaussian ignores the
-    walls; small problems do not repay its search); ``Diagonal()`` under the box where
-    the warm-up has no such window. From :data:`MIN_AVERAGED_METRIC_VALUES` free values
-    the averaged Laplace metric; else the Laplace metric adapted to the warm-up's draws,
-    where the warm-up has room for its window (``Laplace()`` where not).
-    """
+    """The metric of :func:`default_choice`'s RefractiveNUTS rows for ``problem``."""
     windows = adaptation_windows(num_warmup)
-    if box_bounds(problem.prior.support) is not None:
-        # on the goal task at 144 states (benchmark, 500 warm-up steps, three seeds)
-        # 0.024-0.032 s per effective sample with trees of 42-46 leaves, against
-        # 0.036-0.047 and 112-140 leaves for the adapted diagonal metric
+    if _prior_kind(problem.prior) == "box":
         return Dense(shrinkage=True) if windows else Diagonal()
-    num_values = _num_params(problem, Values())
+    num_values = Values().size(problem)
     if windows and num_values < MIN_LAPLACE_METRIC_VALUES:
         return Dense(shrinkage=True)
     if num_values >= MIN_AVERAGED_METRIC_VALUES:
@@ -207,7 +231,8 @@ def default_metric(problem: BIRLProblem, num_warmup: int) -> Metric:
     return Laplace(adapt=shrinkage_window(num_warmup) != (0, 0))
 
 
-def _check_combination(kernel: Kernel, parameterisation: Parameterisation, problem) -> None:
+def check_combination(kernel: Kernel, parameterisation: Parameterisation, problem) -> None:
+    """Raise ``ValueError`` unless ``kernel`` samples ``problem`` in ``parameterisation``."""
     if not isinstance(kernel, Kernel):
         raise ValueError(
             f"kernel must be one of inference.kernels (NUTS(), MH(), PolicyWalk(), MAP()), "
@@ -217,39 +242,65 @@ def _check_combination(kernel: Kernel, parameterisation: Parameterisation, probl
         raise ValueError(
             f"parameterisation must be Rewards() or Values(), got {parameterisation!r}"
         )
-    if not isinstance(parameterisation, kernel.parameterisations):
+    kernel.validate(problem, parameterisation)
+
+
+def plan_chains(
+    problem: BIRLProblem,
+    kernel: MCMCKernelSpec,
+    parameterisation: Parameterisation,
+    *,
+    metric: Metric | None = None,
+    num_warmup: int | None = None,
+    num_samples: int | None = None,
+    num_chains: int | None = None,
+    chain_method: str | None = None,
+    init_theta=None,
+    hint: str = "",
+):
+    """``(plan, start)``: the :class:`~inference.sampling.Plan` of a run and its chains' start.
+
+    The options checked as :func:`fit` checks them (``kernel`` and ``parameterisation``
+    already checked together, :func:`check_combination`); ``None`` is fit's default
+    (``Diagonal()``, 500, 1000, 2 and :func:`resolve_chain_method`'s). ``start`` is what
+    the kernel prepared on the host (:meth:`~inference.kernels.MCMCKernelSpec.start`):
+    ``init_theta`` checked, PolicyWalk's lattice origin, or ``None``. ``hint`` is added
+    to the message of a start refused.
+    """
+    num_warmup = check_count("num_warmup", 500 if num_warmup is None else num_warmup, 0)
+    metric = Diagonal() if metric is None else metric
+    if not isinstance(metric, Metric):
+        raise ValueError(f"metric must be Diagonal(), Dense() or Laplace(), got {metric!r}")
+    kernel.check_metric(metric)
+    num_samples = check_count("num_samples", 1000 if num_samples is None else num_samples)
+    num_chains = check_count("num_chains", 2 if num_chains is None else num_chains)
+    if chain_method == "vectorized" and not kernel.vectorized:
+        raise ValueError(f"chain_method='vectorized' runs with NUTS, not {type(kernel).__name__}")
+    chain_method = resolve_chain_method(num_chains, chain_method)
+    if isinstance(metric, Laplace) and metric.adapt and shrinkage_window(num_warmup) == (0, 0):
         raise ValueError(
-            f"{type(kernel).__name__} samples "
-            f"{' or '.join(p.__name__ for p in kernel.parameterisations)}, "
-            f"not {type(parameterisation).__name__}"
+            f"Laplace(adapt=True) needs a warm-up window of {MIN_WINDOW} draws or more: "
+            f"num_warmup={num_warmup} is too short"
         )
-    if parameterisation.posterior == "valuewalk" and not kernel.valuewalk:
-        raise ValueError(f"posterior='valuewalk' is not available with {type(kernel).__name__}")
-    if problem.latent_eta and not kernel.latent_eta:
-        raise ValueError(f"{type(kernel).__name__} samples the reward only: give a fixed eta")
-    if isinstance(kernel, PolicyWalk) and problem.backup[0] != "hard":
-        raise ValueError("PolicyWalk needs the hard (max) Bellman backup")
-    kernel.check(problem, parameterisation)
-
-
-def _check_init_theta(problem: BIRLProblem, theta) -> jax.Array:
-    theta = np.asarray(theta, dtype=float)
-    shape = problem.reward_model.param_shape
-    if theta.shape != shape:
-        raise ValueError(f"init_theta must have shape {shape}, got {theta.shape}")
-    if not np.all(np.isfinite(theta)):
-        raise ValueError("init_theta has non-finite entries")
-    box = box_bounds(problem.prior.support)
-    inside = theta
-    if box is not None:  # a MAP on a face of the box is allowed: it is moved inside
-        low, high = (np.asarray(b, dtype=float) for b in box)
-        # only points on the closed box are moved; points outside it stay outside
-        closed = (theta >= low) & (theta <= high)
-        margin = 1e-6 * (high - low)
-        inside = np.where(closed, np.clip(theta, low + margin, high - margin), theta)
-    if not np.all(np.asarray(problem.prior.support(jnp.asarray(inside)))):
-        raise ValueError("init_theta is outside the prior's support")
-    return jnp.asarray(theta, jnp.result_type(float))
+    start = kernel.start(problem, init_theta, metric, hint)
+    if isinstance(metric, Laplace):
+        size = parameterisation.size(problem)
+        if size > MAX_DIMENSION:
+            raise ValueError(
+                f"a Laplace metric needs a dense {size} x {size} Hessian; use it up to "
+                f"{MAX_DIMENSION} parameters and Diagonal() above"
+            )
+    plan = Plan(
+        kernel,
+        parameterisation,
+        metric,
+        num_warmup,
+        num_samples,
+        num_chains,
+        chain_method,
+        start is not None,
+    )
+    return plan, start
 
 
 def fit(
@@ -314,23 +365,30 @@ def fit(
     problem = make_problem(
         mdp, prior, eta=eta, eta_prior=eta_prior, reward_model=reward_model, planning=planning
     )
-    # the default route is chosen by the problem only, never by the other options
-    defaulted = kernel is None and parameterisation is None
-    if defaulted:
-        kernel, parameterisation = default_route(problem)
+    hint = ""
+    if kernel is None and parameterisation is None:
+        checked = check_count("num_warmup", 500 if num_warmup is None else num_warmup, 0)
+        route = default_choice(problem, checked)
+        kernel, parameterisation = route.kernel, route.parameterisation
+        metric = route.metric if metric is None else metric
+        if route.kernel != NUTS():
+            hint = (
+                f" ({type(route.kernel).__name__}() is fit's default for this problem: pass "
+                "kernel=NUTS() for NUTS on the rewards)"
+            )
     kernel = NUTS() if kernel is None else kernel
     parameterisation = Rewards() if parameterisation is None else parameterisation
     demonstration = problem.check_demonstration(demonstration)
-    _check_combination(kernel, parameterisation, problem)
+    check_combination(kernel, parameterisation, problem)
     seed = check_seed(seed)
     key = jax.random.key(seed)
     padded = demonstration.padded(bucket_length(len(demonstration)))
 
-    if isinstance(kernel, MAP):
+    if not kernel.runs_chains:
         given = {"metric": metric, "num_warmup": num_warmup, "num_samples": num_samples}
         given |= {"num_chains": num_chains, "chain_method": chain_method, "init_theta": init_theta}
-        _refuse(given, "does not apply to MAP(), which runs no chains")
-        result = _map_search(_map_config(kernel, parameterisation), problem, padded, key)
+        _refuse(given, f"does not apply to {type(kernel).__name__}(), which runs no chains")
+        result = _map_search(kernel.plan(parameterisation), problem, padded, key)
         result = jax.tree.map(np.asarray, result)
         return MAPFit(
             problem,
@@ -342,66 +400,25 @@ def fit(
             result.nonfinite_steps,
         )
 
-    assert isinstance(kernel, MCMCKernelSpec)
-    num_warmup = check_count("num_warmup", 500 if num_warmup is None else num_warmup, 0)
-    if metric is None and defaulted and isinstance(kernel, RefractiveNUTS):
-        metric = default_metric(problem, num_warmup)
-    metric = Diagonal() if metric is None else metric
-    if not isinstance(metric, Metric):
-        raise ValueError(f"metric must be Diagonal(), Dense() or Laplace(), got {metric!r}")
-    if kernel.metrics and not kernel.takes_metric(metric):
-        if isinstance(metric, kernel.metrics):  # Laplace(adapt=True), Dense(shrinkage=True)
-            raise ValueError(
-                f"{metric!r} applies to RefractiveNUTS, not {type(kernel).__name__}: "
-                "use Laplace() or Dense()"
-            )
-        raise ValueError(f"{type(metric).__name__}() is not a metric of {type(kernel).__name__}")
-    if not kernel.metrics and metric != Diagonal():
-        raise ValueError(f"{type(kernel).__name__} takes no metric")
-    num_samples = check_count("num_samples", 1000 if num_samples is None else num_samples)
-    num_chains = check_count("num_chains", 2 if num_chains is None else num_chains)
-    if chain_method == "vectorized" and not kernel.vectorized:
-        raise ValueError(f"chain_method='vectorized' runs with NUTS, not {type(kernel).__name__}")
-    chain_method = resolve_chain_method(num_chains, chain_method)
-    if isinstance(metric, Laplace) and metric.adapt and shrinkage_window(num_warmup) == (0, 0):
-        raise ValueError(
-            f"Laplace(adapt=True) needs a warm-up window of {MIN_WINDOW} draws or more: "
-            f"num_warmup={num_warmup} is too short"
-        )
-    if init_theta is not None:
-        if not kernel.takes_start or metric.sets_starts:
-            hint = _DEFAULT_HINT if defaulted and isinstance(kernel, RefractiveNUTS) else ""
-            raise ValueError(
-                "init_theta applies to NUTS and MH without the Laplace metric, which "
-                f"starts from its own draws{hint}"
-            )
-        init_theta = _check_init_theta(problem, init_theta)
-    if isinstance(kernel, PolicyWalk):
-        init_theta = lattice_origin(problem, kernel.step_size)
-    if isinstance(metric, Laplace):
-        size = _num_params(problem, parameterisation)
-        if size > MAX_DIMENSION:
-            raise ValueError(
-                f"a Laplace metric needs a dense {size} x {size} Hessian; use it up to "
-                f"{MAX_DIMENSION} parameters and Diagonal() above"
-            )
-    plan = Plan(
+    plan, start = plan_chains(
+        problem,
         kernel,
         parameterisation,
-        metric,
-        num_warmup,
-        num_samples,
-        num_chains,
-        chain_method,
-        init_theta is not None,
+        metric=metric,
+        num_warmup=num_warmup,
+        num_samples=num_samples,
+        num_chains=num_chains,
+        chain_method=chain_method,
+        init_theta=init_theta,
+        hint=hint,
     )
-    draws = sample_chains(plan, problem, padded, key, init_theta)
+    draws = sample_chains(plan, problem, padded, key, start)
     return Posterior(
         problem,
         demonstration,
         kernel,
         parameterisation,
-        metric,
+        plan.metric,
         draws.samples,
         draws.stats,
         draws.pointwise_log_likelihood[..., : len(demonstration)],
@@ -409,33 +426,7 @@ def fit(
     )
 
 
-def _site_sizes(problem: BIRLProblem, parameterisation: Parameterisation):
-    shape = problem.reward_model.param_shape
-    if isinstance(parameterisation, Values):
-        shape = (shape[0],)
-    return [shape] + ([()] if problem.latent_eta else [])
-
-
-def _num_params(problem: BIRLProblem, parameterisation: Parameterisation) -> int:
-    """How many numbers a chain samples (the reward's or values' sites, and ``eta``)."""
-    return sum(int(np.prod(s)) for s in _site_sizes(problem, parameterisation))
-
-
-class _MAPConfig(NamedTuple):
-    values: bool
-    num_restarts: int
-    num_steps: int
-    learning_rate: float
-
-
-def _map_config(kernel: MAP, parameterisation: Parameterisation) -> _MAPConfig:
-    num_steps, learning_rate = kernel.settings(parameterisation)
-    return _MAPConfig(
-        isinstance(parameterisation, Values), kernel.num_restarts, num_steps, learning_rate
-    )
-
-
-def _search(config: _MAPConfig, problem, demonstration, key):
+def _search(config: MAPPlan, problem, demonstration, key):
     search = find_value_space_map if config.values else find_map
     return search(
         problem,
@@ -448,7 +439,7 @@ def _search(config: _MAPConfig, problem, demonstration, key):
 
 
 @partial(jax.jit, static_argnums=0)
-def _map_search(config: _MAPConfig, problem, demonstration, key):
+def _map_search(config: MAPPlan, problem, demonstration, key):
     count_trace("map")
     return _search(config, problem, demonstration, key)
 
@@ -467,7 +458,7 @@ class BatchMAP(NamedTuple):
 
 
 @partial(jax.jit, static_argnums=0)
-def _map_batch(config: _MAPConfig, problem, demonstrations, keys):
+def _map_batch(config: MAPPlan, problem, demonstrations, keys):
     count_trace("map_batch")
 
     def one(demonstration, key):
@@ -513,7 +504,7 @@ def fit_batch(
     results are dropped.
     """
     kernel = MAP() if kernel is None else kernel
-    if not isinstance(kernel, MAP):
+    if not isinstance(kernel, Kernel) or kernel.runs_chains:
         raise ValueError(f"fit_batch runs the MAP() kernel, got {kernel!r}")
     parameterisation = Rewards() if parameterisation is None else parameterisation
     problem = make_problem(
@@ -531,7 +522,7 @@ def fit_batch(
             problem.check_demonstration(demo)
         length = bucket_length(max(len(d) for d in demonstrations))
         stacked = Demonstration.stack([d.padded(length) for d in demonstrations])
-    _check_combination(kernel, parameterisation, problem)
+    check_combination(kernel, parameterisation, problem)
     batch = stacked.batch_shape[0] if len(stacked.batch_shape) == 1 else None
     if batch is None:
         raise ValueError(f"a batch of demonstrations has one batch axis, got {stacked.batch_shape}")
@@ -541,7 +532,7 @@ def fit_batch(
         raise ValueError("give seed or keys, not both")
     elif jnp.shape(keys) != (batch,) or not jnp.issubdtype(keys.dtype, jax.dtypes.prng_key):
         raise ValueError(f"keys must be {batch} typed PRNG keys (jax.random.split), got {keys!r}")
-    static = (_map_config(kernel, parameterisation),)
+    static = (kernel.plan(parameterisation),)
     outputs = run_batched(_map_batch, (stacked, keys), (problem,), static, devices=devices)
     rewards, policies, log_joints, params = outputs
     return BatchMAP(rewards, policies, log_joints, params)

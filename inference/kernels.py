@@ -16,28 +16,90 @@ program's identity. An MCMC kernel builds the NumPyro ``MCMCKernel`` it names wi
 
     MCMC(NUTS().mcmc_kernel(model=birl_model), num_warmup=500, num_samples=1000)
 
-A new kernel is one more such class (what it supports: ``parameterisations``,
-``metrics``, ``latent_eta``, ``vectorized``) and its ``mcmc_kernel``; nothing in
-:func:`inference.fit` changes.
+A new kernel is one more such class; nothing in :func:`inference.fit`,
+:mod:`inference.sampling` or :func:`inference.calibration.calibrate` changes. What
+they ask of a kernel, its protocol:
+
+* what it supports: ``parameterisations``, ``metrics``, ``latent_eta``,
+  ``valuewalk``, ``vectorized``, ``takes_start``, ``adapts_by_shrinkage``;
+* :meth:`Kernel.validate` -- raise ``ValueError`` where it cannot sample a problem in a
+  parameterisation (its own conditions in :meth:`Kernel.check`), and
+  :meth:`MCMCKernelSpec.check_metric` where it does not run with a metric;
+* :meth:`MCMCKernelSpec.start` -- its state prepared on the host, before tracing: the
+  checked ``init_theta``, PolicyWalk's lattice origin, RefractiveNUTS's plane tables;
+* :meth:`MCMCKernelSpec.chains` -- the program's body: the :class:`~inference.sampling.Draws`
+  of its chains, by default those of the NumPyro ``MCMCKernel`` that
+  :meth:`MCMCKernelSpec.mcmc_kernel` builds on the model's potential (a kernel with
+  its own integrator state, as RefractiveNUTS, runs its own), and
+  :meth:`MCMCKernelSpec.compiler_options`, XLA's options for that program;
+* for :func:`~inference.calibration.calibrate`: :meth:`Kernel.truth_prior` and
+  :attr:`Kernel.tie_tolerance`;
+* ``runs_chains``: ``False`` for :class:`MAP`, which is a search, not a sampler
+  (:meth:`MAP.plan`).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
+import jax
+import jax.numpy as jnp
+import numpy as np
 import numpyro.infer
 
 from inference.metric import Dense, Diagonal, Laplace, Metric, shrinks
 from inference.mh import RandomWalkMH
 from inference.parameterisation import Rewards, Values
-from inference.policywalk import PolicyWalkKernel
+from inference.policywalk import PolicyWalkKernel, lattice_origin, lattice_prior
+from inference.sampling import Draws, map_chains, potential_chains, run_chain, scored
 from models.checks import check_count
+from models.priors import box_bounds
 
-__all__ = ["Kernel", "MCMCKernelSpec", "NUTS", "RefractiveNUTS", "MH", "PolicyWalk", "MAP"]
+__all__ = [
+    "Kernel",
+    "MCMCKernelSpec",
+    "NUTS",
+    "RefractiveNUTS",
+    "MH",
+    "PolicyWalk",
+    "MAP",
+    "MAPPlan",
+    "check_init_theta",
+]
+
+
+def check_init_theta(problem, theta) -> jax.Array:
+    """``theta`` as the reward parameters of ``problem``, checked to be a start of its chains.
+
+    A point on a face of a box prior (a MAP there) is allowed: it is moved inside.
+    """
+    theta = np.asarray(theta, dtype=float)
+    shape = problem.reward_model.param_shape
+    if theta.shape != shape:
+        raise ValueError(f"init_theta must have shape {shape}, got {theta.shape}")
+    if not np.all(np.isfinite(theta)):
+        raise ValueError("init_theta has non-finite entries")
+    box = box_bounds(problem.prior.support)
+    inside = theta
+    if box is not None:
+        low, high = (np.asarray(b, dtype=float) for b in box)
+        # only points on the closed box are moved; points outside it stay outside
+        closed = (theta >= low) & (theta <= high)
+        margin = 1e-6 * (high - low)
+        inside = np.where(closed, np.clip(theta, low + margin, high - margin), theta)
+    if not np.all(np.asarray(problem.prior.support(jnp.asarray(inside)))):
+        raise ValueError("init_theta is outside the prior's support")
+    return jnp.asarray(theta, jnp.result_type(float))
 
 
 class Kernel:
-    """What every kernel declares: the combinations it supports."""
+    """What every kernel declares: the combinations it supports, and how it is run."""
+
+    #: whether it runs MCMC chains (an :class:`MCMCKernelSpec`); :class:`MAP` does not
+    runs_chains: bool = True
+    #: how far a draw may be from a calibration truth and still tie with it
+    tie_tolerance: float = 0.0
 
     #: parameterisation classes it samples
     parameterisations: tuple = (Rewards, Values)
@@ -54,9 +116,30 @@ class Kernel:
     def name(self) -> str:
         return type(self).__name__.lower()
 
+    def validate(self, problem, parameterisation) -> None:
+        """Raise ``ValueError`` where this kernel cannot sample ``problem`` in ``parameterisation``:
+        the declared combinations, then the kernel's own :meth:`check`."""
+        name = type(self).__name__
+        if not isinstance(parameterisation, self.parameterisations):
+            raise ValueError(
+                f"{name} samples {' or '.join(p.__name__ for p in self.parameterisations)}, "
+                f"not {type(parameterisation).__name__}"
+            )
+        if parameterisation.posterior == "valuewalk" and not self.valuewalk:
+            raise ValueError(f"posterior='valuewalk' is not available with {name}")
+        if problem.latent_eta and not self.latent_eta:
+            raise ValueError(f"{name} samples the reward only: give a fixed eta")
+        self.check(problem, parameterisation)
+
     def check(self, problem, parameterisation) -> None:
-        """Raise ``ValueError`` where this kernel cannot sample ``problem`` this way."""
+        """Raise ``ValueError`` where this kernel cannot sample ``problem`` this way (the
+        conditions beyond the declared ones; by default the parameterisation's)."""
         parameterisation.check(problem)
+
+    def truth_prior(self, problem):
+        """The prior :func:`~inference.calibration.calibrate` draws truths from when none
+        is given: ``None`` for the problem's own."""
+        return None
 
 
 class MCMCKernelSpec(Kernel):
@@ -75,6 +158,58 @@ class MCMCKernelSpec(Kernel):
         if shrinks(metric) and not self.adapts_by_shrinkage:
             return False
         return isinstance(metric, self.metrics)
+
+    def check_metric(self, metric: Metric) -> None:
+        """Raise ``ValueError`` unless this kernel runs with ``metric``."""
+        name = type(self).__name__
+        if self.metrics and not self.takes_metric(metric):
+            if isinstance(metric, self.metrics):  # Laplace(adapt=True), Dense(shrinkage=True)
+                raise ValueError(
+                    f"{metric!r} applies to RefractiveNUTS, not {name}: use Laplace() or Dense()"
+                )
+            raise ValueError(f"{type(metric).__name__}() is not a metric of {name}")
+        if not self.metrics and metric != Diagonal():
+            raise ValueError(f"{name} takes no metric")
+
+    def start(self, problem, init_theta, metric: Metric, hint: str = ""):
+        """The chains' start, prepared on the host before tracing (``None``: none given).
+
+        Args:
+            problem: the :class:`~models.birl.BIRLProblem`.
+            init_theta: the user's reward parameters to start every chain at, or ``None``.
+            metric: the run's metric (one that sets the starts takes no ``init_theta``).
+            hint: added to the message of a start refused.
+
+        Returns:
+            ``init_theta`` checked (:func:`check_init_theta`), or ``None``.
+        """
+        if init_theta is None:
+            return None
+        if not self.takes_start or metric.sets_starts:
+            raise ValueError(
+                "init_theta applies to NUTS and MH without the Laplace metric, which "
+                f"starts from its own draws{hint}"
+            )
+        return check_init_theta(problem, init_theta)
+
+    def chains(self, plan, args, key, keys, init_theta) -> Draws:
+        """The :class:`~inference.sampling.Draws` of ``plan``'s chains, traced in its program.
+
+        Args:
+            plan: the :class:`~inference.sampling.Plan` (this kernel is ``plan.kernel``).
+            args: ``(problem, demonstration)``, the model's arguments.
+            key: PRNG key of the initialisation (and of a Laplace metric).
+            keys: ``[chains]`` PRNG keys, one per chain.
+            init_theta: what :meth:`start` prepared (zeros where it gave ``None``).
+
+        By default the chains of :meth:`mcmc_kernel` on the model's potential
+        (:func:`~inference.sampling.potential_chains`).
+        """
+        return potential_chains(plan, args, key, keys, init_theta)
+
+    def compiler_options(self) -> dict:
+        """XLA's compiler options for the program of this kernel's chains."""
+        return {}
 
     def mcmc_kernel(self, model=None, potential_fn=None, *, metric: Metric | None = None, **kw):
         raise NotImplementedError
@@ -173,6 +308,18 @@ class RefractiveNUTS(MCMCKernelSpec):
 
         check_refractive(problem)
 
+    def chains(self, plan, args, key, keys, init_theta) -> Draws:
+        """Its own integrator's chains (:func:`~inference.exact_values.refractive_chains`)."""
+        from inference.exact_values import refractive_chains
+
+        return refractive_chains(plan, args, key, keys, init_theta)
+
+    def compiler_options(self) -> dict:
+        """:func:`~inference.sampling.refractive_compiler_options`: YNNPACK's fusions off."""
+        from inference.sampling import refractive_compiler_options
+
+        return refractive_compiler_options()
+
     def mcmc_kernel(self, model=None, potential_fn=None, *, metric=None, target=None, **kw):
         """The :class:`~inference.exact_values.RefractiveNUTSKernel` on ``target``."""
         from inference.exact_values import RefractiveNUTSKernel
@@ -247,6 +394,39 @@ class PolicyWalk(MCMCKernelSpec):
         if self.moves_per_sample is not None:
             check_count("moves_per_sample", self.moves_per_sample)
 
+    @property
+    def tie_tolerance(self) -> float:
+        """A quarter step: its draws are on the lattice, as its truths are."""
+        return self.step_size / 4
+
+    def check(self, problem, parameterisation) -> None:
+        if problem.backup[0] != "hard":
+            raise ValueError("PolicyWalk needs the hard (max) Bellman backup")
+        parameterisation.check(problem)
+
+    def truth_prior(self, problem):
+        """Its lattice prior (:func:`~inference.policywalk.lattice_prior`)."""
+        return lattice_prior(problem, self.step_size)
+
+    def start(self, problem, init_theta, metric, hint=""):
+        """The lattice origin (:func:`~inference.policywalk.lattice_origin`), checked
+        against the box before tracing; it takes no ``init_theta``."""
+        super().start(problem, init_theta, metric, hint)
+        return lattice_origin(problem, self.step_size)
+
+    def chains(self, plan, args, key, keys, init_theta) -> Draws:
+        """Chains from the lattice origin ``init_theta``; the kernel reads ``args`` itself."""
+        problem = args[0]
+        model = plan.parameterisation.model()
+        kernel = self.mcmc_kernel()
+        starts = jnp.broadcast_to(init_theta, (plan.num_chains,) + init_theta.shape)
+
+        def chain(key, start):
+            return run_chain(kernel, plan, key, {problem.param_site: start}, args, lambda z: z)
+
+        samples, stats, pointwise = map_chains(scored(chain, model, args), plan, keys, starts)
+        return Draws(samples, stats, pointwise, None)
+
     def mcmc_kernel(self, model=None, potential_fn=None, *, metric=None, **kw):
         if model is not None or potential_fn is not None or metric is not None or kw:
             raise ValueError(
@@ -272,6 +452,7 @@ class MAP(Kernel):
     num_steps: int | None = None
     learning_rate: float | None = None
     valuewalk = False
+    runs_chains = False
 
     def __post_init__(self):
         check_count("num_restarts", self.num_restarts)
@@ -285,3 +466,18 @@ class MAP(Kernel):
         if isinstance(parameterisation, Values):
             return self.num_steps or 4000, self.learning_rate or 0.3
         return self.num_steps or 500, self.learning_rate or 0.05
+
+    def plan(self, parameterisation) -> MAPPlan:
+        """The static part of its search in ``parameterisation`` (hashable: a program's name)."""
+        num_steps, learning_rate = self.settings(parameterisation)
+        values = isinstance(parameterisation, Values)
+        return MAPPlan(values, self.num_restarts, num_steps, learning_rate)
+
+
+class MAPPlan(NamedTuple):
+    """What a :class:`MAP` search runs: in value space or not, its restarts and Adam's steps."""
+
+    values: bool
+    num_restarts: int
+    num_steps: int
+    learning_rate: float

@@ -59,6 +59,14 @@ class Parameterisation:
         """``{site: value}`` (constrained) of the model at reward parameters ``theta``."""
         raise NotImplementedError
 
+    def size(self, problem: BIRLProblem) -> int:
+        """How many numbers a chain samples: the reward's (or values') site, and ``eta``."""
+        return int(np.prod(self.site_shape(problem))) + int(problem.latent_eta)
+
+    def site_shape(self, problem: BIRLProblem) -> tuple[int, ...]:
+        """The shape of the reward's (or values') site."""
+        raise NotImplementedError
+
 
 def _interior(problem: BIRLProblem, theta):
     """``theta`` moved off the faces of a box prior (NUTS needs an interior point)."""
@@ -104,6 +112,9 @@ class Rewards(Parameterisation):
     def start(self, problem: BIRLProblem, theta) -> dict:
         return {problem.param_site: _interior(problem, theta)}
 
+    def site_shape(self, problem: BIRLProblem) -> tuple[int, ...]:
+        return tuple(problem.reward_model.param_shape)
+
 
 @dataclass(frozen=True)
 class Values(Parameterisation):
@@ -135,3 +146,6 @@ class Values(Parameterisation):
         values = value_iteration(problem.mdp, problem.reward(theta), **problem.planning).values
         free = value_space_free_states(problem)
         return {"values": values if free is None else values[np.asarray(free)]}
+
+    def site_shape(self, problem: BIRLProblem) -> tuple[int, ...]:
+        return (problem.reward_model.param_shape[0],)

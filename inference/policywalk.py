@@ -20,7 +20,9 @@ from collections import namedtuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+import numpyro.distributions as dist
 from jax import random
+from numpyro.distributions import constraints
 from numpyro.infer.mcmc import MCMCKernel
 from numpyro.util import is_prng_key
 
@@ -30,7 +32,13 @@ from models.demonstration import Demonstration
 from models.planning import policy_iteration
 from models.priors import box_bounds
 
-__all__ = ["PolicyWalkKernel", "PolicyWalkState", "lattice_origin"]
+__all__ = [
+    "LatticeUniform",
+    "PolicyWalkKernel",
+    "PolicyWalkState",
+    "lattice_origin",
+    "lattice_prior",
+]
 
 PolicyWalkState = namedtuple(
     "PolicyWalkState",
@@ -62,6 +70,59 @@ def lattice_origin(problem: BIRLProblem, step_size: float):
         centre = np.floor(cells / 2)
         return jnp.asarray(low + step_size * (centre + 0.5))
     return jnp.zeros(shape)
+
+
+class LatticeUniform(dist.Distribution):
+    """Uniform on the lattice points ``low + step * (k + 1/2)``, ``k = 0..num_points - 1``.
+
+    Each of the ``event_shape`` components independently; PolicyWalk's prior on a box.
+    """
+
+    arg_constraints = {}
+    pytree_data_fields = ("low", "step")
+    pytree_aux_fields = ("num_points",)
+
+    def __init__(self, low, step, num_points: tuple[int, ...]):
+        self.low = jnp.asarray(low)
+        self.step = jnp.asarray(step)
+        self.num_points = tuple(int(n) for n in num_points)
+        super().__init__(batch_shape=(), event_shape=self.low.shape)
+
+    @constraints.dependent_property(is_discrete=True, event_dim=1)
+    def support(self):
+        high = self.low + self.step * jnp.asarray(self.num_points)
+        return constraints.independent(constraints.interval(self.low, high), 1)
+
+    def sample(self, key, sample_shape=()):
+        shape = tuple(sample_shape) + self.event_shape
+        index = jax.random.randint(key, shape, 0, jnp.asarray(self.num_points))
+        return self.low + self.step * (index + 0.5)
+
+    def log_prob(self, value):
+        return jnp.broadcast_to(
+            -jnp.sum(jnp.log(jnp.asarray(self.num_points, float))), jnp.shape(value)[:-1]
+        )
+
+
+def lattice_prior(problem: BIRLProblem, step_size: float) -> LatticeUniform:
+    """PolicyWalk's prior: the problem's uniform box prior restricted to its lattice.
+
+    The lattice is the one PolicyWalk walks on (:func:`~inference.policywalk.lattice_origin`
+    plus multiples of ``step_size``); its points inside the box are the cell centres
+    ``low + step_size * (k + 1/2)``, each equally likely.
+    """
+    box = box_bounds(problem.prior.support)
+    base = problem.prior
+    while hasattr(base, "base_dist"):  # Independent, ExpandedDistribution
+        base = base.base_dist
+    if box is None or not isinstance(base, dist.Uniform):
+        raise ValueError("PolicyWalk's lattice prior needs a uniform box prior")
+    shape = problem.reward_model.param_shape
+    low, high = (np.broadcast_to(np.asarray(b, float), shape) for b in box)
+    lattice_origin(problem, step_size)  # checks that every component has a cell
+    # points low + step (k + 1/2) <= high
+    num_points = np.floor((high - low) / step_size + 0.5 + 1e-9).astype(int)
+    return LatticeUniform(low, step_size, tuple(num_points.ravel()))
 
 
 class PolicyWalkKernel(MCMCKernel):

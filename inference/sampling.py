@@ -27,9 +27,8 @@ from numpyro.infer import init_to_uniform, init_to_value, log_likelihood
 from numpyro.infer.util import initialize_model
 
 from inference.cores import single_threaded_blas
-from inference.kernels import MCMCKernelSpec, PolicyWalk, RefractiveNUTS
 from inference.metric import Metric, zeros_like_sites
-from inference.parameterisation import Parameterisation, Values
+from inference.parameterisation import Parameterisation
 from inference.programs import count_trace
 
 __all__ = [
@@ -37,6 +36,11 @@ __all__ = [
     "Draws",
     "sample_chains",
     "sample_chains_batch",
+    "batch_program",
+    "potential_chains",
+    "run_chain",
+    "map_chains",
+    "scored",
     "REFRACTIVE_COMPILER_OPTIONS",
     "refractive_compiler_options",
 ]
@@ -45,7 +49,8 @@ __all__ = [
 class Plan(NamedTuple):
     """The static part of a run: hashable, so it names a compiled program."""
 
-    kernel: MCMCKernelSpec
+    #: an :class:`~inference.kernels.MCMCKernelSpec`, whose ``chains`` the program runs
+    kernel: object
     parameterisation: Parameterisation
     metric: Metric
     num_warmup: int
@@ -69,7 +74,7 @@ class Draws(NamedTuple):
     """The :class:`~inference.laplace.LaplaceApproximation` of a Laplace metric, or ``None``."""
 
 
-def _run_chain(kernel, plan: Plan, key, z_init, model_args, postprocess):
+def run_chain(kernel, plan: Plan, key, z_init, model_args, postprocess):
     """Warm up and sample one chain; ``(samples, stats)`` of ``num_samples`` draws.
 
     One loop over the warm-up and the draws (the kernel adapts while its state's
@@ -91,7 +96,7 @@ def _run_chain(kernel, plan: Plan, key, z_init, model_args, postprocess):
     return lax.map(postprocess, kept[0]), kept[1]
 
 
-def _map_chains(chain, plan: Plan, keys, starts):
+def map_chains(chain, plan: Plan, keys, starts):
     """Run ``chain(key, start)`` for every chain by ``plan.chain_method``."""
     if plan.chain_method == "sequential":
         return lax.map(lambda x: chain(*x), (keys, starts))
@@ -125,49 +130,53 @@ def _map_chains(chain, plan: Plan, keys, starts):
 
 def _program(plan: Plan, problem, demonstration, key, init_theta) -> Draws:
     count_trace("sample")
-    args = (problem, demonstration)
-    key_laplace, key_chains = jax.random.split(key)
+    key_prepare, key_chains = jax.random.split(key)
     keys = jax.random.split(key_chains, plan.num_chains)
+    return plan.kernel.chains(plan, (problem, demonstration), key_prepare, keys, init_theta)
+
+
+def potential_chains(plan: Plan, args, key, keys, init_theta) -> Draws:
+    """The :class:`Draws` of chains of a kernel built on the model's potential.
+
+    NumPyro initialises the model (at ``init_theta`` with ``plan.start``); a metric
+    that sets the starts (:class:`~inference.metric.Laplace`) prepares them, and the
+    kernel's options, from the mode near zero; else each chain is initialised from
+    its own key. What :meth:`~inference.kernels.MCMCKernelSpec.chains` runs unless a
+    kernel runs its own.
+
+    Args:
+        plan: the run's static part.
+        args: ``(problem, demonstration)``, the model's arguments.
+        key: PRNG key of the initialisation and the metric.
+        keys: ``[chains]`` PRNG keys of the chains.
+        init_theta: the reward parameters every chain starts at (with ``plan.start``).
+    """
     model = plan.parameterisation.model()
-    if isinstance(plan.kernel, PolicyWalk):
-        kernel = plan.kernel.mcmc_kernel()
-        # the lattice origin, found (and checked against the box) before tracing
-        starts = jnp.broadcast_to(init_theta, (plan.num_chains,) + init_theta.shape)
-
-        def chain(key, start):
-            return _run_chain(kernel, plan, key, {problem.param_site: start}, args, lambda z: z)
-
-        samples, stats, pointwise = _map_chains(_scored(chain, model, args), plan, keys, starts)
-        laplace = None
-    elif isinstance(plan.kernel, RefractiveNUTS):
-        draws = _refractive_chains(plan, model, args, key_laplace, keys, init_theta)
-        return draws
+    if plan.start:
+        strategy = init_to_value(values=plan.parameterisation.start(args[0], init_theta))
     else:
-        if plan.start:
-            strategy = init_to_value(values=plan.parameterisation.start(problem, init_theta))
-        else:
-            strategy = init_to_uniform
-        info, potential_fn, postprocess, _ = initialize_model(
-            key_laplace, model, model_args=args, init_strategy=strategy
+        strategy = init_to_uniform
+    info, potential_fn, postprocess, _ = initialize_model(
+        key, model, model_args=args, init_strategy=strategy
+    )
+    options, laplace = {}, None
+    if plan.metric.sets_starts:
+        options, starts, laplace = plan.metric.prepare(
+            potential_fn, zeros_like_sites(info.z), key, plan.num_chains
         )
-        options, laplace = {}, None
-        if plan.metric.sets_starts:
-            options, starts, laplace = plan.metric.prepare(
-                potential_fn, zeros_like_sites(info.z), key_laplace, plan.num_chains
-            )
-        else:
-            # each chain's own NumPyro initialisation, from its own key
-            def initial(key):
-                return initialize_model(key, model, model_args=args, init_strategy=strategy)[0].z
+    else:
+        # each chain's own NumPyro initialisation, from its own key
+        def initial(key):
+            return initialize_model(key, model, model_args=args, init_strategy=strategy)[0].z
 
-            starts = jax.vmap(initial)(keys)
-        kernel = plan.kernel.mcmc_kernel(potential_fn=potential_fn, metric=plan.metric, **options)
-        chain = partial(_run_chain, kernel, plan, model_args=(), postprocess=postprocess)
-        samples, stats, pointwise = _map_chains(_scored(chain, model, args), plan, keys, starts)
+        starts = jax.vmap(initial)(keys)
+    kernel = plan.kernel.mcmc_kernel(potential_fn=potential_fn, metric=plan.metric, **options)
+    chain = partial(run_chain, kernel, plan, model_args=(), postprocess=postprocess)
+    samples, stats, pointwise = map_chains(scored(chain, model, args), plan, keys, starts)
     return Draws(samples, stats, pointwise, laplace)
 
 
-def _scored(chain, model, args):
+def scored(chain, model, args):
     """``chain`` that also returns its draws' pointwise log-likelihood ``[draws, n]``.
 
     Each chain scores its own draws, inside its device's block: scoring them after
@@ -182,56 +191,6 @@ def _scored(chain, model, args):
         return samples, stats, pointwise
 
     return scored
-
-
-def _refractive_chains(plan: Plan, model, args, key_laplace, keys, init_theta) -> Draws:
-    """The :class:`Draws` of :class:`RefractiveNUTS` chains (value space).
-
-    NumPyro's model adds the deterministic sites; the no-Jacobian model (the same
-    model for ValueWalk's posterior) gives the Laplace metric's potential.
-    """
-    from inference.exact_values import box_start, refractive_starts
-    from inference.refraction import PiecewiseTarget
-
-    problem = args[0]
-    target = PiecewiseTarget(*args, jacobian=plan.parameterisation.posterior == "stated")
-    info, potential_fn, postprocess, _ = initialize_model(
-        key_laplace, model, model_args=args, init_strategy=init_to_uniform
-    )
-    if plan.start:
-        start = box_start(problem, target, init_theta)
-        starts = jnp.broadcast_to(start, (plan.num_chains,) + start.shape)
-    else:
-        starts = refractive_starts(problem, target, keys)
-    options, laplace = {}, None
-    if plan.metric.sets_starts:
-        # The Laplace metric of the posterior without the determinant. Its Hessian is the
-        # same (the determinant is piecewise constant), but searched with the jumps, BFGS
-        # stops where they wall it in: at 145 states of ValueWalk's task the stated
-        # posterior, whitened by that metric, has a condition number (of the square
-        # root) of 37.5, against 11.9 for the metric found without them.
-        smooth = potential_fn
-        if plan.parameterisation.posterior == "stated":
-            smooth = initialize_model(
-                key_laplace,
-                Values(posterior="valuewalk").model(),
-                model_args=args,
-                init_strategy=init_to_uniform,
-            )[1]
-        options, laplace_starts, laplace = plan.metric.prepare(
-            smooth, zeros_like_sites(info.z), key_laplace, plan.num_chains
-        )
-        if target.box is None:  # a box's Laplace draws may fall outside it
-            starts = laplace_starts["values"]
-    kernel = plan.kernel.mcmc_kernel(target=target, metric=plan.metric, **options)
-
-    def chain(key, start):
-        return _run_chain(
-            kernel, plan, key, start, (), lambda values: postprocess({"values": values})
-        )
-
-    samples, stats, pointwise = _map_chains(_scored(chain, model, args), plan, keys, starts)
-    return Draws(samples, stats, pointwise, laplace)
 
 
 #: XLA options of the RefractiveNUTS programs: YNNPACK's fusions off. XLA:CPU hands an
@@ -253,15 +212,15 @@ def refractive_compiler_options() -> dict:
 
 
 @functools.cache
-def _jitted(program, refractive: bool):
-    """``program`` jitted with its plan static (and the refractive options if asked)."""
-    options = refractive_compiler_options() if refractive else {}
-    return jax.jit(program, static_argnums=0, compiler_options=options or None)
+def _jitted(program, options: tuple):
+    """``program`` jitted with its plan static and XLA's ``options`` (``(name, value)`` pairs)."""
+    return jax.jit(program, static_argnums=0, compiler_options=dict(options) or None)
 
 
 def _compiled_for(program, plan: Plan):
-    """The jitted ``program`` (:func:`_program` or :func:`_batch_program`) that runs ``plan``."""
-    return _jitted(program, isinstance(plan.kernel, RefractiveNUTS))
+    """The jitted ``program`` (:func:`_program` or :func:`batch_program`) that runs ``plan``,
+    with the XLA options its kernel asks for (``plan.kernel.compiler_options()``)."""
+    return _jitted(program, tuple(sorted(plan.kernel.compiler_options().items())))
 
 
 def sample_chains(plan: Plan, problem, demonstration, key, init_theta=None) -> Draws:
@@ -285,7 +244,8 @@ def sample_chains(plan: Plan, problem, demonstration, key, init_theta=None) -> D
         return jax.tree.map(np.asarray, draws)
 
 
-def _batch_program(plan: Plan, problem, demonstrations, keys, init_theta) -> Draws:
+def batch_program(plan: Plan, problem, demonstrations, keys, init_theta) -> Draws:
+    """The program of ``plan`` vmapped over ``[B]`` demonstrations and keys (not jitted)."""
     count_trace("sample_batch")
     return jax.vmap(lambda demo, key: _program(plan, problem, demo, key, init_theta))(
         demonstrations, keys
@@ -315,5 +275,5 @@ def sample_chains_batch(plan: Plan, problem, demonstrations, keys, init_theta=No
     if init_theta is None:
         init_theta = jnp.zeros(problem.reward_model.param_shape)
     with single_threaded_blas():
-        draws = _compiled_for(_batch_program, plan)(plan, problem, demonstrations, keys, init_theta)
+        draws = _compiled_for(batch_program, plan)(plan, problem, demonstrations, keys, init_theta)
         return jax.tree.map(np.asarray, draws)
