@@ -308,6 +308,13 @@ class RefractiveNUTS(MCMCKernelSpec):
 
         check_refractive(problem)
 
+    def start(self, problem, init_theta, metric, hint=""):
+        """The checked start, and the MDP's plane tables found now, on the host
+        (:meth:`models.mdp.MDP.plane_tables`): from here on they are leaves of the MDP,
+        data of the program whose drift looks them up."""
+        problem.mdp.plane_tables()
+        return super().start(problem, init_theta, metric, hint)
+
     def chains(self, plan, args, key, keys, init_theta) -> Draws:
         """Its own integrator's chains (:func:`~inference.exact_values.refractive_chains`)."""
         from inference.exact_values import refractive_chains

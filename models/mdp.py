@@ -173,6 +173,46 @@ def _check_probabilities(probs: np.ndarray, name: str, tolerance: float) -> None
         )
 
 
+class _HostRows:
+    """The float64 rows an MDP was built from, kept on the host for its plane tables.
+
+    Every one equals every other: carried in the pytree's aux data through ``jit`` and
+    ``tree.map``, they do not make MDPs of one structure different programs (inside a
+    trace they are never read).
+    """
+
+    __slots__ = ("probs", "indices")
+
+    def __init__(self, probs: np.ndarray, indices: np.ndarray | None):
+        self.probs, self.indices = probs, indices
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, _HostRows)
+
+    def __hash__(self) -> int:
+        return 0
+
+
+def _find_plane_tables(probs: np.ndarray, indices: np.ndarray | None, dtype) -> tuple:
+    """``(plane_partners, plane_sharing, distinct_rows)`` of the float64 rows ``probs``
+    (``[A, S, S]``, or ``[A, S, K]`` with successor ``indices``), in ``dtype``."""
+    probes = probe_vectors(probs.shape[1])  # [T, S]
+    if indices is None:
+        projections = np.einsum("axy,ty->tax", probs, probes)
+    else:
+        projections = np.sum(probs * probes[:, indices], axis=-1)
+    found = plane_partners(projections)
+    # Data, not structure (tables of -1 where none coincide): fits of MDPs that differ
+    # in this run the same compiled program. Stored as floats (exact below 2^24) so that
+    # a dense MDP stays differentiable: jax.grad over an MDP needs every leaf inexact.
+    tables = tuple(jnp.asarray(t, dtype=dtype) for t in (found.states, found.actions))
+    return (
+        tables,
+        jnp.asarray(found.sharing, dtype=dtype),
+        jnp.asarray(found.distinct, dtype=dtype),
+    )
+
+
 @jax.tree_util.register_pytree_node_class
 class MDP:
     """A finite MDP ``(X, A, P, gamma)``; the reward is supplied separately.
@@ -198,7 +238,9 @@ class MDP:
             action reaches each state (:func:`predecessor_lists`); ``None`` when dense.
         plane_partners: ``(states [S, A, A], actions [S, A, A, A])``, the policy
             boundaries that are also another state's (:func:`models.planes.plane_partners`;
-            ``-1`` where none is), integers stored in ``probs``' dtype.
+            ``-1`` where none is), integers stored in ``probs``' dtype. This and the next
+            two are found on the host on first use (the refractive sampler's; read
+            before tracing) and kept, from a float64 copy of the rows given.
         plane_sharing: scalar, the most states that share one policy boundary (1: none
             do), in ``probs``' dtype.
         distinct_rows: ``[S, A, A]``, 1 where ``P_a(x, .)`` and ``P_b(x, .)`` differ (their
@@ -290,42 +332,53 @@ class MDP:
             self.predecessors = jnp.asarray(lists, dtype=jnp.int32)
         # every action's row of state x lists the same successors: gather them once
         self.shared_successors = shared is not None
-        self._find_plane_partners(probs, indices)
+        # the refractive sampler's plane tables, found from these float64 rows on first use
+        self._rows = _HostRows(probs, None if indices is None else np.asarray(indices))
+        self._planes = None
         self.discount = jnp.asarray(_check_discount(discount), dtype=self.probs.dtype)
         self.state_labels = _check_labels(state_labels, self.num_states, "state")
         self.action_labels = _check_labels(action_labels, self.num_actions, "action")
 
-    def _find_plane_partners(self, probs: np.ndarray, indices):
-        """``plane_partners``, ``plane_sharing`` and ``distinct_rows``, on the host, from
-        the float64 rows given (stored as float32 they would differ by rounding)."""
-        probes = probe_vectors(probs.shape[1])  # [T, S]
-        if indices is None:
-            projections = np.einsum("axy,ty->tax", probs, probes)
-        else:
-            projections = np.sum(probs * probes[:, np.asarray(indices)], axis=-1)
-        found = plane_partners(projections)
-        # Data, not structure (tables of -1 where none coincide): fits of MDPs that
-        # differ in this run the same compiled program. Stored as floats (exact below
-        # 2^24) so that a dense MDP stays differentiable: jax.grad over an MDP needs
-        # every leaf to be inexact.
-        tables = (found.states, found.actions)
-        self.plane_partners = tuple(jnp.asarray(t, dtype=self.probs.dtype) for t in tables)
-        self.plane_sharing = jnp.asarray(found.sharing, dtype=self.probs.dtype)
-        self.distinct_rows = jnp.asarray(found.distinct, dtype=self.probs.dtype)
+    def plane_tables(self) -> tuple:
+        """``(plane_partners, plane_sharing, distinct_rows)``, found on the host on first use
+        (only the refractive sampler reads them) and kept: from the float64 rows given,
+        which stored as float32 would differ by rounding."""
+        if self._planes is None:
+            if self._rows is None or isinstance(self.probs, jax.core.Tracer):
+                raise ValueError(
+                    "an MDP's plane tables are found on the host, from the rows it was built "
+                    "from: read MDP.plane_sharing before tracing"
+                )
+            self._planes = _find_plane_tables(
+                self._rows.probs, self._rows.indices, self.probs.dtype
+            )
+        return self._planes
+
+    @property
+    def plane_partners(self) -> tuple:
+        return self.plane_tables()[0]
+
+    @property
+    def plane_sharing(self):
+        return self.plane_tables()[1]
+
+    @property
+    def distinct_rows(self):
+        return self.plane_tables()[2]
 
     # -- pytree protocol ---------------------------------------------------------------
     def tree_flatten(self):
-        aux = (self.state_labels, self.action_labels, self.shared_successors)
-        children = (self.probs, self.indices, self.discount, self.predecessors)
-        planes = (self.plane_partners, self.plane_sharing, self.distinct_rows)
-        return children + planes, aux
+        # the plane tables, once found, are leaves (None before); the host rows ride in
+        # the aux data, equal for every MDP, so that they are no part of a program's name
+        aux = (self.state_labels, self.action_labels, self.shared_successors, self._rows)
+        children = (self.probs, self.indices, self.discount, self.predecessors, self._planes)
+        return children, aux
 
     @classmethod
     def tree_unflatten(cls, aux, children):
         mdp = object.__new__(cls)
-        mdp.probs, mdp.indices, mdp.discount, mdp.predecessors = children[:4]
-        mdp.plane_partners, mdp.plane_sharing, mdp.distinct_rows = children[4:]
-        mdp.state_labels, mdp.action_labels, mdp.shared_successors = aux
+        mdp.probs, mdp.indices, mdp.discount, mdp.predecessors, mdp._planes = children
+        mdp.state_labels, mdp.action_labels, mdp.shared_successors, mdp._rows = aux
         return mdp
 
     # -- shape -------------------------------------------------------------------------
