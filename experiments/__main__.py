@@ -1,12 +1,7 @@
 """Run the experiments: ``python -m experiments NAME [NAME ...] [options]``.
 
-Names: ``light-box`` (Fig. 2), ``fit-weights`` (lambda fitted to infant data),
-``table1`` (Table 1), ``recognition-errors`` (Fig. 5), ``benchmark`` (sampler
-speed), ``calibration`` (simulation-based calibration of every sampler),
-``sensitivity`` (priors and ``eta`` compared: power-scaling, PSIS-LOO, predictive
-checks), ``active-learning`` (a learner that asks the demonstrator), ``jacobian`` (the
-stated value-space posterior next to ValueWalk's, which drops the Jacobian), or ``all``.
-Options:
+Names: those of :mod:`experiments.registry` (``python -m experiments --help`` lists
+them with what each shows), or ``all``. Options:
 
 ``--out DIR``   where everything goes (default ``results``): one folder per experiment
                 and ``DIR/report.md``, an index of every figure and table.
@@ -174,11 +169,20 @@ def _remove_stale_temporaries(out: Path) -> None:
 # -- the command ----------------------------------------------------------------------------------
 
 
+def _experiment_list() -> str:
+    """The command's help on the names: one line per experiment, with what it shows."""
+    width = max(len(name) for name in EXPERIMENTS)
+    lines = [f"  {e.name:<{width}}  {e.summary}" for e in REGISTRY]
+    return "experiments:\n" + "\n".join(lines) + f"\n  {'all':<{width}}  every one of them"
+
+
 def _parse(argv) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         prog="python -m experiments",
         description="Run the paper's experiments and write figures, tables, posteriors and "
         "a report.md index.",
+        epilog=_experiment_list(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument(
         "names", nargs="+", metavar="NAME", help=f"one or more of {', '.join(EXPERIMENTS)}, or all"

@@ -698,6 +698,7 @@ def section(out: Path, manifest: dict) -> list[str]:
 
 EXPERIMENT = Experiment(
     name="active-learning",
+    summary="a learner that asks the demonstrator",
     config=ActiveLearningConfig,
     full={"runs": 50, "budget": 20, "num_draws": 64},
     quick={"runs": 4, "budget": 10, "num_draws": 16},

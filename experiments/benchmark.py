@@ -1060,6 +1060,7 @@ def section(out: Path, manifest: dict) -> list[str]:
 
 EXPERIMENT = Experiment(
     name="benchmark",
+    summary="sampler speed",
     config=None,  # run takes its settings as keywords (OPTIONS)
     full={
         "sizes": [3, 6, 12, 32],

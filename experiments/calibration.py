@@ -385,6 +385,7 @@ def section(out: Path, manifest: dict) -> list[str]:
 
 EXPERIMENT = Experiment(
     name="calibration",
+    summary="simulation-based calibration of every sampler",
     config=CalibrationConfig,
     full={"num_simulations": 200, "num_ranks": 99, "num_warmup": 300, "num_samples": 500},
     quick={"num_simulations": 40, "num_ranks": 19, "num_warmup": 100, "num_samples": 100},

@@ -23,6 +23,7 @@ class Experiment:
 
     Attributes:
         name: the command's name for it, also its folder under ``--out``.
+        summary: what it shows, in a few words (the command's help lists it).
         config: its config class (``None`` where ``run`` takes keywords instead).
         full, quick: its sizes, the paper's and those of ``--quick``.
         pieces: ``pieces(sizes) -> [Piece, ...]``, from the sizes of every experiment
@@ -36,6 +37,7 @@ class Experiment:
     """
 
     name: str
+    summary: str
     config: type | None
     full: dict
     quick: dict

@@ -357,6 +357,7 @@ def section(out: Path, manifest: dict) -> list[str]:
 
 EXPERIMENT = Experiment(
     name="fit-weights",
+    summary="lambda fitted to infant data",
     config=FitWeightsConfig,
     full={"num_warmup": 1000, "num_samples": 2000, "num_learners": 1000},
     quick={"num_warmup": 300, "num_samples": 500, "num_learners": 300},

@@ -266,6 +266,7 @@ def section(out: Path, manifest: dict) -> list[str]:
 
 EXPERIMENT = Experiment(
     name="jacobian",
+    summary="the stated value-space posterior next to ValueWalk's, which drops the Jacobian",
     config=JacobianConfig,
     full={"size": 6, "num_warmup": 300, "num_samples": 1000},
     quick={"size": 3, "num_warmup": 200, "num_samples": 500},

@@ -540,6 +540,7 @@ def section(out: Path, manifest: dict) -> list[str]:
 
 EXPERIMENT = Experiment(
     name="light-box",
+    summary="Fig. 2: imitation or emulation in the light box",
     config=LightBoxConfig,
     full={"num_warmup": 500, "num_samples": 1000, "num_chains": 2, "runs": 2000},
     quick={"num_warmup": 300, "num_samples": 500, "num_chains": 2, "runs": 200},

@@ -386,6 +386,7 @@ def section(out: Path, manifest: dict) -> list[str]:
 
 EXPERIMENT = Experiment(
     name="recognition-errors",
+    summary="Fig. 5: the recycling game under action-recognition errors",
     config=RecognitionErrorsConfig,
     full={"trials": 100},
     quick={"trials": 10},

@@ -346,6 +346,7 @@ def section(out: Path, manifest: dict) -> list[str]:
 
 EXPERIMENT = Experiment(
     name="table1",
+    summary="Table 1: imitation in the recycling game",
     config=Table1Config,
     full={},
     quick={},

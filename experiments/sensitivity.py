@@ -813,6 +813,7 @@ def section(out: Path, manifest: dict) -> list[str]:
 
 EXPERIMENT = Experiment(
     name="sensitivity",
+    summary="priors and eta compared: power-scaling, PSIS-LOO, predictive checks",
     config=SensitivityConfig,
     full={"num_warmup": 500, "num_samples": 1000, "num_chains": 2},
     quick={"num_warmup": 150, "num_samples": 250, "num_chains": 2},

@@ -12,6 +12,8 @@ import pytest
 import experiments.__main__ as cli
 from experiments import recognition_errors
 from experiments.files import atomic_write_netcdf
+from experiments.registry import REGISTRY
+from experiments.settings import SamplerSettings
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -112,6 +114,25 @@ def test_pieces_and_what_they_need():
         "sensitivity/gridworld",
         "sensitivity/light-box",
     ]
+
+
+def test_the_registry_is_the_one_list_of_experiments(capsys):
+    """Names, sizes, pieces, report sections and help come from the entries alone."""
+    assert cli.EXPERIMENTS == tuple(e.name for e in REGISTRY)
+    assert set(cli.SIZES["full"]) == set(cli.SIZES["quick"]) == set(cli.EXPERIMENTS)
+    for entry in REGISTRY:
+        assert cli.SIZES["quick"][entry.name] == entry.quick
+        assert {p.experiment for p in entry.pieces(cli.SIZES["quick"])} == {entry.name}
+        lines = entry.section(Path("nowhere"), {})
+        assert f"python -m experiments {entry.name} " in "\n".join(lines)
+        # every config that fits by MCMC names its sizes as the others do
+        fields = getattr(entry.config, "__dataclass_fields__", {})
+        if "num_warmup" in fields:
+            assert issubclass(entry.config, SamplerSettings), entry.name
+    with pytest.raises(SystemExit):
+        cli.main(["--help"])
+    help_text = capsys.readouterr().out
+    assert all(f"  {e.name} " in help_text and e.summary in help_text for e in REGISTRY)
 
 
 def test_readme_first_command_is_the_quick_experiments_and_ci_runs_both():
