@@ -30,7 +30,6 @@ prior (:func:`lattice_prior`); a draw equal to the truth (within a quarter step)
 tie, broken uniformly at random.
 """
 
-from __future__ import annotations
 
 from typing import NamedTuple
 

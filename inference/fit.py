@@ -10,7 +10,6 @@ length, and runs the compiled program of that structure (:mod:`inference.samplin
 :mod:`inference.programs`): a loop of fits of one structure compiles once.
 """
 
-from __future__ import annotations
 
 from collections.abc import Sequence
 from functools import partial
