@@ -580,9 +580,25 @@ def draw_moments(draws) -> dict:
 
 
 def _peak_memory_mb() -> float:
-    import resource
+    """The peak resident memory of this process's own program, in MB.
 
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KiB on Linux
+    Linux's ``VmHWM``: ``ru_maxrss`` is no measure here, since Linux carries it over
+    ``exec``, so a spawned row's process would report its parent's size when that
+    is larger (the command's, after the experiments before the benchmark). Elsewhere
+    ``ru_maxrss`` (KiB on Linux, bytes on macOS).
+    """
+    try:
+        with open("/proc/self/status") as status:
+            for line in status:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0  # kB
+    except OSError:
+        pass
+    import resource
+    import sys
+
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return peak / (1024.0**2 if sys.platform == "darwin" else 1024.0)
 
 
 def _measure(task: str, size: int, spec: str, settings: dict, planning: dict | None) -> dict:

@@ -220,3 +220,17 @@ def test_planning_row_counts_warm_start_sweeps():
     row = planning_speed(gridworld(3, sparse=True, discount=0.9))
     assert set(PLANNING_COLUMNS) <= set(row)
     assert 0 < row["sweeps_warm"] < row["sweeps_from_zero"]
+
+
+def test_a_row_process_reports_its_own_peak_memory_not_its_parents():
+    """A spawned process's ru_maxrss starts at its parent's size on Linux: not the row's."""
+    import multiprocessing
+
+    from experiments import benchmark
+    from experiments.fit_loop import resident_mb
+
+    parent = np.ones(50_000_000)  # 400 MB more resident in this process than in the child
+    context = multiprocessing.get_context("spawn")
+    with context.Pool(1) as pool:
+        child = pool.apply(benchmark._peak_memory_mb)
+    assert parent.sum() > 0 and 0 < child < resident_mb() - 300
