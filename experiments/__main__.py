@@ -12,7 +12,7 @@ them with what each shows), or ``all``. Options:
 ``--quiet``     no progress bar and no per-piece lines.
 ``--compilation-cache DIR``  keep the compiled fits in DIR, so that the next command
                 loads them instead of compiling (the benchmark's rows then count what
-                they loaded; :mod:`inference.compilation_cache`).
+                they loaded; :mod:`inference.runtime.compilation_cache`).
 
 Pieces and resuming
 -------------------
@@ -261,7 +261,7 @@ def main(argv=None) -> dict:
 
     use_cpu_cores(min(2, os.cpu_count() or 1))  # before JAX starts (no effect after)
     if args.compilation_cache is not None:
-        from inference.compilation_cache import use_compilation_cache
+        from inference.runtime.compilation_cache import use_compilation_cache
 
         use_compilation_cache(args.compilation_cache)
     from tqdm.auto import tqdm

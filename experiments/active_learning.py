@@ -3,10 +3,10 @@
 Run as ``python -m experiments active-learning [--out DIR] [--seed S] [--quick]``; in
 Python, ``write(run(ActiveLearningConfig(runs=R, budget=B, seed=S)), out_dir)``.
 
-The loop is :func:`inference.active.query_runs`: from a small demonstration the
+The loop is :func:`inference.workflows.active.query_runs`: from a small demonstration the
 learner fits its reward posterior (a Laplace approximation, refitted from the
 previous mode after every answer), scores the queryable states by a criterion
-(:mod:`inference.query_criteria`), asks the simulated demonstrator (Boltzmann under
+(:mod:`inference.workflows.query_criteria`), asks the simulated demonstrator (Boltzmann under
 the true reward, with the learner's ``eta``) at the best one and adds the answer.
 Every criterion runs the same ``runs`` paired runs: run ``r`` starts from the same
 demonstration and uses the same PRNG key under every criterion.
@@ -26,7 +26,7 @@ Worlds (:data:`WORLDS`):
   starts from :data:`FIRST_PAIRS` pairs at uniformly drawn configurations.
 
 Measures, after 0, 1, ..., ``budget`` answers, of the learner's policy (the action
-most probably optimal per state, :func:`inference.active.learned_policy`), each
+most probably optimal per state, :func:`inference.workflows.active.learned_policy`), each
 averaged over the states that may be asked (64, or the 15 configurations):
 
 * ``policy_loss_fraction`` -- the fraction of those states whose action is not
@@ -47,9 +47,9 @@ Outputs (``DIR/active-learning/``), written atomically by :func:`write`:
 
 How short the refits may be is measured by :func:`laplace_refit_study` (one round of
 40 Adam steps from the previous mode, the default, is as good as a cold search) and,
-for the NUTS loop :func:`inference.active.query_loop`, by :func:`refit_warmup_study`
+for the NUTS loop :func:`inference.workflows.active.query_loop`, by :func:`refit_warmup_study`
 (50 warm-up steps from the previous posterior mean are at the Monte Carlo floor); the
-numbers are in the docstrings of :mod:`inference.active`.
+numbers are in the docstrings of :mod:`inference.workflows.active`.
 """
 
 from __future__ import annotations
@@ -68,13 +68,13 @@ from experiments.files import atomic_write_text, markdown_table, read_csv, write
 from experiments.intervals import t_interval
 from experiments.piece import Piece, Run
 from experiments.settings import config_from_sizes
-from inference.active import (
+from inference.workflows.active import (
     LaplaceDraws,
     expected_value_difference,
     query_runs,
     queryable_states,
 )
-from inference.query_criteria import CRITERIA
+from inference.workflows.query_criteria import CRITERIA
 from models.birl import BIRLProblem
 from models.checks import check_count, check_seed
 from models.demonstration import Demonstration
@@ -243,7 +243,7 @@ class ActiveLearningConfig:
         budget: queries per run.
         num_draws: Laplace draws per fit.
         worlds: names from :data:`WORLDS`.
-        criteria: names from :data:`~inference.query_criteria.CRITERIA` (``random``
+        criteria: names from :data:`~inference.workflows.query_criteria.CRITERIA` (``random``
             first: the others are compared with it).
         grid_size: ``N`` of the gridworld.
         seed: PRNG seed of the first demonstrations and the runs.
@@ -536,7 +536,7 @@ def laplace_refit_study(
 
     On the experiment's gridworld: for ``runs`` demonstrations of ``first_pairs + 1``
     Boltzmann pairs, the mode of the first ``first_pairs`` (a cold search of
-    :class:`~inference.active.LaplaceDraws`' ``first_rounds``), then a refit with the
+    :class:`~inference.workflows.active.LaplaceDraws`' ``first_rounds``), then a refit with the
     last pair from that mode with ``refit_rounds`` rounds, against a cold search on all
     the pairs. Compared by the mean over states of the total variation distance
     between the greedy-policy predictives of 64 draws each (the same Gaussian noise:
@@ -545,9 +545,9 @@ def laplace_refit_study(
     found a better point). The floor is the distance between two cold fits with
     different noise.
     """
-    from inference.active import _potential, laplace_reward_draws
-    from inference.adam import cosine_rates
-    from inference.predictive import greedy_policy_predictive
+    from inference.tuning.adam import cosine_rates
+    from inference.workflows.active import _potential, laplace_reward_draws
+    from inference.workflows.predictive import greedy_policy_predictive
 
     world = make_world("gridworld")
     problem = world.problem

@@ -26,7 +26,7 @@ rewards (a check of the value-space chains, which mixes badly beyond a few state
 the dropped factor is piecewise constant); ``policywalk`` walks the reward
 lattice; ``map`` is the MAP search alone (wall time and memory only). The NUTS
 metric is the task's default for the parameterisation (on ``valuewalk``: Laplace in value space, see
-:mod:`inference.laplace`, diagonal on rewards), or ``--mass-matrix``, or per kernel
+:mod:`inference.tuning.laplace`, diagonal on rewards), or ``--mass-matrix``, or per kernel
 as ``KERNEL:METRIC`` (e.g. ``nuts-values-nojac:diagonal``); it is recorded per row.
 The ``SLOW_KERNELS`` are skipped above ``--max-slow-states``.
 After the rows, ``agreement.csv`` compares every kernel's posterior mean and sd
@@ -35,7 +35,7 @@ with a converged kernel that samples the same posterior.
 Each (size, kernel) runs in a fresh process, so ``peak_memory_mb`` is that run's
 own peak resident memory and compilation is counted in ``wall_s`` (results
 materialised before the clock stops). Where the calling process uses a persistent
-compilation cache (:func:`inference.compilation_cache.use_compilation_cache`, or
+compilation cache (:func:`inference.runtime.compilation_cache.use_compilation_cache`, or
 ``python -m experiments --compilation-cache DIR``), so does every row's process:
 ``programs_from_cache`` counts the programs it loaded instead of compiling, and
 ``compile_time_saved_s`` the compilation time they had taken. Chains run in parallel,
@@ -435,10 +435,10 @@ def kernel_mass_matrix(kernel: str, mass_matrix, num_params: int) -> str:
     problem has at most that many parameters (a dense metric: Laplace's or an adapted
     one), else the diagonal metric. A key ``"KERNEL-large"`` names the kernel's metric from
     :data:`inference.fit.MIN_AVERAGED_METRIC_VALUES` parameters up to the Laplace
-    size limit (:data:`~inference.laplace.MAX_DIMENSION`), and ``"KERNEL-small"`` its
+    size limit (:data:`~inference.tuning.laplace.MAX_DIMENSION`), and ``"KERNEL-small"`` its
     metric below :data:`inference.fit.MIN_LAPLACE_METRIC_VALUES`, as fit's default route.
     """
-    from inference.laplace import MAX_DIMENSION
+    from inference.tuning.laplace import MAX_DIMENSION
 
     sampler, parameterisation = KERNELS[kernel]
     if not sampler.metrics:
@@ -608,7 +608,7 @@ def _measure(task: str, size: int, spec: str, settings: dict, planning: dict | N
     earlier row measured it.
     """
     from inference import use_cpu_cores
-    from inference.compilation_cache import programs_from_cache, use_compilation_cache
+    from inference.runtime.compilation_cache import programs_from_cache, use_compilation_cache
 
     use_cpu_cores(settings["chains"])
     if settings["compilation_cache"] is not None:  # a spawned process has JAX's defaults
@@ -700,7 +700,7 @@ def run(
     ``quiet`` prints nothing (by default a line per row and the tables).
     """
     from experiments.files import atomic_write_text, markdown_table, write_csv
-    from inference.compilation_cache import compilation_cache_settings
+    from inference.runtime.compilation_cache import compilation_cache_settings
     from models.checks import check_seed
 
     say = (lambda text: None) if quiet else (lambda text: print(text, flush=True))

@@ -6,7 +6,7 @@ Python, ``write(run(CalibrationConfig(num_simulations=N, seed=S)), out_dir)``.
 The world is the 3-state, 2-action MDP with discount 0.9 of the tests (action 0
 mostly stays, action 1 mostly moves on); every simulated demonstration shows one
 Boltzmann action (``eta = 1``) in each state, :data:`VISITS` times: ``3 * VISITS``
-pairs. For each sampler of :data:`SAMPLERS`, :func:`inference.calibration.calibrate`
+pairs. For each sampler of :data:`SAMPLERS`, :func:`inference.workflows.calibration.calibrate`
 draws ``num_simulations`` rewards from the prior, simulates a demonstration from
 each, fits it, and ranks each reward component among ``L = num_ranks`` draws kept
 equally spaced from the fit's draws:
@@ -147,7 +147,7 @@ class CalibrationConfig(SamplerSettings):
 class CalibrationResult(NamedTuple):
     config: CalibrationConfig
     calibrations: dict
-    """``{sampler: inference.calibration.Calibration}``."""
+    """``{sampler: inference.workflows.calibration.Calibration}``."""
     seconds: dict
     """``{sampler: wall time of its SBC}``, compilation included."""
 
@@ -182,7 +182,7 @@ def log_det_quantity(problem):
 
 def run(config: CalibrationConfig) -> CalibrationResult:
     """SBC of each sampler of ``config.samplers`` (see the module docstring)."""
-    from inference.calibration import calibrate
+    from inference.workflows.calibration import calibrate
 
     calibrations, seconds = {}, {}
     for name in config.samplers:

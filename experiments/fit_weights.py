@@ -21,7 +21,7 @@ normalised utilities; the hands-free condition is the ``unrestricted`` teacher, 
 hands-occupied one the ``restricted`` teacher) with a Boltzmann decision rule;
 :mod:`models.weights` infers ``lambda ~ Dirichlet(1, 1, 1)`` and
 ``choice_temperature ~ LogNormal(log 0.1, 1)`` (the learner's Boltzmann temperature
-over its actions) by NUTS (:func:`inference.weights.fit_weight_model`). Each infant
+over its actions) by NUTS (:func:`inference.workflows.weights.fit_weight_model`). Each infant
 is one simulated learner with its own few posterior draws (as a run of the figure);
 ``p_head`` is averaged over ``num_learners`` of them.
 
@@ -189,7 +189,7 @@ def run_fit(
     """NUTS on the weights model, the ArviZ summary and the posterior predictive check."""
     import arviz as az
 
-    from inference.weights import fit_weight_model
+    from inference.workflows.weights import fit_weight_model
     from models import weights
 
     mcmc_seed, predictive_seed = derive_seeds(seed, 2)

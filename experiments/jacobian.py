@@ -9,7 +9,8 @@ The stated posterior (a prior on ``r``) carries the change of variables' Jacobia
 ``det(I - gamma P_pi)``; ValueWalk's target drops it, which is fast but implies another
 prior on ``r``. Both are fitted to the same demonstration (the task's ``N(0, 10^2)``
 prior, ``eta = 1``, 2 chains each): the stated one by ``RefractiveNUTS()`` with
-``Laplace(adapt=True)`` (exact, :mod:`inference.exact_values`), ValueWalk's by value-space
+``Laplace(adapt=True)`` (exact, :mod:`inference.kernels.refractive.sampler`), ValueWalk's by
+value-space
 NUTS with ``Values(posterior="valuewalk")`` and ``Laplace()``.
 
 Outputs (``DIR/jacobian/``), written atomically by :func:`write`:
@@ -96,7 +97,7 @@ class JacobianConfig(SamplerSettings):
     size: int = 6
 
     def __post_init__(self):
-        from inference.shrinkage import shrinkage_window
+        from inference.tuning.shrinkage import shrinkage_window
 
         super().__post_init__()
         check_count("size", self.size, minimum=2)

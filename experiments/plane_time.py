@@ -1,7 +1,8 @@
 """The share of a refractive leapfrog step that the planes take (a benchmark measurement).
 
 A leaf of :class:`~inference.kernels.RefractiveNUTS` drifts in a straight line and
-meets every policy boundary and box wall on the way (:mod:`inference.refraction`):
+meets every policy boundary and box wall on the way
+(:mod:`inference.kernels.refractive.refraction`):
 it searches the next plane (a Bellman sweep of the velocity and the crossing time of
 every plane), refracts or reflects, and at a crossing updates the region's inverse
 Jacobian (Sherman-Morrison). :func:`plane_time` times that leapfrog step against the
@@ -27,12 +28,12 @@ from jax import lax
 from numpyro.infer.hmc import momentum_generator
 from numpyro.infer.hmc_util import IntegratorState
 
-from inference.cores import single_threaded_blas
 from inference.kernels import RefractiveNUTS
-from inference.metric import Dense, Laplace
-from inference.refraction import PiecewiseTarget, _apply, refractive_leapfrog
-from inference.sampling import refractive_compiler_options
-from inference.shrinkage import dense_factors
+from inference.kernels.refractive.refraction import PiecewiseTarget, _apply, refractive_leapfrog
+from inference.runtime.cores import single_threaded_blas
+from inference.runtime.sampling import refractive_compiler_options
+from inference.tuning.metric import Dense, Laplace
+from inference.tuning.shrinkage import dense_factors
 
 __all__ = ["PLANE_TIME_COLUMNS", "plane_time", "straight_leapfrog"]
 
@@ -50,7 +51,8 @@ ONE_RUN_S = 5.0
 
 
 def straight_leapfrog(target: PiecewiseTarget):
-    """The leapfrog step of :func:`~inference.refraction.refractive_leapfrog` without planes.
+    """The leapfrog step of :func:`~inference.kernels.refractive.refraction.refractive_leapfrog`
+    without planes.
 
     The drift is a straight line and the region stays the particle's: not a sampler,
     the timing baseline of :func:`plane_time`.
@@ -86,7 +88,7 @@ def plane_time(post, *, trajectories: int = 32, steps: int = 64, seed: int = 0) 
     """``{column: value}`` of :data:`PLANE_TIME_COLUMNS` for a RefractiveNUTS fit.
 
     Args:
-        post: the :class:`~inference.posterior.Posterior` of a ``RefractiveNUTS()`` fit.
+        post: the :class:`~inference.results.posterior.Posterior` of a ``RefractiveNUTS()`` fit.
         trajectories: how many posterior draws (spread over the chains' draws) to
             start from, each with its own momentum.
         steps: leapfrog steps from each.

@@ -15,7 +15,7 @@ demonstration by Bayesian IRL:
   ``eta`` in ``[0.5, 10]`` that we tried, and Fig. 5 barely changes over ``[1, 5]``;
   2 is a middle value;
 * the paper's *MAP selection*: the reward of highest posterior density, found
-  by :func:`inference.map_estimate.find_map` (Adam from several random starts, the best one
+  by :func:`inference.kernels.map_estimate.find_map` (Adam from several random starts, the best one
   kept). The learned policy is greedy on ``Q`` of that reward, replanned to full
   precision.
 
@@ -48,7 +48,7 @@ from experiments.entry import Experiment
 from experiments.files import atomic_write_text, markdown_table, read_csv, write_csv
 from experiments.piece import Piece, Run
 from experiments.settings import config_from_sizes
-from inference.map_estimate import find_map
+from inference.kernels.map_estimate import find_map
 from models.birl import BIRLProblem
 from models.checks import check_seed
 from models.demonstration import Demonstration

@@ -28,7 +28,7 @@ For each world:
 * PSIS-LOO comparison (:func:`loo_rows`, ``arviz_stats.compare``) of the priors and of
   the ``eta`` models, with every model's Pareto-k diagnostics;
 * on the gridworld, a posterior predictive check (replicated demonstrations,
-  :meth:`~inference.posterior.Posterior.with_posterior_predictive`) and a LOO-PIT plot.
+  :meth:`~inference.results.posterior.Posterior.with_posterior_predictive`) and a LOO-PIT plot.
 
 Outputs (``DIR/sensitivity/``), for ``WORLD`` in ``gridworld``, ``light-box``:
 ``WORLD_psense.csv`` / ``.md`` (one row per model and component), ``WORLD_loo.csv`` /
@@ -498,7 +498,8 @@ def psense_figure(posterior, title: str = "", max_components: int = 4):
 def ppc_figure(posterior, title: str = ""):
     """``arviz_plots.plot_ppc_rootogram`` of the replicated actions: how often each
     action is shown in a replicated demonstration (mean, interval) against the observed
-    demonstration. Needs :meth:`~inference.posterior.Posterior.with_posterior_predictive`."""
+    demonstration. Needs
+    :meth:`~inference.results.posterior.Posterior.with_posterior_predictive`."""
     import arviz_plots as azp
 
     tree = posterior.idata

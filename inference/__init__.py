@@ -1,18 +1,18 @@
 """Fitting reward posteriors: kernels, parameterisations and metrics as objects, one ``fit``."""
 
-from inference.calibration import Calibration, calibrate
-from inference.compilation_cache import use_compilation_cache
-from inference.cores import use_cpu_cores
-from inference.diagnostics import ConvergenceWarning, Diagnostics, diagnose
 from inference.fit import BatchMAP, default_metric, default_route, fit, fit_batch, make_problem
 from inference.kernels import MAP, MH, NUTS, Kernel, PolicyWalk, RefractiveNUTS
-from inference.map_estimate import MAPResult, find_map, find_value_space_map
-from inference.metric import Dense, Diagonal, Laplace, Metric
-from inference.mh import RandomWalkMH
+from inference.kernels.map_estimate import MAPResult, find_map, find_value_space_map
+from inference.kernels.mh import RandomWalkMH
+from inference.kernels.policywalk import PolicyWalkKernel
 from inference.parameterisation import Parameterisation, Rewards, Values
-from inference.policywalk import PolicyWalkKernel
-from inference.posterior import MAPFit, Posterior
-from inference.programs import compile_seconds, trace_counts
+from inference.results.diagnostics import ConvergenceWarning, Diagnostics, diagnose
+from inference.results.posterior import MAPFit, Posterior
+from inference.runtime.compilation_cache import use_compilation_cache
+from inference.runtime.cores import use_cpu_cores
+from inference.runtime.programs import compile_seconds, trace_counts
+from inference.tuning.metric import Dense, Diagonal, Laplace, Metric
+from inference.workflows.calibration import Calibration, calibrate
 
 __all__ = [
     "BatchMAP",

@@ -4,12 +4,11 @@
 (:class:`~models.birl.BIRLProblem`), the data (a
 :class:`~models.demonstration.Demonstration`), the kernel (:mod:`inference.kernels`),
 the parameterisation (:mod:`inference.parameterisation`) and the metric
-(:mod:`inference.metric`). It checks that they go together -- every option that does
+(:mod:`inference.tuning.metric`). It checks that they go together -- every option that does
 not apply raises ``ValueError`` naming it -- pads the demonstration to its bucket
-length, and runs the compiled program of that structure (:mod:`inference.sampling`,
-:mod:`inference.programs`): a loop of fits of one structure compiles once.
+length, and runs the compiled program of that structure (:mod:`inference.runtime.sampling`,
+:mod:`inference.runtime.programs`): a loop of fits of one structure compiles once.
 """
-
 
 from collections.abc import Sequence
 from functools import partial
@@ -20,16 +19,16 @@ import jax.numpy as jnp
 import numpy as np
 import numpyro.distributions as dist
 
-from inference.distributed import run_batched
 from inference.kernels import MAP, NUTS, Kernel, MAPPlan, MCMCKernelSpec, RefractiveNUTS
-from inference.laplace import MAX_DIMENSION
-from inference.map_estimate import find_map, find_value_space_map
-from inference.metric import Dense, Diagonal, Laplace, Metric
+from inference.kernels.map_estimate import find_map, find_value_space_map
 from inference.parameterisation import Parameterisation, Rewards, Values
-from inference.posterior import MAPFit, Posterior
-from inference.programs import count_trace
-from inference.sampling import Plan, sample_chains
-from inference.shrinkage import MIN_WINDOW, adaptation_windows, shrinkage_window
+from inference.results.posterior import MAPFit, Posterior
+from inference.runtime.distributed import run_batched
+from inference.runtime.programs import count_trace
+from inference.runtime.sampling import Plan, sample_chains
+from inference.tuning.laplace import MAX_DIMENSION
+from inference.tuning.metric import Dense, Diagonal, Laplace, Metric
+from inference.tuning.shrinkage import MIN_WINDOW, adaptation_windows, shrinkage_window
 from models.birl import BIRLProblem
 from models.checks import check_count, check_seed
 from models.demonstration import Demonstration, bucket_length
@@ -149,7 +148,7 @@ def default_choice(problem: BIRLProblem, num_warmup: int = 500) -> Route:
 
     By the problem (and the warm-up's length) alone, never by the other options. With
     ``F`` free values (as the Laplace metric counts them), the RefractiveNUTS rows
-    where :func:`~inference.exact_values.check_refractive` accepts the problem (a
+    where :func:`~inference.kernels.refractive.sampler.check_refractive` accepts the problem (a
     state reward or fixed absorbing states, the hard backup, no policy boundary of
     three states) and ``eta`` is fixed; the stated posterior on every row:
 
@@ -163,11 +162,11 @@ def default_choice(problem: BIRLProblem, num_warmup: int = 500) -> Route:
     other   any             NUTS, Rewards           ``Diagonal()``                        a, b
     ======  ==============  ======================  ==================================  =====
 
-    ``F`` at most :data:`~inference.laplace.MAX_DIMENSION` (4096) on every RefractiveNUTS
+    ``F`` at most :data:`~inference.tuning.laplace.MAX_DIMENSION` (4096) on every RefractiveNUTS
     row (beyond, each boundary crossing updates a dense inverse of that size); "box" is
     a uniform box prior (``uniform_box``), "other" every other problem. [1] where the
     warm-up has one of NumPyro's adaptation windows, else ``Laplace()``; [2] where it
-    has a :func:`~inference.shrinkage.shrinkage_window`, else ``Laplace()``; [3] where
+    has a :func:`~inference.tuning.shrinkage.shrinkage_window`, else ``Laplace()``; [3] where
     it has an adaptation window, else ``Diagonal()`` (the Laplace Gaussian ignores the
     walls). Measured (seconds per effective sample; ``experiments/benchmark.py``):
 
@@ -197,7 +196,7 @@ def default_choice(problem: BIRLProblem, num_warmup: int = 500) -> Route:
     :data:`MIN_LAPLACE_METRIC_VALUES`, :data:`MIN_AVERAGED_METRIC_VALUES` and
     :data:`AVERAGED_LAPLACE_DRAWS`.
     """
-    from inference.exact_values import check_refractive
+    from inference.kernels.refractive.sampler import check_refractive
 
     fewest = _FEWEST_REFRACTIVE.get(_prior_kind(problem.prior))
     if fewest is None or problem.latent_eta:
@@ -257,7 +256,8 @@ def plan_chains(
     init_theta=None,
     hint: str = "",
 ):
-    """``(plan, start)``: the :class:`~inference.sampling.Plan` of a run and its chains' start.
+    """``(plan, start)``: the :class:`~inference.runtime.sampling.Plan` of a run and its chains'
+    start.
 
     The options checked as :func:`fit` checks them (``kernel`` and ``parameterisation``
     already checked together, :func:`check_combination`); ``None`` is fit's default
@@ -344,7 +344,7 @@ def fit(
         parameterisation: :class:`~inference.parameterisation.Rewards` (default with a
             given kernel) or ``Values``, each with ``posterior="stated"`` or
             ``"valuewalk"``.
-        metric: :class:`~inference.metric.Diagonal` (default), ``Dense`` or, for NUTS
+        metric: :class:`~inference.tuning.metric.Diagonal` (default), ``Dense`` or, for NUTS
             and RefractiveNUTS, ``Laplace`` (MCMC kernels other than PolicyWalk);
             ``Laplace(adapt=True)`` and ``Dense(shrinkage=True)`` for RefractiveNUTS;
             ``Laplace(average=n)``. On the default route the default is
@@ -358,8 +358,8 @@ def fit(
         seed: PRNG seed; the same seed gives the same draws.
 
     Returns:
-        a :class:`~inference.posterior.Posterior`, or a
-        :class:`~inference.posterior.MAPFit` for ``kernel=MAP()``.
+        a :class:`~inference.results.posterior.Posterior`, or a
+        :class:`~inference.results.posterior.MAPFit` for ``kernel=MAP()``.
     """
     problem = make_problem(
         mdp, prior, eta=eta, eta_prior=eta_prior, reward_model=reward_model, planning=planning
@@ -496,9 +496,9 @@ def fit_batch(
 
     The batch axis is sharded over ``devices`` (default: every device of every
     process, e.g. the CPU cores exposed by :func:`inference.use_cpu_cores`, or the
-    GPUs, of each process joined by :func:`inference.distributed.initialize`); each
+    GPUs, of each process joined by :func:`inference.runtime.distributed.initialize`); each
     process fits its own contiguous block and every process receives the whole
-    result (:func:`inference.distributed.run_batched`). A batch that does not divide
+    result (:func:`inference.runtime.distributed.run_batched`). A batch that does not divide
     evenly over the devices is padded with copies of the last demonstration, whose
     results are dropped.
     """

@@ -524,7 +524,8 @@ def predecessor_lists(successors: np.ndarray, probs: np.ndarray) -> np.ndarray:
     Each listed once, in increasing order, and the rows padded with ``y`` itself
     (``P`` is the most predecessors of any state, at least 1). Why: a change of the
     values at ``y`` changes the backups ``(P_a V)(x)`` of these states only, which lets
-    the refractive drift (:mod:`inference.refraction`) recompute those and no others.
+    the refractive drift (:mod:`inference.kernels.refractive.refraction`) recompute those and no
+    others.
 
     Args:
         successors: integer ``[A, S, K]`` successor states.

@@ -4,7 +4,8 @@ The greedy action of state ``x`` changes from ``b`` to ``a`` on the hyperplane
 ``((P_a - P_b)(x, .)) . V = 0``. On a gridworld the plane ``V_y = V_z`` belongs to
 every state with moves to both ``y`` and ``z`` (the slip terms cancel in
 ``P_a - P_b``), so a drift through value space meets two states' planes at the same
-instant, and the refractive sampler (:mod:`inference.refraction`) must meet them as
+instant, and the refractive sampler (:mod:`inference.kernels.refractive.refraction`) must meet
+them as
 one boundary to stay reversible. Which planes coincide is a property of the
 transitions alone, so it is found once, on the host, when the MDP is built.
 """

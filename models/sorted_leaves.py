@@ -7,7 +7,7 @@ order of their hashes, and Python salts string hashes per process
 is unaffected. But a program that takes a ``Normal(loc, scale)`` prior as an argument
 receives ``(loc, scale)`` in one process and ``(scale, loc)`` in the next. These are
 two different programs, so the persistent compilation cache
-(:mod:`inference.compilation_cache`) misses about every other process. Sorting by
+(:mod:`inference.runtime.compilation_cache`) misses about every other process. Sorting by
 name gives every process the same program.
 """
 

@@ -23,7 +23,7 @@ Only two proportions are observed in the light-box data, and ``lambda`` (two fre
 coordinates) and the choice temperature are three unknowns, so the posterior is a
 ridge rather than a point: the summary and the predictive check are the honest
 outputs. Fixing it (``choice_temperature=...``) removes one degree of freedom.
-:func:`inference.weights.fit_weight_model` samples this model by NUTS.
+:func:`inference.workflows.weights.fit_weight_model` samples this model by NUTS.
 """
 
 from __future__ import annotations

@@ -17,7 +17,7 @@
 # demonstration and fits again (Lopes, Melo & Montesano, 2009). The demonstrator is
 # simulated: it answers with its Boltzmann policy under the true reward.
 #
-# Criteria (`inference.query_criteria`): `random`; `active-sampling`, the entropy of
+# Criteria (`inference.workflows.query_criteria`): `random`; `active-sampling`, the entropy of
 # the posterior distribution of the greedy action; `value-at-risk`, the 95% quantile
 # over posterior draws of the value the learner's policy loses from the state (Brown,
 # Cui & Niekum, 2018); `information-gain`, the mutual information between the reward
@@ -36,8 +36,8 @@ import numpy as np
 
 from experiments import plots
 from inference import trace_counts
-from inference.active import LaplaceDraws, query_loop, query_runs
-from inference.query_criteria import CRITERIA
+from inference.workflows.active import LaplaceDraws, query_loop, query_runs
+from inference.workflows.query_criteria import CRITERIA
 from models import Demonstration
 from models.birl import BIRLProblem
 from models.planning import value_iteration

@@ -4,7 +4,7 @@ import os
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
-from inference.cores import use_cpu_cores  # noqa: E402
+from inference.runtime.cores import use_cpu_cores  # noqa: E402
 
 use_cpu_cores(2)
 

@@ -54,7 +54,8 @@ def calibration_case():
 
 def main(out: str, timeout_s: int = 60) -> None:
     os.environ.setdefault("JAX_PLATFORMS", "cpu")
-    from inference import distributed, use_cpu_cores
+    from inference import use_cpu_cores
+    from inference.runtime import distributed
 
     use_cpu_cores(DEVICES_PER_PROCESS)
     processes = distributed.initialize(timeout_s=timeout_s)

@@ -9,7 +9,8 @@ import numpyro.distributions as dist
 import pytest
 
 from inference import trace_counts
-from inference.active import (
+from inference.tuning.adam import cosine_rates
+from inference.workflows.active import (
     LaplaceDraws,
     absorbing_states,
     choose_state,
@@ -19,9 +20,8 @@ from inference.active import (
     query_runs,
     queryable_states,
 )
-from inference.adam import cosine_rates
-from inference.predictive import q_value_draws
-from inference.query_criteria import (
+from inference.workflows.predictive import q_value_draws
+from inference.workflows.query_criteria import (
     entropy,
     greedy_action_entropy,
     information_gain,

@@ -3,7 +3,7 @@
 import jax.numpy as jnp
 import numpy as np
 
-from inference.adam import adam, cosine_rates
+from inference.tuning.adam import adam, cosine_rates
 
 
 def test_cosine_rates_run_from_the_rate_to_its_final_fraction():

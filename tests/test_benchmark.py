@@ -98,7 +98,7 @@ def test_metric_per_kernel_and_size():
     # no dense Hessian is formed; below fit's size for a Laplace metric, its dense one
     # shrunk over the warm-up windows
     from inference.fit import MIN_AVERAGED_METRIC_VALUES, MIN_LAPLACE_METRIC_VALUES
-    from inference.laplace import MAX_DIMENSION
+    from inference.tuning.laplace import MAX_DIMENSION
 
     small = kernel_mass_matrix("exact-values", default, MIN_LAPLACE_METRIC_VALUES - 1)
     assert small == "dense-shrunk"

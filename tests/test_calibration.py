@@ -15,7 +15,7 @@ import pytest
 from numpyro.distributions import constraints
 
 from inference import MAP, MH, PolicyWalk, trace_counts
-from inference.calibration import (
+from inference.workflows.calibration import (
     calibrate,
     draw_truths,
     lattice_prior,

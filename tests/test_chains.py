@@ -121,8 +121,8 @@ def test_parallel_chains_meet_in_no_gather_after_sampling(task, kernel):
     import jax.numpy as jnp
 
     from inference import Diagonal
-    from inference.policywalk import lattice_origin
-    from inference.sampling import Plan, _compiled_for, _program
+    from inference.kernels.policywalk import lattice_origin
+    from inference.runtime.sampling import Plan, _compiled_for, _program
     from models import BIRLProblem
 
     mdp, demo = task

@@ -17,7 +17,7 @@ import numpy as np
 import numpyro.distributions as dist
 import pytest
 
-from inference.compilation_cache import use_compilation_cache
+from inference.runtime.compilation_cache import use_compilation_cache
 from models.sorted_leaves import SortedLeaves
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -34,7 +34,7 @@ compiler_log.setLevel(logging.DEBUG)
 compiler_log.addHandler(Hits())
 from inference import use_cpu_cores
 use_cpu_cores(2)
-from inference.compilation_cache import programs_from_cache, use_compilation_cache
+from inference.runtime.compilation_cache import programs_from_cache, use_compilation_cache
 use_compilation_cache(sys.argv[1])
 import numpy as np, numpyro.distributions as dist
 from models import MDP, Demonstration
@@ -147,7 +147,7 @@ def test_creates_owner_only_directories_under_a_sticky_one(tmp_path):
     sticky.chmod(0o1777)
     code = (
         "import os, sys; os.umask(0)\n"
-        "from inference.compilation_cache import use_compilation_cache\n"
+        "from inference.runtime.compilation_cache import use_compilation_cache\n"
         "use_compilation_cache(sys.argv[1])\n"
     )
     _run(["-c", code, str(sticky / "a" / "cache")])

@@ -106,7 +106,7 @@ def test_compile_seconds_count_a_new_program_once():
 
 
 def test_compile_spans_count_each_moment_once():
-    from inference.programs import _Spans
+    from inference.runtime.programs import _Spans
 
     spans = _Spans()
     spans.add(2.0, 3.0)

@@ -7,9 +7,9 @@ import numpyro.distributions as dist
 from conftest import THREE_STATE_TRANSITIONS
 from threadpoolctl import threadpool_info, threadpool_limits
 
-import inference.sampling
+import inference.runtime.sampling
 from inference import MH, fit
-from inference.cores import single_threaded_blas
+from inference.runtime.cores import single_threaded_blas
 from models import MDP, Demonstration
 
 
@@ -37,7 +37,7 @@ def test_fits_sample_inside_the_limit(monkeypatch):
             seen.append(set(_blas_threads().values()))
             yield
 
-    monkeypatch.setattr(inference.sampling, "single_threaded_blas", recording)
+    monkeypatch.setattr(inference.runtime.sampling, "single_threaded_blas", recording)
     mdp = MDP(THREE_STATE_TRANSITIONS, discount=0.9)
     demo = Demonstration(mdp, [0, 1, 2], [1, 1, 0])
     post = fit(mdp, demo, dist.Uniform(-1.0, 1.0), kernel=MH(), num_warmup=10, num_samples=5)

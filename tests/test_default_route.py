@@ -53,7 +53,7 @@ def test_the_default_route_follows_the_problem(options, route):
 
 def test_the_default_is_refractive_from_8_to_4096_free_values():
     from inference.fit import MIN_REFRACTIVE_VALUES
-    from inference.laplace import MAX_DIMENSION
+    from inference.tuning.laplace import MAX_DIMENSION
 
     def route(mdp):
         return default_route(BIRLProblem(mdp, dist.Normal(0.0, 1.0), eta=1.0))
@@ -67,7 +67,7 @@ def test_the_default_is_refractive_from_8_to_4096_free_values():
 
 def test_under_a_box_the_default_is_refractive_from_64_to_4096_free_values():
     from inference.fit import MIN_REFRACTIVE_BOX_VALUES
-    from inference.laplace import MAX_DIMENSION
+    from inference.tuning.laplace import MAX_DIMENSION
 
     def route(mdp, prior=uniform_box(-1.0, 1.0)):
         return default_route(BIRLProblem(mdp, prior, eta=1.0))

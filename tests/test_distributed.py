@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 from distributed_worker import DEVICES_PER_PROCESS, calibration_case, case
 
-from inference import distributed, fit_batch
+from inference import fit_batch
+from inference.runtime import distributed
 
 ROOT = Path(__file__).resolve().parent.parent
 WORKER = Path(__file__).resolve().parent / "distributed_worker.py"

@@ -22,7 +22,12 @@ from conftest import (
 from numpyro.infer.hmc_util import IntegratorState
 
 from inference import NUTS, Dense, Laplace, RefractiveNUTS, Rewards, Values, fit
-from inference.refraction import PiecewiseTarget, crossing_times, refract, refractive_leapfrog
+from inference.kernels.refractive.refraction import (
+    PiecewiseTarget,
+    crossing_times,
+    refract,
+    refractive_leapfrog,
+)
 from models import MDP, BIRLProblem, Demonstration, PartialStateReward, StateActionReward
 from models.planning import value_iteration
 from models.priors import uniform_box
@@ -84,12 +89,12 @@ def leapfrog_steps(target, update, inverse_mass, point, step_size, count):
 def test_refractive_leapfrog_is_reversible_volume_preserving_and_tracks_the_determinant(
     box, storage, deferred, monkeypatch
 ):
-    import inference.refraction
+    import inference.kernels.refractive.refraction
 
     if deferred:
-        monkeypatch.setattr(inference.refraction, "MASKED_UPDATE_MAX_VALUES", 0)
-        monkeypatch.setattr(inference.refraction, "DEFERRED_UPDATES", 2)
-        monkeypatch.setattr(inference.refraction, "KINETIC_MIN_RATIO", 0)
+        monkeypatch.setattr(inference.kernels.refractive.refraction, "MASKED_UPDATE_MAX_VALUES", 0)
+        monkeypatch.setattr(inference.kernels.refractive.refraction, "DEFERRED_UPDATES", 2)
+        monkeypatch.setattr(inference.kernels.refractive.refraction, "KINETIC_MIN_RATIO", 0)
     rng = np.random.default_rng(3)
     # with zeros, so that the successor lists differ by action
     mdp = MDP(random_mdp_arrays(rng, 4, 3, sparsity=0.4), 0.9, storage=storage)
@@ -137,8 +142,8 @@ def test_the_kinetic_search_and_deferred_updates_meet_the_full_sweeps_events(box
     event changes, and above MASKED_UPDATE_MAX_VALUES it defers the inverse's updates:
     the same events, the same end and the same inverse as sweeping every plane and
     updating at once."""
-    import inference.refraction
-    from inference.refraction import refractive_drift, uses_kinetic_search
+    import inference.kernels.refractive.refraction
+    from inference.kernels.refractive.refraction import refractive_drift, uses_kinetic_search
 
     # random successor lists: a gridworld's planes coincide (V_1 = V_2 is a plane of
     # both states), and which of two planes met at once is found first is then rounding's
@@ -164,9 +169,9 @@ def test_the_kinetic_search_and_deferred_updates_meet_the_full_sweeps_events(box
     full = PiecewiseTarget(problem, demo)
     assert not uses_kinetic_search(full, inverse_mass)  # 20 states: too few to pay
     expected = drift(full)
-    monkeypatch.setattr(inference.refraction, "KINETIC_MIN_RATIO", 0)
-    monkeypatch.setattr(inference.refraction, "MASKED_UPDATE_MAX_VALUES", 0)
-    monkeypatch.setattr(inference.refraction, "DEFERRED_UPDATES", 3)
+    monkeypatch.setattr(inference.kernels.refractive.refraction, "KINETIC_MIN_RATIO", 0)
+    monkeypatch.setattr(inference.kernels.refractive.refraction, "MASKED_UPDATE_MAX_VALUES", 0)
+    monkeypatch.setattr(inference.kernels.refractive.refraction, "DEFERRED_UPDATES", 3)
     kinetic = PiecewiseTarget(problem, demo)
     assert uses_kinetic_search(kinetic, inverse_mass)
     (particle, momentum), (want, want_momentum) = drift(kinetic), expected
@@ -235,13 +240,13 @@ def test_the_leapfrog_is_reversible_where_a_gridworlds_planes_coincide(box, kine
     backwards the leapfrog returns to its start, with the determinant and inverse of a
     fresh factorisation. Met one at a time, in an order that does not reverse, more
     than a quarter of these runs did not return (errors up to 9 in the values)."""
-    import inference.refraction
+    import inference.kernels.refractive.refraction
     from models.worlds.gridworld import gridworld
 
     if kinetic:
-        monkeypatch.setattr(inference.refraction, "MASKED_UPDATE_MAX_VALUES", 0)
-        monkeypatch.setattr(inference.refraction, "DEFERRED_UPDATES", 2)
-        monkeypatch.setattr(inference.refraction, "KINETIC_MIN_RATIO", 0)
+        monkeypatch.setattr(inference.kernels.refractive.refraction, "MASKED_UPDATE_MAX_VALUES", 0)
+        monkeypatch.setattr(inference.kernels.refractive.refraction, "DEFERRED_UPDATES", 2)
+        monkeypatch.setattr(inference.kernels.refractive.refraction, "KINETIC_MIN_RATIO", 0)
     rng = np.random.default_rng(1)
     mdp = gridworld(4, sparse=True, discount=0.9)
     size = mdp.num_states
@@ -540,8 +545,8 @@ def test_the_refractive_programs_compile_without_ynnpack_fusions():
     event loop; the refractive programs' options switch that off."""
     from experiments.benchmark import valuewalk_task
     from inference.fit import make_problem
-    from inference.refraction import refractive_drift
-    from inference.sampling import refractive_compiler_options
+    from inference.kernels.refractive.refraction import refractive_drift
+    from inference.runtime.sampling import refractive_compiler_options
 
     if not refractive_compiler_options():
         pytest.skip("this XLA has no YNNPACK fusions")

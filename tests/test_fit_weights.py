@@ -9,7 +9,7 @@ import pytest
 
 from experiments import fit_weights as experiment
 from experiments import light_box
-from inference.weights import fit_weight_model
+from inference.workflows.weights import fit_weight_model
 from models import weights as w
 
 # The same small light-box learner as tests/test_light_box.py

@@ -22,7 +22,7 @@ from numpyro.infer.util import initialize_model
 
 from inference import Diagonal, fit
 from inference.kernels import MCMCKernelSpec
-from inference.sampling import Draws, map_chains, run_chain, scored
+from inference.runtime.sampling import Draws, map_chains, run_chain, scored
 
 WalkState = namedtuple("WalkState", ["i", "z", "potential_energy", "accept_prob", "moves", "key"])
 

@@ -7,7 +7,7 @@ import pytest
 from conftest import mean_and_mcse, three_state_exact_posterior
 
 from inference import MAP, MH, NUTS, Dense, Laplace, PolicyWalk, Values, fit
-from inference.laplace import (
+from inference.tuning.laplace import (
     DEFAULT_ITERATIONS,
     MAX_DIMENSION,
     POLISHES,

@@ -1,4 +1,4 @@
-"""The iterative multinomial NUTS trajectory (inference/nuts_tree.py).
+"""The iterative multinomial NUTS trajectory (inference/kernels/refractive/tree.py).
 
 Checked against a bit-by-bit count of the checkpoints, against NumPyro's
 ``build_tree`` (the distribution of trajectory lengths from the same starts), and
@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from numpyro.infer.hmc_util import build_tree, euclidean_kinetic_energy, velocity_verlet
 
-from inference.nuts_tree import build_trajectory, checkpoint_range, is_turning
+from inference.kernels.refractive.tree import build_trajectory, checkpoint_range, is_turning
 
 COVARIANCE = np.array([[1.0, 0.8], [0.8, 2.0]])
 PRECISION = np.linalg.inv(COVARIANCE)

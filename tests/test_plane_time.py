@@ -10,7 +10,7 @@ from numpyro.infer.hmc_util import IntegratorState
 
 from experiments.plane_time import PLANE_TIME_COLUMNS, plane_time, straight_leapfrog
 from inference import NUTS, RefractiveNUTS, Values, fit
-from inference.refraction import PiecewiseTarget, refractive_leapfrog
+from inference.kernels.refractive.refraction import PiecewiseTarget, refractive_leapfrog
 from models import MDP, BIRLProblem, Demonstration
 from models.planning import value_iteration
 

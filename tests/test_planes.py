@@ -6,7 +6,7 @@ import pytest
 from conftest import random_mdp_arrays
 
 from inference import NUTS, Rewards, default_route
-from inference.exact_values import check_refractive
+from inference.kernels.refractive.sampler import check_refractive
 from models import MDP, BIRLProblem
 from models.worlds.gridworld import gridworld
 

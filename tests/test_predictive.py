@@ -8,7 +8,7 @@ import pytest
 from conftest import THREE_STATE_TRANSITIONS, numpy_policy_iteration, random_mdp_arrays
 
 from inference import NUTS, Diagonal, Posterior, Rewards, fit
-from inference.predictive import greedy_policy_draws, greedy_policy_predictive
+from inference.workflows.predictive import greedy_policy_draws, greedy_policy_predictive
 from models import MDP, BIRLProblem, Demonstration
 
 

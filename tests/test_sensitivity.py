@@ -11,7 +11,7 @@ from conftest import random_mdp_arrays
 
 from experiments import sensitivity
 from inference import NUTS, Diagonal, Posterior, Rewards
-from inference.predictive import q_value_draws
+from inference.workflows.predictive import q_value_draws
 from models import MDP, BIRLProblem, Demonstration
 
 FOUR_ACTIONS = random_mdp_arrays(np.random.default_rng(7), 3, 4)

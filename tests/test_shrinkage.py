@@ -7,7 +7,7 @@ import pytest
 from numpyro.infer.hmc_util import _initialize_mass_matrix
 
 from inference import MH, NUTS, Dense, Laplace, RefractiveNUTS, Rewards, Values, fit
-from inference.shrinkage import (
+from inference.tuning.shrinkage import (
     MIN_WINDOW,
     adaptation_windows,
     dense_factors,
@@ -111,8 +111,8 @@ def test_laplace_adapt_is_refused_where_it_does_not_apply():
 
 
 def test_the_kernel_shrinks_only_toward_a_given_dense_fixed_metric():
-    from inference.exact_values import RefractiveNUTSKernel
-    from inference.refraction import PiecewiseTarget
+    from inference.kernels.refractive.refraction import PiecewiseTarget
+    from inference.kernels.refractive.sampler import RefractiveNUTSKernel
 
     problem, demo = _three_state_problem()
     target = PiecewiseTarget(problem, demo.padded(16))
@@ -167,8 +167,8 @@ def test_the_metric_after_the_warm_up_is_the_last_windows_draws_shrunk_to_their_
     import jax
     from jax import lax
 
-    from inference.exact_values import RefractiveNUTSKernel
-    from inference.refraction import PiecewiseTarget
+    from inference.kernels.refractive.refraction import PiecewiseTarget
+    from inference.kernels.refractive.sampler import RefractiveNUTSKernel
 
     problem, demo = _three_state_problem()
     target = PiecewiseTarget(problem, demo.padded(16))
@@ -191,8 +191,8 @@ def test_the_metric_after_the_warm_up_is_the_last_windows_draws_shrunk_to_their_
 
 
 def test_dense_shrinkage_is_refused_where_it_does_not_apply():
-    from inference.exact_values import RefractiveNUTSKernel
-    from inference.refraction import PiecewiseTarget
+    from inference.kernels.refractive.refraction import PiecewiseTarget
+    from inference.kernels.refractive.sampler import RefractiveNUTSKernel
 
     problem, demo = _three_state_problem()
     for kernel, parameterisation in ((NUTS(), Values()), (MH(), Rewards())):

@@ -141,7 +141,7 @@ def test_value_space_map_finds_the_grid_maximum():
 def test_value_space_map_agrees_with_the_reward_space_search():
     """Latent eta too: both searches reach the same log joint and the same optimum."""
     problem, demo = _three_state_normal_problem(eta_prior=dist.Gamma(2.0, 1.0))
-    from inference.map_estimate import find_map, find_value_space_map
+    from inference.kernels.map_estimate import find_map, find_value_space_map
 
     key = jax.random.key(1)
     on_rewards = jax.jit(lambda k: find_map(problem, demo, k, num_steps=3000))(key)

@@ -22,7 +22,7 @@ from numpyro.infer.mcmc import MCMCKernel
 from numpyro.infer.util import initialize_model
 from numpyro.util import identity, is_prng_key
 
-from inference.metropolis import metropolis_accept, running_mean
+from inference.kernels.metropolis import metropolis_accept, running_mean
 
 __all__ = ["RandomWalkMH", "RandomWalkMHState"]
 

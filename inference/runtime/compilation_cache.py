@@ -1,8 +1,8 @@
 """Compiled fits kept on disk, so that a new process loads them instead of compiling.
 
 Within one process a fit compiles one program per structure (see
-:mod:`inference.programs`). A new process (a restarted notebook, the next script of a
-study, a worker of :mod:`inference.distributed`) traces the fit again and would compile
+:mod:`inference.runtime.programs`). A new process (a restarted notebook, the next script of a
+study, a worker of :mod:`inference.runtime.distributed`) traces the fit again and would compile
 it again: on ValueWalk's 145-state task that is about 8 of the fit's 23 s. JAX's
 persistent compilation cache keeps each compiled program in a directory, keyed by the
 program, the compiler options, the devices and the JAX version, so the next process

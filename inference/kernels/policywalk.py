@@ -26,7 +26,7 @@ from numpyro.distributions import constraints
 from numpyro.infer.mcmc import MCMCKernel
 from numpyro.util import is_prng_key
 
-from inference.metropolis import metropolis_accept, running_mean
+from inference.kernels.metropolis import metropolis_accept, running_mean
 from models.birl import BIRLProblem
 from models.demonstration import Demonstration
 from models.planning import policy_iteration
@@ -107,7 +107,7 @@ class LatticeUniform(dist.Distribution):
 def lattice_prior(problem: BIRLProblem, step_size: float) -> LatticeUniform:
     """PolicyWalk's prior: the problem's uniform box prior restricted to its lattice.
 
-    The lattice is the one PolicyWalk walks on (:func:`~inference.policywalk.lattice_origin`
+    The lattice is the one PolicyWalk walks on (:func:`~inference.kernels.policywalk.lattice_origin`
     plus multiples of ``step_size``); its points inside the box are the cell centres
     ``low + step_size * (k + 1/2)``, each equally likely.
     """

@@ -4,14 +4,14 @@
   windowed adaptation); chains start at NumPyro's uniform initialisation, or at the
   ``init_theta`` given to :func:`inference.fit`. ``Dense(shrinkage=True)``
   (RefractiveNUTS): over the same windows, each window's covariance shrunk toward its
-  diagonal (:func:`inference.shrinkage.shrunk_to_diagonal`) instead of toward
+  diagonal (:func:`inference.tuning.shrinkage.shrunk_to_diagonal`) instead of toward
   ``1e-3 I`` as NumPyro regularises it.
 * :class:`Laplace` fixes the metric at the inverse Hessian of the potential at its
-  mode (:mod:`inference.laplace`; with ``average``, of the mean Hessian at draws
+  mode (:mod:`inference.tuning.laplace`; with ``average``, of the mean Hessian at draws
   around it) and starts chains at independent draws from that
   Gaussian; the warm-up adapts only the step size. NUTS and RefractiveNUTS.
   ``Laplace(adapt=True)`` (RefractiveNUTS): the warm-up's middle draws then replace
-  it by their covariance shrunk toward it (:mod:`inference.shrinkage`).
+  it by their covariance shrunk toward it (:mod:`inference.tuning.shrinkage`).
 
 A metric is a frozen dataclass (part of a compiled program's identity).
 """
@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 from jax.flatten_util import ravel_pytree
 
-from inference.laplace import check_polish, laplace_approximation, laplace_starts
+from inference.tuning.laplace import check_polish, laplace_approximation, laplace_starts
 
 __all__ = ["Metric", "Diagonal", "Dense", "Laplace", "shrinks"]
 
@@ -73,24 +73,24 @@ class Laplace(Metric):
     """The inverse Hessian at the mode, fixed; chains start from the Laplace Gaussian.
 
     For :class:`~inference.kernels.RefractiveNUTS` the mode searched is that of the
-    posterior without the determinant (:func:`inference.sampling.sample_chains`): the
+    posterior without the determinant (:func:`inference.runtime.sampling.sample_chains`): the
     Hessian is the same, and the determinant's jumps would stop the search.
 
     Args:
         adam_steps: Adam steps toward the mode before the polish.
         max_iterations: iteration cap of the polish after Adam (``None``: the polish's
-            own, :data:`inference.laplace.DEFAULT_ITERATIONS`).
+            own, :data:`inference.tuning.laplace.DEFAULT_ITERATIONS`).
         polish: the search that polishes Adam's point into the mode: ``"newton"``
             (Newton's method with backtracking, whose last Hessian is the metric's) or
             ``"bfgs"`` (the lower end point of ``jax.scipy``'s and ``optimistix``'s
-            BFGS). :mod:`inference.laplace` compares them.
+            BFGS). :mod:`inference.tuning.laplace` compares them.
         average: where positive, the metric inverts the mean Hessian of the potential
             at this many draws of the mode's Laplace Gaussian instead of the mode's
-            Hessian (:func:`~inference.laplace.mean_hessian`): in value space the
+            Hessian (:func:`~inference.tuning.laplace.mean_hessian`): in value space the
             curvature changes with the greedy policy, and the mode's region is one of
             many the posterior spans.
         adapt: (RefractiveNUTS only) once, at the end of the warm-up's
-            :func:`~inference.shrinkage.shrinkage_window`, replace the Laplace metric
+            :func:`~inference.tuning.shrinkage.shrinkage_window`, replace the Laplace metric
             by the covariance of the window's draws shrunk toward it (Ledoit-Wolf),
             then adapt the step size afresh. For posteriors the Laplace Gaussian
             describes badly, such as the stated value-space posterior, whose

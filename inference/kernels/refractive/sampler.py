@@ -1,9 +1,9 @@
 """NUTS in value space with refraction: the stated posterior, exactly, at value-space speed.
 
 :class:`RefractiveNUTSKernel` is multinomial NUTS (the trajectory of
-:func:`inference.nuts_tree.build_trajectory`, NumPyro's dual-averaging step size and
+:func:`inference.kernels.refractive.tree.build_trajectory`, NumPyro's dual-averaging step size and
 windowed mass-matrix adaptation) with the leapfrog step replaced by
-:func:`inference.refraction.refractive_leapfrog`:
+:func:`inference.kernels.refractive.refraction.refractive_leapfrog`:
 the potential includes ``-log det(I - gamma P_pi)``, which jumps at the greedy-policy
 boundaries, and a box prior's walls, both met exactly along each drift. The tree
 builder needs only a reversible, volume-preserving integrator and the energy at each
@@ -17,7 +17,7 @@ of every transition, so rounding in the rank-one updates does not accumulate.
 
 With ``shrinkage_adaptation`` the dense metric given (the Laplace one) is replaced,
 once, by the covariance of the warm-up's middle draws shrunk toward it
-(:mod:`inference.shrinkage`): the Laplace metric describes the smooth part of the
+(:mod:`inference.tuning.shrinkage`): the Laplace metric describes the smooth part of the
 posterior only, and the determinant's jumps reshape it. With ``diagonal_shrinkage``
 the metric starts at the identity and, at the end of each of NumPyro's slow warm-up
 windows, becomes the covariance of that window's draws shrunk toward its diagonal
@@ -39,13 +39,13 @@ from numpyro.infer.hmc_util import IntegratorState, dual_averaging, warmup_adapt
 from numpyro.infer.mcmc import MCMCKernel
 from numpyro.infer.util import initialize_model
 
-from inference.metric import zeros_like_sites
-from inference.metropolis import running_mean
-from inference.nuts_tree import build_trajectory
+from inference.kernels.metropolis import running_mean
+from inference.kernels.refractive.refraction import PiecewiseTarget, refractive_leapfrog
+from inference.kernels.refractive.tree import build_trajectory
 from inference.parameterisation import Values
-from inference.refraction import PiecewiseTarget, refractive_leapfrog
-from inference.sampling import Draws, map_chains, run_chain, scored
-from inference.shrinkage import (
+from inference.runtime.sampling import Draws, map_chains, run_chain, scored
+from inference.tuning.metric import zeros_like_sites
+from inference.tuning.shrinkage import (
     adaptation_windows,
     dense_factors,
     shrinkage_window,
@@ -129,14 +129,15 @@ def box_start(problem, target: PiecewiseTarget, theta):
 
 
 def refractive_chains(plan, args, key, keys, init_theta) -> Draws:
-    """The :class:`~inference.sampling.Draws` of :class:`RefractiveNUTSKernel` chains.
+    """The :class:`~inference.runtime.sampling.Draws` of :class:`RefractiveNUTSKernel` chains.
 
-    The kernel samples the free values of a :class:`~inference.refraction.PiecewiseTarget`;
+    The kernel samples the free values of a
+    :class:`~inference.kernels.refractive.refraction.PiecewiseTarget`;
     NumPyro's model adds the deterministic sites, and the no-Jacobian model (the same
     model for ValueWalk's posterior) gives the Laplace metric's potential.
 
     Args:
-        plan: the run's static part (:class:`~inference.sampling.Plan`).
+        plan: the run's static part (:class:`~inference.runtime.sampling.Plan`).
         args: ``(problem, demonstration)``.
         key: PRNG key of the initialisation and the metric.
         keys: ``[chains]`` PRNG keys of the chains.
@@ -229,7 +230,8 @@ RefractiveState.__doc__ = """State of :class:`RefractiveNUTSKernel`.
 
 
 class RefractiveNUTSKernel(MCMCKernel):
-    """NUTS with a refractive leapfrog step on a :class:`~inference.refraction.PiecewiseTarget`.
+    """NUTS with a refractive leapfrog step on a
+    :class:`~inference.kernels.refractive.refraction.PiecewiseTarget`.
 
     Args:
         target: the problem's piecewise value-space posterior.
@@ -242,13 +244,13 @@ class RefractiveNUTSKernel(MCMCKernel):
         adapt_mass_matrix: adapt the mass matrix over the warm-up (NumPyro's windows).
         shrinkage_adaptation: replace the given dense ``inverse_mass_matrix`` by the
             covariance of the draws of the warm-up's
-            :func:`~inference.shrinkage.shrinkage_window`, shrunk toward it; the
+            :func:`~inference.tuning.shrinkage.shrinkage_window`, shrunk toward it; the
             step size is adapted afresh afterwards.
         diagonal_shrinkage: a dense metric from the identity (or the dense
             ``inverse_mass_matrix`` given), replaced at the end of each of NumPyro's
-            slow warm-up windows (:func:`~inference.shrinkage.adaptation_windows`) by
+            slow warm-up windows (:func:`~inference.tuning.shrinkage.adaptation_windows`) by
             the covariance of the window's draws shrunk toward its diagonal
-            (:func:`~inference.shrinkage.shrunk_to_diagonal`), the step size then
+            (:func:`~inference.tuning.shrinkage.shrunk_to_diagonal`), the step size then
             adapted afresh; a window in which a value never moved leaves the metric.
     """
 

@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 from numpyro.distributions.transforms import biject_to
 
-from inference.adam import adam, cosine_rates
+from inference.tuning.adam import adam, cosine_rates
 from models.birl import BIRLProblem
 from models.demonstration import Demonstration
 from models.planning import value_iteration

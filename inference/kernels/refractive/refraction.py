@@ -346,7 +346,7 @@ class PiecewiseTarget:
         the sum of their jumps (:func:`_event_handler`). The MDP found them when it was
         built (:func:`models.planes.plane_partners`); here they are looked up, under
         ``policy``'s own actions. At most two states share a plane where this kernel
-        runs (:func:`inference.exact_values.check_refractive`).
+        runs (:func:`inference.kernels.refractive.sampler.check_refractive`).
         """
         states, actions = self.partners
         own = policy[state]
@@ -807,7 +807,7 @@ def refractive_leapfrog(target: PiecewiseTarget, max_events: int):
     """A NumPyro ``verlet_update(step_size, inverse_mass, state)`` with refraction.
 
     ``state`` is ``(particle, momentum, potential_energy, grad)``, as
-    :func:`inference.nuts_tree.build_trajectory` (or NumPyro's tree builder) passes
+    :func:`inference.kernels.refractive.tree.build_trajectory` (or NumPyro's tree builder) passes
     it. A negative ``step_size`` (the
     tree growing backwards) drifts with the momentum reversed, which refraction
     and reflection commute with.

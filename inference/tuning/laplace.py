@@ -106,7 +106,7 @@ from jax import lax
 from jax.flatten_util import ravel_pytree
 from jax.scipy.optimize import minimize
 
-from inference.adam import adam, cosine_rates
+from inference.tuning.adam import adam, cosine_rates
 
 __all__ = [
     "LaplaceApproximation",

@@ -1,9 +1,9 @@
 """Where to ask the demonstrator next: scores of the states from posterior draws.
 
 Every criterion maps posterior draws to one score per state, ``[S]``; the learner
-asks at the queryable state of highest score (:mod:`inference.active`). The draws
+asks at the queryable state of highest score (:mod:`inference.workflows.active`). The draws
 are action values ``Q_d [draws, S, A]`` of reward draws ``r_d`` (from
-:func:`inference.predictive.q_value_draws`), and for the value at risk the values
+:func:`inference.workflows.predictive.q_value_draws`), and for the value at risk the values
 ``V^pi_d [draws, S]`` of the learner's current policy under each draw
 (:func:`policy_values`). All are pure ``jax.numpy`` functions (``jit``/``vmap`` them).
 
@@ -12,7 +12,7 @@ are action values ``Q_d [draws, S, A]`` of reward draws ``r_d`` (from
 * :func:`greedy_action_entropy` -- *active sampling* (Lopes, Melo & Montesano,
   ECML PKDD 2009): the entropy of the posterior distribution of the greedy action,
   ``H_x = -sum_a p(a | x) log p(a | x)`` with ``p(a | x) = P(a optimal at x | H)``
-  (:func:`inference.predictive.greedy_policy_predictive`, ties split evenly). Lopes
+  (:func:`inference.workflows.predictive.greedy_policy_predictive`, ties split evenly). Lopes
   et al. score a state by the mean entropy of histograms of each action's (soft)
   policy probability over the draws; the greedy action's distribution is the same
   idea for a learner that acts greedily, and needs no bins.
@@ -43,7 +43,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from inference.predictive import greedy_policy_predictive
+from inference.workflows.predictive import greedy_policy_predictive
 from models.mdp import MDP
 from models.planning import policy_evaluation
 
@@ -59,7 +59,8 @@ __all__ = [
 ]
 
 CRITERIA = ("random", "active-sampling", "value-at-risk", "information-gain")
-"""The criteria's names, in the order :func:`inference.active.criterion_index` numbers them."""
+"""The criteria's names, in the order :func:`inference.workflows.active.criterion_index` numbers
+them."""
 
 VAR_LEVEL = 0.95
 """Default ``alpha`` of :func:`value_at_risk` (Brown, Cui & Niekum's)."""

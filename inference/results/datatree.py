@@ -1,9 +1,9 @@
-"""A :class:`~inference.posterior.Posterior` as an ArviZ ``DataTree``.
+"""A :class:`~inference.results.posterior.Posterior` as an ArviZ ``DataTree``.
 
 Groups ``posterior``, ``sample_stats`` (under ArviZ's names), ``log_likelihood``
 (pointwise, for PSIS-LOO), ``log_prior`` (per sampled site, for power-scaling
 sensitivity), ``observed_data`` and, once replicated demonstrations were drawn
-(:meth:`~inference.posterior.Posterior.with_posterior_predictive`),
+(:meth:`~inference.results.posterior.Posterior.with_posterior_predictive`),
 ``posterior_predictive``: the observed and replicated ``actions`` share the name and
 the ``pair`` dimension, as ArviZ's checks expect. Built from the arrays the compiled
 run already returned, rather than by ``arviz.from_numpyro``, which runs the model

@@ -11,7 +11,7 @@ simulation-based calibration):
 
 .. code-block:: python
 
-    from inference import distributed
+    from inference.runtime import distributed
 
     distributed.initialize()  # first, before JAX starts; reads SLURM_* or its arguments
     # batch_fn(plan, problem, demonstrations, keys): a vmap over the demonstrations

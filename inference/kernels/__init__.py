@@ -2,13 +2,14 @@
 
 * :class:`NUTS` -- NumPyro's No-U-Turn sampler;
 * :class:`RefractiveNUTS` -- NUTS in value space with refraction at the greedy-policy
-  boundaries (:mod:`inference.exact_values`): the stated posterior, Jacobian and box
+  boundaries (:mod:`inference.kernels.refractive.sampler`): the stated posterior, Jacobian and box
   priors included, sampled exactly;
-* :class:`MH` -- adaptive random-walk Metropolis-Hastings (:mod:`inference.mh`);
-* :class:`PolicyWalk` -- the classic BIRL sampler on a lattice (:mod:`inference.policywalk`);
+* :class:`MH` -- adaptive random-walk Metropolis-Hastings (:mod:`inference.kernels.mh`);
+* :class:`PolicyWalk` -- the classic BIRL sampler on a lattice
+(:mod:`inference.kernels.policywalk`);
 * :class:`MAP` -- the maximum a posteriori reward, by Adam from several starts
-  (:mod:`inference.map_estimate`); not a sampler, so it gives a
-  :class:`~inference.posterior.MAPFit`.
+  (:mod:`inference.kernels.map_estimate`); not a sampler, so it gives a
+  :class:`~inference.results.posterior.MAPFit`.
 
 A kernel is a frozen dataclass: hashable, so its options are part of a compiled
 program's identity. An MCMC kernel builds the NumPyro ``MCMCKernel`` it names with
@@ -17,7 +18,7 @@ program's identity. An MCMC kernel builds the NumPyro ``MCMCKernel`` it names wi
     MCMC(NUTS().mcmc_kernel(model=birl_model), num_warmup=500, num_samples=1000)
 
 A new kernel is one more such class; nothing in :func:`inference.fit`,
-:mod:`inference.sampling` or :func:`inference.calibration.calibrate` changes. What
+:mod:`inference.runtime.sampling` or :func:`inference.workflows.calibration.calibrate` changes. What
 they ask of a kernel, its protocol:
 
 * what it supports: ``parameterisations``, ``metrics``, ``latent_eta``,
@@ -27,12 +28,13 @@ they ask of a kernel, its protocol:
   :meth:`MCMCKernelSpec.check_metric` where it does not run with a metric;
 * :meth:`MCMCKernelSpec.start` -- its state prepared on the host, before tracing: the
   checked ``init_theta``, PolicyWalk's lattice origin, RefractiveNUTS's plane tables;
-* :meth:`MCMCKernelSpec.chains` -- the program's body: the :class:`~inference.sampling.Draws`
+* :meth:`MCMCKernelSpec.chains` -- the program's body: the
+:class:`~inference.runtime.sampling.Draws`
   of its chains, by default those of the NumPyro ``MCMCKernel`` that
   :meth:`MCMCKernelSpec.mcmc_kernel` builds on the model's potential (a kernel with
   its own integrator state, as RefractiveNUTS, runs its own), and
   :meth:`MCMCKernelSpec.compiler_options`, XLA's options for that program;
-* for :func:`~inference.calibration.calibrate`: :meth:`Kernel.truth_prior` and
+* for :func:`~inference.workflows.calibration.calibrate`: :meth:`Kernel.truth_prior` and
   :attr:`Kernel.tie_tolerance`;
 * ``runs_chains``: ``False`` for :class:`MAP`, which is a search, not a sampler
   (:meth:`MAP.plan`).
@@ -48,11 +50,11 @@ import jax.numpy as jnp
 import numpy as np
 import numpyro.infer
 
-from inference.metric import Dense, Diagonal, Laplace, Metric, shrinks
-from inference.mh import RandomWalkMH
+from inference.kernels.mh import RandomWalkMH
+from inference.kernels.policywalk import PolicyWalkKernel, lattice_origin, lattice_prior
 from inference.parameterisation import Rewards, Values
-from inference.policywalk import PolicyWalkKernel, lattice_origin, lattice_prior
-from inference.sampling import Draws, map_chains, potential_chains, run_chain, scored
+from inference.runtime.sampling import Draws, map_chains, potential_chains, run_chain, scored
+from inference.tuning.metric import Dense, Diagonal, Laplace, Metric, shrinks
 from models.checks import check_count
 from models.priors import box_bounds
 
@@ -109,7 +111,7 @@ class Kernel:
     latent_eta: bool = True
     #: whether the ValueWalk posterior is available
     valuewalk: bool = True
-    #: NumPyro state fields recorded per draw (ArviZ's names in inference.posterior)
+    #: NumPyro state fields recorded per draw (ArviZ's names in inference.results.posterior)
     extra_fields: tuple[str, ...] = ()
 
     @property
@@ -137,7 +139,7 @@ class Kernel:
         parameterisation.check(problem)
 
     def truth_prior(self, problem):
-        """The prior :func:`~inference.calibration.calibrate` draws truths from when none
+        """The prior :func:`~inference.workflows.calibration.calibrate` draws truths from when none
         is given: ``None`` for the problem's own."""
         return None
 
@@ -193,17 +195,18 @@ class MCMCKernelSpec(Kernel):
         return check_init_theta(problem, init_theta)
 
     def chains(self, plan, args, key, keys, init_theta) -> Draws:
-        """The :class:`~inference.sampling.Draws` of ``plan``'s chains, traced in its program.
+        """The :class:`~inference.runtime.sampling.Draws` of ``plan``'s chains, traced in its
+        program.
 
         Args:
-            plan: the :class:`~inference.sampling.Plan` (this kernel is ``plan.kernel``).
+            plan: the :class:`~inference.runtime.sampling.Plan` (this kernel is ``plan.kernel``).
             args: ``(problem, demonstration)``, the model's arguments.
             key: PRNG key of the initialisation (and of a Laplace metric).
             keys: ``[chains]`` PRNG keys, one per chain.
             init_theta: what :meth:`start` prepared (zeros where it gave ``None``).
 
         By default the chains of :meth:`mcmc_kernel` on the model's potential
-        (:func:`~inference.sampling.potential_chains`).
+        (:func:`~inference.runtime.sampling.potential_chains`).
         """
         return potential_chains(plan, args, key, keys, init_theta)
 
@@ -253,12 +256,14 @@ class NUTS(MCMCKernelSpec):
 
 @dataclass(frozen=True)
 class RefractiveNUTS(MCMCKernelSpec):
-    """NUTS in value space with refraction and reflection (:mod:`inference.exact_values`).
+    """NUTS in value space with refraction and reflection
+    (:mod:`inference.kernels.refractive.sampler`).
 
     Samples ``Values(posterior="stated")`` exactly: the Jacobian
     ``log det(I - gamma P_pi)``, which jumps where the greedy policy changes, and a
     box prior's walls are met exactly along each leapfrog drift
-    (:mod:`inference.refraction`). With ``Values(posterior="valuewalk")`` it samples
+    (:mod:`inference.kernels.refractive.refraction`). With ``Values(posterior="valuewalk")`` it
+    samples
     ValueWalk's posterior (no jumps; the same as :class:`NUTS` there). State rewards
     (fixed ones on absorbing states), the hard backup, a fixed ``eta``, and priors
     with unbounded support (Normal, Laplace...) or a box (``uniform_box``).
@@ -304,7 +309,7 @@ class RefractiveNUTS(MCMCKernelSpec):
             raise ValueError(f"step_size must be positive, got {self.step_size}")
 
     def check(self, problem, parameterisation) -> None:
-        from inference.exact_values import check_refractive
+        from inference.kernels.refractive.sampler import check_refractive
 
         check_refractive(problem)
 
@@ -316,24 +321,27 @@ class RefractiveNUTS(MCMCKernelSpec):
         return super().start(problem, init_theta, metric, hint)
 
     def chains(self, plan, args, key, keys, init_theta) -> Draws:
-        """Its own integrator's chains (:func:`~inference.exact_values.refractive_chains`)."""
-        from inference.exact_values import refractive_chains
+        """Its own integrator's chains
+        (:func:`~inference.kernels.refractive.sampler.refractive_chains`)."""
+        from inference.kernels.refractive.sampler import refractive_chains
 
         return refractive_chains(plan, args, key, keys, init_theta)
 
     def compiler_options(self) -> dict:
-        """:func:`~inference.sampling.refractive_compiler_options`: YNNPACK's fusions off."""
-        from inference.sampling import refractive_compiler_options
+        """:func:`~inference.runtime.sampling.refractive_compiler_options`: YNNPACK's fusions
+        off."""
+        from inference.runtime.sampling import refractive_compiler_options
 
         return refractive_compiler_options()
 
     def mcmc_kernel(self, model=None, potential_fn=None, *, metric=None, target=None, **kw):
-        """The :class:`~inference.exact_values.RefractiveNUTSKernel` on ``target``."""
-        from inference.exact_values import RefractiveNUTSKernel
+        """The :class:`~inference.kernels.refractive.sampler.RefractiveNUTSKernel` on ``target``."""
+        from inference.kernels.refractive.sampler import RefractiveNUTSKernel
 
         if model is not None or potential_fn is not None or target is None:
             raise ValueError(
-                "RefractiveNUTS samples a PiecewiseTarget (inference.refraction), built from "
+                "RefractiveNUTS samples a PiecewiseTarget "
+                "(inference.kernels.refractive.refraction), built from "
                 "the BIRLProblem and Demonstration: give target=, not a model or potential_fn"
             )
         options = (metric or Diagonal()).options() | kw
@@ -349,7 +357,8 @@ class RefractiveNUTS(MCMCKernelSpec):
 
 @dataclass(frozen=True)
 class MH(MCMCKernelSpec):
-    """Adaptive Gaussian random-walk Metropolis-Hastings (:class:`~inference.mh.RandomWalkMH`).
+    """Adaptive Gaussian random-walk Metropolis-Hastings
+    (:class:`~inference.kernels.mh.RandomWalkMH`).
 
     Args:
         step_size: initial proposal scale (adapted during warm-up).
@@ -380,7 +389,8 @@ class MH(MCMCKernelSpec):
 
 @dataclass(frozen=True)
 class PolicyWalk(MCMCKernelSpec):
-    """PolicyWalk (:class:`~inference.policywalk.PolicyWalkKernel`): the lattice walk of BIRL.
+    """PolicyWalk (:class:`~inference.kernels.policywalk.PolicyWalkKernel`): the lattice walk of
+    BIRL.
 
     Args:
         step_size: lattice spacing ``delta``.
@@ -412,11 +422,11 @@ class PolicyWalk(MCMCKernelSpec):
         parameterisation.check(problem)
 
     def truth_prior(self, problem):
-        """Its lattice prior (:func:`~inference.policywalk.lattice_prior`)."""
+        """Its lattice prior (:func:`~inference.kernels.policywalk.lattice_prior`)."""
         return lattice_prior(problem, self.step_size)
 
     def start(self, problem, init_theta, metric, hint=""):
-        """The lattice origin (:func:`~inference.policywalk.lattice_origin`), checked
+        """The lattice origin (:func:`~inference.kernels.policywalk.lattice_origin`), checked
         against the box before tracing; it takes no ``init_theta``."""
         super().start(problem, init_theta, metric, hint)
         return lattice_origin(problem, self.step_size)
@@ -445,7 +455,7 @@ class PolicyWalk(MCMCKernelSpec):
 
 @dataclass(frozen=True)
 class MAP(Kernel):
-    """The MAP reward by Adam from several random starts (:mod:`inference.map_estimate`).
+    """The MAP reward by Adam from several random starts (:mod:`inference.kernels.map_estimate`).
 
     Args:
         num_restarts: independent starts; the best end point is kept.

@@ -30,7 +30,6 @@ prior (:func:`lattice_prior`); a draw equal to the truth (within a quarter step)
 tie, broken uniformly at random.
 """
 
-
 from typing import NamedTuple
 
 import jax
@@ -38,14 +37,14 @@ import jax.numpy as jnp
 import numpy as np
 import numpyro.distributions as dist
 
-from inference.distributed import run_batched
 from inference.fit import check_combination, plan_chains
 from inference.kernels import NUTS, Kernel, MCMCKernelSpec
-from inference.metric import Diagonal
+from inference.kernels.policywalk import LatticeUniform, lattice_prior
 from inference.parameterisation import Parameterisation, Rewards
-from inference.policywalk import LatticeUniform, lattice_prior
-from inference.programs import count_trace
-from inference.sampling import Plan, batch_program
+from inference.runtime.distributed import run_batched
+from inference.runtime.programs import count_trace
+from inference.runtime.sampling import Plan, batch_program
+from inference.tuning.metric import Diagonal
 from models.birl import BIRLProblem
 from models.checks import check_count, check_seed
 from models.demonstration import Demonstration
@@ -184,7 +183,8 @@ def fit_demonstrations(plan: Plan, problem, demonstrations, keys, *, batch_size:
     Runs the vmapped program on consecutive chunks of ``batch_size`` (the last one
     padded with copies of the last demonstration, whose fits are dropped), each
     chunk split over every device of every process joined by
-    :func:`inference.distributed.initialize` (:func:`inference.distributed.run_batched`;
+    :func:`inference.runtime.distributed.initialize`
+    (:func:`inference.runtime.distributed.run_batched`;
     on one process, its local devices, e.g. the CPU cores of
     :func:`inference.use_cpu_cores`), so every chunk runs one compiled program and
     every process gets all the fits. The fits are independent given their keys: in

@@ -1,7 +1,7 @@
 """Adam (Kingma & Ba, 2015) from ``optax``, with a projection after every step.
 
 Used by the MAP search (:mod:`inference.map`) and to bring the Laplace step
-(:mod:`inference.laplace`) near the mode before the quasi-Newton search, which
+(:mod:`inference.tuning.laplace`) near the mode before the quasi-Newton search, which
 stalls on the kinks of the hard-max Bellman backup when started far away.
 
 Library and hand-written parts: the moment estimates are ``optax.scale_by_adam``;

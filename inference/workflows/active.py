@@ -5,7 +5,7 @@ The loop (Lopes, Melo & Montesano, ECML PKDD 2009):
 1. start from a small demonstration ``H``;
 2. fit the reward posterior ``p(r | H)``;
 3. score every queryable state by a criterion of the posterior draws
-   (:mod:`inference.query_criteria`);
+   (:mod:`inference.workflows.query_criteria`);
 4. ask the demonstrator at the best state (ties broken uniformly at random); the
    simulated demonstrator answers with its Boltzmann policy
    ``softmax(eta Q_true(x, .))``;
@@ -24,7 +24,7 @@ Two implementations of step 2:
   unconstrained space ``z`` (``theta = T(z)``, e.g. a scaled logistic onto the box of a
   uniform prior, whose density -- with its Jacobian -- is then proper and smooth), by
   the Gaussian ``N(z*, H^{-1})`` at the mode ``z*`` of ``U(z) = -log p(T(z), H) -
-  log |T'(z)|`` with ``H`` its Hessian (:func:`inference.laplace.laplace_approximation`,
+  log |T'(z)|`` with ``H`` its Hessian (:func:`inference.tuning.laplace.laplace_approximation`,
   eigenvalues made positive). The mode is found by Adam, each refit starting from the
   previous mode. Draws ``z_d ~ N(z*, H^{-1})`` give rewards ``T(z_d)``. One round of
   40 Adam steps from the previous mode is enough for a refit: on the 8 x 8 gridworld
@@ -60,11 +60,11 @@ import numpy as np
 from jax import lax
 from numpyro.distributions.transforms import biject_to
 
-from inference.adam import adam, cosine_rates
-from inference.distributed import run_batched
-from inference.laplace import MAX_DIMENSION, laplace_approximation, laplace_starts
-from inference.predictive import greedy_policy_predictive
-from inference.query_criteria import (
+from inference.runtime.distributed import run_batched
+from inference.tuning.adam import adam, cosine_rates
+from inference.tuning.laplace import MAX_DIMENSION, laplace_approximation, laplace_starts
+from inference.workflows.predictive import greedy_policy_predictive
+from inference.workflows.query_criteria import (
     CRITERIA,
     VAR_LEVEL,
     greedy_action_entropy,
@@ -148,7 +148,7 @@ def queryable_states(mdp: MDP, candidates: Sequence | None = None) -> np.ndarray
 
 
 def criterion_index(criterion: str) -> int:
-    """The position of ``criterion`` in :data:`~inference.query_criteria.CRITERIA`."""
+    """The position of ``criterion`` in :data:`~inference.workflows.query_criteria.CRITERIA`."""
     if criterion not in CRITERIA:
         raise ValueError(f"unknown criterion {criterion!r}; choose from {', '.join(CRITERIA)}")
     return CRITERIA.index(criterion)
@@ -158,7 +158,7 @@ def score_states(criterion, key, mdp: MDP, q_values, rewards, policy, eta, alpha
     """``[S]`` scores of criterion number ``criterion`` (may be traced: ``lax.switch``).
 
     Args:
-        criterion: index into :data:`~inference.query_criteria.CRITERIA`.
+        criterion: index into :data:`~inference.workflows.query_criteria.CRITERIA`.
         key: PRNG key (the random criterion's).
         mdp: the learner's world model.
         q_values: ``[draws, S, A]`` action values of the posterior draws.
@@ -273,7 +273,7 @@ class QueryLoop(NamedTuple):
     policies: np.ndarray
     """``[B + 1, S]`` the learner's policy after 0, 1, ..., B answers."""
     posterior: object
-    """The last :class:`~inference.posterior.Posterior` (after all ``B`` answers)."""
+    """The last :class:`~inference.results.posterior.Posterior` (after all ``B`` answers)."""
 
 
 @partial(jax.jit, static_argnums=0)
@@ -308,7 +308,7 @@ def query_loop(
         problem: the learner's posterior (fixed ``eta``).
         demonstration: the first pairs.
         demonstrator_q: ``[S, A]`` the demonstrator's action values (its true reward's).
-        criterion: one of :data:`~inference.query_criteria.CRITERIA`.
+        criterion: one of :data:`~inference.workflows.query_criteria.CRITERIA`.
         budget: number of queries, at least 1.
         demonstrator_eta: the demonstrator's confidence (default: the problem's ``eta``).
         candidates: states that may be asked (default: every non-absorbing state).
@@ -383,7 +383,7 @@ class LaplaceDraws:
     """The Laplace approximation of :func:`query_runs` (see the module docstring).
 
     Every fit searches the mode by Adam, in rounds of ``steps`` steps whose step
-    size decays on a cosine from its first value (:func:`inference.adam.cosine_rates`).
+    size decays on a cosine from its first value (:func:`inference.tuning.adam.cosine_rates`).
 
     Attributes:
         num_draws: Gaussian draws per fit.
@@ -564,7 +564,7 @@ def query_runs(
         demonstrations: ``R`` first demonstrations of one length ``n`` (a list, or one
             stacked ``[R, n]`` batch).
         demonstrator_q: ``[S, A]`` the demonstrator's action values.
-        criteria: names from :data:`~inference.query_criteria.CRITERIA`.
+        criteria: names from :data:`~inference.workflows.query_criteria.CRITERIA`.
         budget: queries per run, at least 1.
         demonstrator_eta: the demonstrator's confidence (default: the problem's ``eta``).
         candidates: states that may be asked (default: every non-absorbing state).
@@ -609,7 +609,7 @@ def query_runs(
     indices = jnp.asarray(indices)
     if shard:
         # the runs are independent: each device (of every process joined by
-        # inference.distributed.initialize) takes its share, padded with copies of the
+        # inference.runtime.distributed.initialize) takes its share, padded with copies of the
         # last run whose results are dropped
         shared = (indices, problem, mask, true_q, eta, alpha)
         outputs = run_batched(_query_block, (stacked, keys), shared, (config,))

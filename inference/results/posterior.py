@@ -16,8 +16,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from inference.diagnostics import Diagnostics, diagnose
-from inference.predictive import (
+from inference.results.diagnostics import Diagnostics, diagnose
+from inference.workflows.predictive import (
     boltzmann_policy_predictive,
     greedy_policy_predictive,
     q_value_draws,
@@ -148,9 +148,9 @@ class Posterior(_PointEstimate):
 
     @property
     def idata(self):
-        """ArviZ ``DataTree`` (built on first use; see :func:`inference.datatree.to_datatree`)."""
+        """ArviZ ``DataTree`` (built on first use; see :func:`inference.results.datatree.to_datatree`)."""
         if self._idata is None:
-            from inference.datatree import to_datatree
+            from inference.results.datatree import to_datatree
 
             self._idata = to_datatree(self)
         return self._idata
@@ -269,7 +269,7 @@ class Posterior(_PointEstimate):
     def diagnostics(self, warn: bool = True) -> Diagnostics:
         """R-hat (rank-normalised), bulk/tail ESS, divergences and acceptance rate.
 
-        Warns (:class:`~inference.diagnostics.ConvergenceWarning`) when R-hat > 1.01,
+        Warns (:class:`~inference.results.diagnostics.ConvergenceWarning`) when R-hat > 1.01,
         ESS per chain < 100, or there are divergences.
         """
         names = [self.problem.param_site] + (["eta"] if self.problem.latent_eta else [])

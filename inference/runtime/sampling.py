@@ -4,7 +4,7 @@
 whole run -- NumPyro's initialisation of each chain, a Laplace metric when asked
 for, the warm-up, the draws, their pointwise log-likelihood -- is one ``jit`` of a
 pure function of ``(problem, demonstration, key, init_theta)``, with the kernel,
-parameterisation, metric and sizes as its static plan (:mod:`inference.programs`).
+parameterisation, metric and sizes as its static plan (:mod:`inference.runtime.programs`).
 The kernels are NumPyro ``MCMCKernel`` objects used through their ``init`` and
 ``sample`` methods, as ``numpyro.infer.MCMC`` uses them.
 
@@ -26,10 +26,10 @@ from jax import lax
 from numpyro.infer import init_to_uniform, init_to_value, log_likelihood
 from numpyro.infer.util import initialize_model
 
-from inference.cores import single_threaded_blas
-from inference.metric import Metric, zeros_like_sites
 from inference.parameterisation import Parameterisation
-from inference.programs import count_trace
+from inference.runtime.cores import single_threaded_blas
+from inference.runtime.programs import count_trace
+from inference.tuning.metric import Metric, zeros_like_sites
 
 __all__ = [
     "Plan",
@@ -71,7 +71,8 @@ class Draws(NamedTuple):
     pointwise_log_likelihood: jax.Array
     """``[chains, draws, n]`` ``log L_r(x_i, a_i)`` of each (padded) pair."""
     laplace: object
-    """The :class:`~inference.laplace.LaplaceApproximation` of a Laplace metric, or ``None``."""
+    """The :class:`~inference.tuning.laplace.LaplaceApproximation` of a Laplace metric, or
+    ``None``."""
 
 
 def run_chain(kernel, plan: Plan, key, z_init, model_args, postprocess):
@@ -139,7 +140,7 @@ def potential_chains(plan: Plan, args, key, keys, init_theta) -> Draws:
     """The :class:`Draws` of chains of a kernel built on the model's potential.
 
     NumPyro initialises the model (at ``init_theta`` with ``plan.start``); a metric
-    that sets the starts (:class:`~inference.metric.Laplace`) prepares them, and the
+    that sets the starts (:class:`~inference.tuning.metric.Laplace`) prepares them, and the
     kernel's options, from the mode near zero; else each chain is initialised from
     its own key. What :meth:`~inference.kernels.MCMCKernelSpec.chains` runs unless a
     kernel runs its own.
