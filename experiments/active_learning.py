@@ -52,8 +52,6 @@ for the NUTS loop :func:`inference.workflows.active.query_loop`, by :func:`refit
 numbers are in the docstrings of :mod:`inference.workflows.active`.
 """
 
-from __future__ import annotations
-
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path

@@ -180,7 +180,7 @@ METRICS = {
     "laplace": Laplace(),
     "laplace-adapted": Laplace(adapt=True),
     # the same from the mode of the earlier polish, two BFGS searches (Newton's method
-    # is Laplace's default), to compare the two (README)
+    # is Laplace's default), to compare the two (docs/design/default-route.md)
     "laplace-adapted-bfgs": Laplace(adapt=True, polish="bfgs"),
     # fit's default route's averaged metric (inference.default_metric)
     "laplace-averaged": Laplace(average=AVERAGED_LAPLACE_DRAWS),
@@ -201,16 +201,17 @@ TASK_DEFAULTS = {
         "samples": 1000,
         "methods": ["nuts", "nuts-values", "nuts-values-nojac", "policywalk"],
         "policywalk_step": 1.0,
-        # chosen by measurement (README): with 100 warm-up steps an adapted diagonal
-        # metric leaves value-space NUTS with trees of ~270 steps and an ESS of ~100
-        # per 2000 draws at 145 states; the Laplace metric gives ~120 steps and ~1100.
+        # chosen by measurement (docs/design/default-route.md): with 100 warm-up steps an
+        # adapted diagonal metric leaves value-space NUTS with trees of ~270 steps and an ESS
+        # of ~100 per 2000 draws at 145 states; the Laplace metric gives ~120 steps and ~1100.
         # At 1025 states the Laplace trees hit the depth cap (step size 0.004) and the
         # adapted diagonal metric is 2x cheaper per effective sample, hence the
         # size limit. On rewards the Laplace metric mixed worse than the diagonal one.
         # the exact kernel: the Laplace metric reshaped by the warm-up's draws (the
         # determinant's jumps make the stated posterior unlike the Laplace Gaussian);
         # measured at 145 states: min ESS 547 instead of 292 at about the same tree
-        # length (311 and 318 leaves); no gain at 37 states (README). From fit's
+        # length (311 and 318 leaves); no gain at 37 states (docs/design/default-route.md).
+        # From fit's
         # MIN_AVERAGED_METRIC_VALUES free values, fit's own default route's metric,
         # the averaged Laplace one (up to the Laplace size limit); below fit's
         # MIN_LAPLACE_METRIC_VALUES its dense metric shrunk over the warm-up windows

@@ -47,8 +47,6 @@ Outputs (``DIR/calibration/``, written atomically by :func:`write`):
 * ``ranks.csv``: every rank (``sampler, simulation, component, rank, pit_fraction``).
 """
 
-from __future__ import annotations
-
 import time
 from dataclasses import dataclass
 from pathlib import Path

@@ -37,8 +37,6 @@ deviation, clipped to ``[0, 100]``: :func:`experiments.intervals.t_interval`), a
 ``recognition_errors.png``.
 """
 
-from __future__ import annotations
-
 from dataclasses import dataclass
 from pathlib import Path
 from typing import NamedTuple

@@ -23,7 +23,7 @@ posteriors are offered (the ``posterior`` argument of the models):
 * ``"stated"`` includes the Jacobian, so the draws of ``r`` are from the posterior
   the user wrote down, the same as sampling rewards. For the hard backup the
   Jacobian is piecewise constant in ``V`` (it changes only where the greedy policy
-  does), and its jumps stall NUTS beyond a few dozen states (README, Benchmark);
+  does), and its jumps stall NUTS beyond a few dozen states (docs/design/refractive-nuts.md);
   NUTS with refraction at those boundaries (:mod:`inference.kernels.refractive.refraction`) samples
   it exactly. For the soft backup the Jacobian is smooth and NUTS is exact.
 * ``"valuewalk"`` drops it, as ValueWalk does: a smooth target that NUTS samples
