@@ -88,11 +88,8 @@ from inference import (
     Values,
     compile_seconds,
 )
-from inference.fit import (
-    AVERAGED_LAPLACE_DRAWS,
-    MIN_AVERAGED_METRIC_VALUES,
-    MIN_LAPLACE_METRIC_VALUES,
-)
+from inference.fit import AVERAGED_LAPLACE_DRAWS, check_combination, default_metric
+from inference.kernels import MCMCKernelSpec
 
 PLANNING_COLUMNS = (
     "forward_s",
@@ -185,6 +182,9 @@ METRICS = {
     # fit's default route's averaged metric (inference.default_metric)
     "laplace-averaged": Laplace(average=AVERAGED_LAPLACE_DRAWS),
 }
+FIT_METRIC = "fit"
+"""A task default's metric name for :func:`inference.fit.default_metric`: the metric of
+fit's default route for the problem and the warm-up's length."""
 TASK_DEFAULTS = {
     "goal": {
         "warmup": 500,
@@ -194,7 +194,7 @@ TASK_DEFAULTS = {
         # the exact kernel: fit's default under a box (inference.default_metric), a
         # dense metric from each warm-up window's draws shrunk toward their diagonal;
         # at 144 states trees of 42-46 leaves against 112-140 for the diagonal one
-        "mass_matrix": {"values": "diagonal", "reward": "diagonal", "exact-values": "dense-shrunk"},
+        "mass_matrix": {"values": "diagonal", "reward": "diagonal", "exact-values": FIT_METRIC},
     },
     "valuewalk": {
         "warmup": 100,
@@ -207,20 +207,18 @@ TASK_DEFAULTS = {
         # At 1025 states the Laplace trees hit the depth cap (step size 0.004) and the
         # adapted diagonal metric is 2x cheaper per effective sample, hence the
         # size limit. On rewards the Laplace metric mixed worse than the diagonal one.
-        # the exact kernel: the Laplace metric reshaped by the warm-up's draws (the
-        # determinant's jumps make the stated posterior unlike the Laplace Gaussian);
+        # the exact kernel: fit's default route's metric (inference.default_metric): its
+        # dense metric shrunk over the warm-up windows below MIN_LAPLACE_METRIC_VALUES free
+        # values, then the Laplace metric reshaped by the warm-up's draws (the
+        # determinant's jumps make the stated posterior unlike the Laplace Gaussian;
         # measured at 145 states: min ESS 547 instead of 292 at about the same tree
-        # length (311 and 318 leaves); no gain at 37 states (docs/design/default-route.md).
-        # From fit's
-        # MIN_AVERAGED_METRIC_VALUES free values, fit's own default route's metric,
-        # the averaged Laplace one (up to the Laplace size limit); below fit's
-        # MIN_LAPLACE_METRIC_VALUES its dense metric shrunk over the warm-up windows
+        # length, 311 and 318 leaves; no gain at 37 states), and from
+        # MIN_AVERAGED_METRIC_VALUES the averaged Laplace one, up to the Laplace size
+        # limit (docs/design/default-route.md)
         "mass_matrix": {
             "values": "laplace",
             "reward": "diagonal",
-            "exact-values": "laplace-adapted",
-            "exact-values-small": "dense-shrunk",
-            "exact-values-large": "laplace-averaged",
+            "exact-values": FIT_METRIC,
             "laplace_max_params": 512,
         },
     },
@@ -396,9 +394,19 @@ def parse_kernel(spec: str) -> tuple[str, str | None]:
         raise ValueError(f"unknown kernel {kernel!r}; choose from {list(KERNELS)}")
     if metric and metric not in METRICS:
         raise ValueError(f"unknown metric {metric!r} in {spec!r}; choose from {list(METRICS)}")
-    if metric and not KERNELS[kernel][0].__class__.metrics:
-        raise ValueError(f"{kernel} takes no metric, got {spec!r}")
+    if metric:
+        check_takes_metric(kernel, metric)
     return kernel, metric or None
+
+
+def check_takes_metric(kernel: str, metric: str) -> None:
+    """Raise ``ValueError`` unless the benchmark kernel ``kernel`` runs with the metric
+    named ``metric`` (the kernel's own :meth:`~inference.kernels.MCMCKernelSpec.takes_metric`)."""
+    sampler = KERNELS[kernel][0]
+    if not isinstance(sampler, MCMCKernelSpec) or not sampler.metrics:
+        raise ValueError(f"{kernel} takes no metric, got {metric!r}")
+    if not sampler.takes_metric(METRICS[metric]):
+        raise ValueError(f"{kernel} does not take the {metric} metric")
 
 
 def kernel_objects(kernel: str, policywalk_step: float, target_accept_prob=None):
@@ -426,47 +434,48 @@ def takes_target_accept_prob(kernel: str) -> bool:
     return hasattr(KERNELS[kernel][0], "target_accept_prob")
 
 
-def kernel_mass_matrix(kernel: str, mass_matrix, num_params: int) -> str:
+def metric_name(metric) -> str:
+    """The :data:`METRICS` name of the metric object ``metric``."""
+    for name, candidate in METRICS.items():
+        if candidate == metric:
+            return name
+    raise ValueError(f"{metric!r} is none of the benchmark's metrics ({', '.join(METRICS)})")
+
+
+def kernel_mass_matrix(kernel: str, mass_matrix, problem, num_warmup: int) -> str:
     """The name of the metric a kernel runs with (``"none"`` for MAP and PolicyWalk).
 
     ``mass_matrix`` is one metric, asked for (a kernel that does not take it is an
-    error), or a task's default, ``{parameterisation: metric}`` (a kernel's name as
-    a key overrides its parameterisation's) with an optional
-    ``"laplace_max_params"``: the default applies where the kernel takes it and the
-    problem has at most that many parameters (a dense metric: Laplace's or an adapted
-    one), else the diagonal metric. A key ``"KERNEL-large"`` names the kernel's metric from
-    :data:`inference.fit.MIN_AVERAGED_METRIC_VALUES` parameters up to the Laplace
-    size limit (:data:`~inference.tuning.laplace.MAX_DIMENSION`), and ``"KERNEL-small"`` its
-    metric below :data:`inference.fit.MIN_LAPLACE_METRIC_VALUES`, as fit's default route.
+    error; :func:`inference.fit` refuses a size it does not fit), or a task's default,
+    ``{parameterisation: metric}`` (a kernel's name as a key overrides its
+    parameterisation's) with an optional ``"laplace_max_params"``: the default applies
+    where the kernel takes it and the problem has at most that many parameters (a dense
+    metric: Laplace's or an adapted one), else the diagonal metric. The name
+    :data:`FIT_METRIC` is fit's default route's metric for ``problem`` and ``num_warmup``
+    warm-up steps (:func:`inference.fit.default_metric`), up to the Laplace size limit
+    (:data:`~inference.tuning.laplace.MAX_DIMENSION`) whatever ``"laplace_max_params"``.
     """
     from inference.tuning.laplace import MAX_DIMENSION
 
     sampler, parameterisation = KERNELS[kernel]
     if not sampler.metrics:
         return "none"
-    if isinstance(mass_matrix, dict):
-        limit = mass_matrix.get("laplace_max_params", MAX_DIMENSION)
-        name = mass_matrix["values" if isinstance(parameterisation, Values) else "reward"]
-        name = mass_matrix.get(kernel, name)
-        if f"{kernel}-large" in mass_matrix and num_params >= MIN_AVERAGED_METRIC_VALUES:
-            name, limit = mass_matrix[f"{kernel}-large"], MAX_DIMENSION
-        if f"{kernel}-small" in mass_matrix and num_params < MIN_LAPLACE_METRIC_VALUES:
-            name = mass_matrix[f"{kernel}-small"]
-        takes = sampler.takes_metric(METRICS[name])
-        large = num_params > min(limit, MAX_DIMENSION)
-        # a dense metric (Laplace's, or adapted) beyond its size: F x F floats, and a
-        # Cholesky factor at every window's end
-        if not takes or (isinstance(METRICS[name], Laplace | Dense) and large):
-            name = "diagonal"
-        return name
-    if not sampler.takes_metric(METRICS[mass_matrix]):
-        raise ValueError(f"{kernel} does not take the {mass_matrix} metric")
-    if isinstance(METRICS[mass_matrix], Laplace) and num_params > MAX_DIMENSION:
-        raise ValueError(
-            f"the laplace metric needs a dense Hessian: at most {MAX_DIMENSION} parameters, "
-            f"{kernel} has {num_params} here"
-        )
-    return mass_matrix
+    if not isinstance(mass_matrix, dict):
+        check_takes_metric(kernel, mass_matrix)
+        return mass_matrix
+    limit = mass_matrix.get("laplace_max_params", MAX_DIMENSION)
+    name = mass_matrix["values" if isinstance(parameterisation, Values) else "reward"]
+    name = mass_matrix.get(kernel, name)
+    if name == FIT_METRIC:
+        name, limit = metric_name(default_metric(problem, num_warmup)), MAX_DIMENSION
+    large = Values().size(problem) > min(limit, MAX_DIMENSION)
+    # a dense metric (Laplace's, or adapted) beyond its size: F x F floats, and a
+    # Cholesky factor at every window's end
+    if not sampler.takes_metric(METRICS[name]) or (
+        isinstance(METRICS[name], Laplace | Dense) and large
+    ):
+        name = "diagonal"
+    return name
 
 
 def kernel_start(kernel: str, mass_matrix: str, start: str) -> str:
@@ -609,6 +618,7 @@ def _measure(task: str, size: int, spec: str, settings: dict, planning: dict | N
     earlier row measured it.
     """
     from inference import use_cpu_cores
+    from inference.fit import make_problem
     from inference.runtime.compilation_cache import programs_from_cache, use_compilation_cache
 
     use_cpu_cores(settings["chains"])
@@ -617,9 +627,11 @@ def _measure(task: str, size: int, spec: str, settings: dict, planning: dict | N
     kernel, metric = parse_kernel(spec)
     mdp, demo, task_options = TASKS[task](size, settings["seed"])
     mdp = as_given(mdp, settings["transitions"])
-    reward_model = task_options.get("reward_model")
-    num_params = reward_model.param_shape[0] if reward_model else mdp.num_states
-    mass_matrix = kernel_mass_matrix(kernel, metric or settings["mass_matrix"], num_params)
+    problem = make_problem(mdp, **task_options)
+    check_combination(*KERNELS[kernel], problem)
+    mass_matrix = kernel_mass_matrix(
+        kernel, metric or settings["mass_matrix"], problem, settings["warmup"]
+    )
     start = kernel_start(kernel, mass_matrix, settings["start"])
     row = {
         "task": task,

@@ -3,6 +3,7 @@
 import csv
 
 import numpy as np
+import numpyro.distributions as dist
 import pytest
 
 from experiments.benchmark import (
@@ -77,52 +78,101 @@ def test_benchmark_writes_csv(tmp_path):
     assert (tmp_path / "benchmark.md").read_text().startswith("| task | states | kernel")
 
 
+def _problem(free_values: int, prior):
+    """A gridworld problem with ``free_values`` values to sample (the first states fixed)."""
+    import math
+
+    from models.birl import BIRLProblem
+    from models.rewards import PartialStateReward
+    from models.worlds.gridworld import gridworld
+
+    side = math.isqrt(free_values - 1) + 1
+    states = side * side
+    fixed = {state: 0.0 for state in range(states - free_values)}
+    model = PartialStateReward(states, fixed) if fixed else None
+    mdp = gridworld(side, sparse=True, discount=0.9)
+    return BIRLProblem(mdp, prior, eta=1.0, reward_model=model)
+
+
 def test_metric_per_kernel_and_size():
     """The task default switches value space to diagonal above its Laplace limit (and
-    where the kernel takes no Laplace metric); an explicit metric a kernel cannot use
-    is an error, never a quiet swap."""
-    default = TASK_DEFAULTS["valuewalk"]["mass_matrix"]
-    assert kernel_mass_matrix("nuts-values-nojac", default, 144) == "laplace"
-    assert kernel_mass_matrix("nuts-values-nojac", default, 1024) == "diagonal"
-    assert kernel_mass_matrix("nuts", default, 144) == "diagonal"
-    assert kernel_mass_matrix("nuts-values-nojac", "laplace", 1024) == "laplace"
-    assert kernel_mass_matrix("mh-values", default, 10) == "diagonal"
-    assert kernel_mass_matrix("map-values", default, 10) == "none"
-    with pytest.raises(ValueError, match="dense Hessian"):
-        kernel_mass_matrix("nuts-values-nojac", "laplace", 10_000)
-    with pytest.raises(ValueError, match="mh-values does not take the laplace metric"):
-        kernel_mass_matrix("mh-values", "laplace", 10)
-    # the exact kernel's own default, which NUTS cannot run
-    assert kernel_mass_matrix("exact-values", default, 144) == "laplace-adapted"
-    # from fit's size for it, the averaged metric of fit's default route; diagonal where
-    # no dense Hessian is formed; below fit's size for a Laplace metric, its dense one
-    # shrunk over the warm-up windows
-    from inference.fit import MIN_AVERAGED_METRIC_VALUES, MIN_LAPLACE_METRIC_VALUES
-    from inference.tuning.laplace import MAX_DIMENSION
-
-    small = kernel_mass_matrix("exact-values", default, MIN_LAPLACE_METRIC_VALUES - 1)
-    assert small == "dense-shrunk"
-    assert kernel_mass_matrix("exact-values", default, MIN_LAPLACE_METRIC_VALUES) == (
-        "laplace-adapted"
+    where the kernel takes no Laplace metric); the exact kernel's default is fit's
+    default route's metric (inference.fit.default_metric) for the problem and the
+    warm-up, diagonal above the Laplace size limit; an explicit metric a kernel cannot
+    use is an error, never a quiet swap, and one too large for the problem is fit's."""
+    from experiments.benchmark import metric_name, parse_kernel
+    from inference import Laplace, Values
+    from inference.fit import (
+        MIN_AVERAGED_METRIC_VALUES,
+        MIN_LAPLACE_METRIC_VALUES,
+        default_metric,
+        plan_chains,
     )
-    assert kernel_mass_matrix("nuts-values", default, 10) == "laplace"
+    from inference.tuning.laplace import MAX_DIMENSION
+    from models.priors import uniform_box
 
-    below = kernel_mass_matrix("exact-values", default, MIN_AVERAGED_METRIC_VALUES - 1)
-    assert below == "laplace-adapted"
-    at = kernel_mass_matrix("exact-values", default, MIN_AVERAGED_METRIC_VALUES)
-    assert at == "laplace-averaged"
-    assert kernel_mass_matrix("exact-values", default, MAX_DIMENSION + 1) == "diagonal"
-    assert kernel_mass_matrix("nuts-values", default, 144) == "laplace"
-    # under the goal task's box, fit's default route's metric for the exact kernel only
-    boxed = TASK_DEFAULTS["goal"]["mass_matrix"]
-    assert kernel_mass_matrix("exact-values", boxed, 144) == "dense-shrunk"
-    assert kernel_mass_matrix("exact-values", boxed, MAX_DIMENSION) == "dense-shrunk"
-    assert kernel_mass_matrix("exact-values", boxed, MAX_DIMENSION + 1) == "diagonal"
-    assert kernel_mass_matrix("nuts-values", boxed, 144) == "diagonal"
+    normal, box = dist.Normal(0.0, 10.0), uniform_box(-1.0, 1.0)
+    default = TASK_DEFAULTS["valuewalk"]["mass_matrix"]
+    warmup = TASK_DEFAULTS["valuewalk"]["warmup"]
+
+    def metric(kernel, mass_matrix, free_values, prior=normal, num_warmup=warmup):
+        return kernel_mass_matrix(kernel, mass_matrix, _problem(free_values, prior), num_warmup)
+
+    assert metric("nuts-values-nojac", default, 144) == "laplace"
+    assert metric("nuts-values-nojac", default, 1024) == "diagonal"
+    assert metric("nuts", default, 144) == "diagonal"
+    assert metric("nuts-values-nojac", "laplace", 1024) == "laplace"
+    assert metric("mh-values", default, 10) == "diagonal"
+    assert metric("map-values", default, 10) == "none"
+    assert metric("nuts-values", default, 10) == "laplace"
+    assert metric("nuts-values", default, 144) == "laplace"
+    with pytest.raises(ValueError, match="mh-values does not take the laplace metric"):
+        metric("mh-values", "laplace", 10)
     with pytest.raises(ValueError, match="nuts-values does not take the dense-shrunk"):
-        kernel_mass_matrix("nuts-values", "dense-shrunk", 10)
+        metric("nuts-values", "dense-shrunk", 10)
     with pytest.raises(ValueError, match="nuts-values does not take the laplace-adapted"):
-        kernel_mass_matrix("nuts-values", "laplace-adapted", 10)
+        metric("nuts-values", "laplace-adapted", 10)
+    with pytest.raises(ValueError, match="nuts-values does not take the laplace-adapted"):
+        parse_kernel("nuts-values:laplace-adapted")
+    with pytest.raises(ValueError, match="policywalk takes no metric"):
+        parse_kernel("policywalk:diagonal")
+    assert parse_kernel("exact-values:laplace-averaged") == ("exact-values", "laplace-averaged")
+    # an explicit Laplace metric too large for the problem: fit refuses it
+    with pytest.raises(ValueError, match="dense 4097 x 4097 Hessian"):
+        plan_chains(_problem(MAX_DIMENSION + 1, normal), NUTS(), Values(), metric=Laplace())
+
+    # the exact kernel, under the Normal prior and the box, with the task's warm-up and
+    # one too short for an adaptation window: fit's metric, as fit names it
+    sizes = (
+        10,
+        MIN_LAPLACE_METRIC_VALUES - 1,
+        MIN_LAPLACE_METRIC_VALUES,
+        MIN_AVERAGED_METRIC_VALUES - 1,
+        MIN_AVERAGED_METRIC_VALUES,
+        MAX_DIMENSION,
+    )
+    for prior, mass_matrix in ((normal, default), (box, TASK_DEFAULTS["goal"]["mass_matrix"])):
+        for num_warmup in (warmup, 10):
+            for free_values in sizes:
+                problem = _problem(free_values, prior)
+                fits = metric_name(default_metric(problem, num_warmup))
+                mine = kernel_mass_matrix("exact-values", mass_matrix, problem, num_warmup)
+                assert mine == fits, (prior, num_warmup, free_values)
+            # no dense Hessian or adapted dense metric beyond the Laplace size limit
+            above = metric("exact-values", mass_matrix, MAX_DIMENSION + 1, prior, num_warmup)
+            assert above == "diagonal"
+    # what fit decides, by size, with the task's warm-up
+    assert metric("exact-values", default, MIN_LAPLACE_METRIC_VALUES - 1) == "dense-shrunk"
+    assert metric("exact-values", default, MIN_LAPLACE_METRIC_VALUES) == "laplace-adapted"
+    assert metric("exact-values", default, MIN_AVERAGED_METRIC_VALUES - 1) == "laplace-adapted"
+    assert metric("exact-values", default, MIN_AVERAGED_METRIC_VALUES) == "laplace-averaged"
+    assert metric("exact-values", default, MIN_LAPLACE_METRIC_VALUES - 1, num_warmup=10) == (
+        "laplace"
+    )
+    boxed = TASK_DEFAULTS["goal"]["mass_matrix"]
+    assert metric("exact-values", boxed, 144, box) == "dense-shrunk"
+    assert metric("exact-values", boxed, 144, box, num_warmup=10) == "diagonal"
+    assert metric("nuts-values", boxed, 144, box) == "diagonal"
 
 
 def test_target_accept_prob_replaces_the_kernels_own(tmp_path):
@@ -195,7 +245,8 @@ def test_no_jacobian_kernel_on_rewards():
     assert kernel_objects("policywalk", 0.5)[0] == PolicyWalk(step_size=0.5)
     assert set(KERNELS) >= {"nuts", "mh", "policywalk", "map", "nuts-values-nojac"}
     default = TASK_DEFAULTS["valuewalk"]["mass_matrix"]
-    assert kernel_mass_matrix("nuts-nojac", default, 144) == "diagonal"
+    problem = _problem(144, dist.Normal(0.0, 10.0))
+    assert kernel_mass_matrix("nuts-nojac", default, problem, 100) == "diagonal"
     rows = [
         {
             "task": "valuewalk",
