@@ -20,14 +20,18 @@ action targets another 0.02), stored as sparse successor lists, discount 0.9:
 
 Kernels: ``nuts`` and ``mh`` sample the rewards (value iteration inside the
 likelihood); ``nuts-values`` and ``mh-values`` sample the optimal values
-(:mod:`models.value_space`, Jacobian included; add ``-nojac`` to drop it, which is
-ValueWalk's default); ``nuts-nojac`` samples that no-Jacobian posterior on the
-rewards (a check of the value-space chains, which mixes badly beyond a few states:
-the dropped factor is piecewise constant); ``policywalk`` walks the reward
-lattice; ``map`` is the MAP search alone (wall time and memory only). The NUTS
+(:mod:`models.value_space`, Jacobian included); ``refractive-nuts`` samples them with
+:class:`~inference.RefractiveNUTS`, the stated posterior exactly. A ``-valuewalk``
+suffix samples ValueWalk's posterior instead (``posterior="valuewalk"``: the
+value-space Jacobian dropped, ValueWalk's default): ``nuts-values-valuewalk`` and
+``mh-values-valuewalk`` in value space, ``nuts-valuewalk`` on the rewards (a check of
+the value-space chains, which mixes badly beyond a few states: the dropped factor is
+piecewise constant); ``policywalk`` walks the reward lattice; ``map`` is the MAP
+search alone (wall time and memory only). The ``method`` column is the sampler
+(``nuts``, ``mh``, ``refractive-nuts``, ...), the ``kernel`` column the name here. The NUTS
 metric is the task's default for the parameterisation (on ``valuewalk``: Laplace in value space, see
 :mod:`inference.tuning.laplace`, diagonal on rewards), or ``--mass-matrix``, or per kernel
-as ``KERNEL:METRIC`` (e.g. ``nuts-values-nojac:diagonal``); it is recorded per row.
+as ``KERNEL:METRIC`` (e.g. ``nuts-values-valuewalk:diagonal``); it is recorded per row.
 The ``SLOW_KERNELS`` are skipped above ``--max-slow-states``.
 After the rows, ``agreement.csv`` compares every kernel's posterior mean and sd
 with a converged kernel that samples the same posterior.
@@ -47,7 +51,7 @@ which a second fit of the same structure does not pay; ``s_per_ess_without_compi
 is ``(wall_s - compile_s) / min_ess``. Per size also: one forward value
 iteration and one gradient, and the bytes per second of one Bellman sweep next to
 a NumPy matrix-vector product over a matrix of the same number of rows.
-For ``exact-values`` rows, after the fit (outside its wall time and memory): the time of
+For ``refractive-nuts`` rows, after the fit (outside its wall time and memory): the time of
 its leapfrog step and the fraction of it that the policy boundaries and box walls take
 (:mod:`experiments.plane_time`).
 
@@ -58,7 +62,7 @@ and kernels in :data:`EXPERIMENT`). Every option is an argument of
     from experiments.benchmark import run
     run([3, 6, 12, 32], ["nuts", "mh", "policywalk"], "DIR")
     run([3, 6, 12, 32], out="DIR", task="valuewalk")
-    run([100], ["map", "nuts-values-nojac"], "DIR", task="valuewalk", warmup=50, samples=50)
+    run([100], ["map", "nuts-values-valuewalk"], "DIR", task="valuewalk", warmup=50, samples=50)
 """
 
 from __future__ import annotations
@@ -160,14 +164,14 @@ KERNELS = {
     "map": (MAP(), Rewards()),
     "map-values": (MAP(), Values()),
     "nuts": (NUTS(), Rewards()),
-    "nuts-nojac": (NUTS(), Rewards(posterior="valuewalk")),
+    "nuts-valuewalk": (NUTS(), Rewards(posterior="valuewalk")),
     "mh": (MH(), Rewards()),
     "policywalk": (PolicyWalk(), Rewards()),
     "nuts-values": (NUTS(), Values()),
     "mh-values": (MH(), Values()),
-    "nuts-values-nojac": (NUTS(), Values(posterior="valuewalk")),
-    "exact-values": (RefractiveNUTS(), Values()),
-    "mh-values-nojac": (MH(), Values(posterior="valuewalk")),
+    "nuts-values-valuewalk": (NUTS(), Values(posterior="valuewalk")),
+    "refractive-nuts": (RefractiveNUTS(), Values()),
+    "mh-values-valuewalk": (MH(), Values(posterior="valuewalk")),
 }
 """The benchmark's kernels by name: the objects that :func:`inference.fit` runs."""
 METRICS = {
@@ -194,12 +198,12 @@ TASK_DEFAULTS = {
         # the exact kernel: fit's default under a box (inference.default_metric), a
         # dense metric from each warm-up window's draws shrunk toward their diagonal;
         # at 144 states trees of 42-46 leaves against 112-140 for the diagonal one
-        "mass_matrix": {"values": "diagonal", "reward": "diagonal", "exact-values": FIT_METRIC},
+        "mass_matrix": {"values": "diagonal", "reward": "diagonal", "refractive-nuts": FIT_METRIC},
     },
     "valuewalk": {
         "warmup": 100,
         "samples": 1000,
-        "methods": ["nuts", "nuts-values", "nuts-values-nojac", "policywalk"],
+        "methods": ["nuts", "nuts-values", "nuts-values-valuewalk", "policywalk"],
         "policywalk_step": 1.0,
         # chosen by measurement (docs/design/default-route.md): with 100 warm-up steps an
         # adapted diagonal metric leaves value-space NUTS with trees of ~270 steps and an ESS
@@ -218,7 +222,7 @@ TASK_DEFAULTS = {
         "mass_matrix": {
             "values": "laplace",
             "reward": "diagonal",
-            "exact-values": FIT_METRIC,
+            "refractive-nuts": FIT_METRIC,
             "laplace_max_params": 512,
         },
     },
@@ -228,7 +232,7 @@ WARM_START_STEP = 0.1
 DENSE_COMPARISON_STATES = 4096
 """Above this many states the NumPy dense matrix-vector comparison is skipped."""
 STARTS = ("prior", "map")
-SLOW_KERNELS = ("nuts", "nuts-nojac", "mh", "policywalk", "nuts-values", "mh-values")
+SLOW_KERNELS = ("nuts", "nuts-valuewalk", "mh", "policywalk", "nuts-values", "mh-values")
 """Kernels whose cost grows fast with the states (value iteration inside the likelihood,
 lattice walks, or an exact Jacobian that stalls): skipped above ``max_slow_states``."""
 
@@ -427,6 +431,12 @@ def kernel_objects(kernel: str, policywalk_step: float, target_accept_prob=None)
             )
         sampler = dataclasses.replace(sampler, target_accept_prob=target_accept_prob)
     return sampler, parameterisation
+
+
+def kernel_method(kernel: str) -> str:
+    """The sampler of the benchmark kernel ``kernel``: its name without the
+    parameterisation's and the posterior's suffixes (``nuts-values-valuewalk``: ``nuts``)."""
+    return kernel.removesuffix("-valuewalk").removesuffix("-values")
 
 
 def takes_target_accept_prob(kernel: str) -> bool:
@@ -636,7 +646,7 @@ def _measure(task: str, size: int, spec: str, settings: dict, planning: dict | N
     row = {
         "task": task,
         "states": mdp.num_states,
-        "method": kernel.split("-")[0],
+        "method": kernel_method(kernel),
         "kernel": kernel,
         "start": start,
         "transitions": settings["transitions"],
@@ -793,8 +803,9 @@ def _label(row: dict) -> str:
 def agreement(rows: list[dict]) -> list[dict]:
     """Each kernel's posterior mean and sd against a reference with the same target.
 
-    Two posteriors are sampled: the stated one (``exact``: every kernel but the
-    ``-nojac`` ones) and the one without the value-space Jacobian (``no-jacobian``).
+    Two posteriors are sampled, named as the parameterisation's ``posterior``: the
+    stated one (``stated``: every kernel but the ``-valuewalk`` ones) and ValueWalk's,
+    which drops the value-space Jacobian (``valuewalk``).
     Within each (task, states, posterior) the reference is the converged kernel
     (R-hat < 1.01) with the largest minimum ESS. ``max_z_mean`` is the largest
     ``|mean_k - mean_ref| / sqrt(mcse_k^2 + mcse_ref^2)`` over the rewards (about 4
@@ -805,7 +816,7 @@ def agreement(rows: list[dict]) -> list[dict]:
     for row in rows:
         if "moments" not in row:
             continue
-        target = "no-jacobian" if row["kernel"].endswith("-nojac") else "exact"
+        target = KERNELS[row["kernel"]][1].posterior
         groups.setdefault((row["task"], row["states"], target), []).append(row)
     out = []
     for (task, states, target), members in groups.items():
@@ -882,7 +893,7 @@ def add_arguments(parser) -> None:
         type=float,
         default=None,
         help="benchmark: the step-size adaptation's acceptance target of every kernel run "
-        "(NUTS, MH, exact-values; default: each kernel's own)",
+        "(NUTS, MH, refractive-nuts; default: each kernel's own)",
     )
     parser.add_argument(
         "--start",

@@ -16,8 +16,10 @@ equally spaced from the fit's draws:
 * ``policywalk``: PolicyWalk with step 0.25 on the uniform box ``[-1, 1]^3``, whose
   posterior lives on the lattice of cell centres: its truths come from the uniform
   prior on that lattice (8 points per state);
-* ``valuewalk``: NUTS in value space without the Jacobian (ValueWalk's target
-  ``p(r | H) / det(I - gamma P_pi(r))``), ranked against truths from the stated
+* ``refractive-nuts``: RefractiveNUTS in value space (the stated posterior, exactly),
+  the same prior;
+* ``valuewalk``: NUTS in value space on ValueWalk's posterior, which drops the Jacobian
+  (``p(r | H) / det(I - gamma P_pi(r))``), ranked against truths from the stated
   ``Normal(0, 1)`` prior: it targets another posterior, so it may show as
   miscalibrated.
 
@@ -84,7 +86,7 @@ SAMPLERS = {
     "nuts": (NUTS(), Rewards()),
     "mh": (MH(), Rewards()),
     "policywalk": (PolicyWalk(step_size=POLICYWALK_STEP), Rewards()),
-    "exact-values": (RefractiveNUTS(), Values()),
+    "refractive-nuts": (RefractiveNUTS(), Values()),
     "valuewalk": (NUTS(), Values(posterior="valuewalk")),
 }
 #: draws per fit relative to ``num_samples`` (and ``num_warmup``): the random walks and

@@ -13,6 +13,7 @@ from experiments.benchmark import (
     TASK_DEFAULTS,
     agreement,
     kernel_mass_matrix,
+    kernel_method,
     kernel_objects,
     planning_speed,
     run,
@@ -40,7 +41,7 @@ def test_valuewalk_task_matches_its_specification():
 def test_benchmark_writes_csv(tmp_path):
     rows = run(
         [2],
-        ["nuts", "nuts-values-nojac", "nuts-values-nojac:diagonal", "exact-values"],
+        ["nuts", "nuts-values-valuewalk", "nuts-values-valuewalk:diagonal", "refractive-nuts"],
         tmp_path,
         task="valuewalk",
         warmup=20,
@@ -60,7 +61,8 @@ def test_benchmark_writes_csv(tmp_path):
     assert [float(r["target_accept_prob"]) for r in written] == [
         KERNELS[r["kernel"]][0].target_accept_prob for r in written
     ]
-    assert {r["kernel"] for r in written} == {"nuts", "nuts-values-nojac", "exact-values"}
+    assert {r["kernel"] for r in written} == {"nuts", "nuts-values-valuewalk", "refractive-nuts"}
+    assert [r["method"] for r in written] == ["nuts", "nuts", "nuts", "refractive-nuts"]
     # the leapfrog step's timing: the refractive row only
     assert all(r[c] == "" for r in written[:3] for c in PLANE_TIME_COLUMNS)
     assert float(written[3]["leaf_time_us"]) > 0
@@ -118,10 +120,10 @@ def test_metric_per_kernel_and_size():
     def metric(kernel, mass_matrix, free_values, prior=normal, num_warmup=warmup):
         return kernel_mass_matrix(kernel, mass_matrix, _problem(free_values, prior), num_warmup)
 
-    assert metric("nuts-values-nojac", default, 144) == "laplace"
-    assert metric("nuts-values-nojac", default, 1024) == "diagonal"
+    assert metric("nuts-values-valuewalk", default, 144) == "laplace"
+    assert metric("nuts-values-valuewalk", default, 1024) == "diagonal"
     assert metric("nuts", default, 144) == "diagonal"
-    assert metric("nuts-values-nojac", "laplace", 1024) == "laplace"
+    assert metric("nuts-values-valuewalk", "laplace", 1024) == "laplace"
     assert metric("mh-values", default, 10) == "diagonal"
     assert metric("map-values", default, 10) == "none"
     assert metric("nuts-values", default, 10) == "laplace"
@@ -136,7 +138,10 @@ def test_metric_per_kernel_and_size():
         parse_kernel("nuts-values:laplace-adapted")
     with pytest.raises(ValueError, match="policywalk takes no metric"):
         parse_kernel("policywalk:diagonal")
-    assert parse_kernel("exact-values:laplace-averaged") == ("exact-values", "laplace-averaged")
+    assert parse_kernel("refractive-nuts:laplace-averaged") == (
+        "refractive-nuts",
+        "laplace-averaged",
+    )
     # an explicit Laplace metric too large for the problem: fit refuses it
     with pytest.raises(ValueError, match="dense 4097 x 4097 Hessian"):
         plan_chains(_problem(MAX_DIMENSION + 1, normal), NUTS(), Values(), metric=Laplace())
@@ -156,33 +161,33 @@ def test_metric_per_kernel_and_size():
             for free_values in sizes:
                 problem = _problem(free_values, prior)
                 fits = metric_name(default_metric(problem, num_warmup))
-                mine = kernel_mass_matrix("exact-values", mass_matrix, problem, num_warmup)
+                mine = kernel_mass_matrix("refractive-nuts", mass_matrix, problem, num_warmup)
                 assert mine == fits, (prior, num_warmup, free_values)
             # no dense Hessian or adapted dense metric beyond the Laplace size limit
-            above = metric("exact-values", mass_matrix, MAX_DIMENSION + 1, prior, num_warmup)
+            above = metric("refractive-nuts", mass_matrix, MAX_DIMENSION + 1, prior, num_warmup)
             assert above == "diagonal"
     # what fit decides, by size, with the task's warm-up
-    assert metric("exact-values", default, MIN_LAPLACE_METRIC_VALUES - 1) == "dense-shrunk"
-    assert metric("exact-values", default, MIN_LAPLACE_METRIC_VALUES) == "laplace-adapted"
-    assert metric("exact-values", default, MIN_AVERAGED_METRIC_VALUES - 1) == "laplace-adapted"
-    assert metric("exact-values", default, MIN_AVERAGED_METRIC_VALUES) == "laplace-averaged"
-    assert metric("exact-values", default, MIN_LAPLACE_METRIC_VALUES - 1, num_warmup=10) == (
+    assert metric("refractive-nuts", default, MIN_LAPLACE_METRIC_VALUES - 1) == "dense-shrunk"
+    assert metric("refractive-nuts", default, MIN_LAPLACE_METRIC_VALUES) == "laplace-adapted"
+    assert metric("refractive-nuts", default, MIN_AVERAGED_METRIC_VALUES - 1) == "laplace-adapted"
+    assert metric("refractive-nuts", default, MIN_AVERAGED_METRIC_VALUES) == "laplace-averaged"
+    assert metric("refractive-nuts", default, MIN_LAPLACE_METRIC_VALUES - 1, num_warmup=10) == (
         "laplace"
     )
     boxed = TASK_DEFAULTS["goal"]["mass_matrix"]
-    assert metric("exact-values", boxed, 144, box) == "dense-shrunk"
-    assert metric("exact-values", boxed, 144, box, num_warmup=10) == "diagonal"
+    assert metric("refractive-nuts", boxed, 144, box) == "dense-shrunk"
+    assert metric("refractive-nuts", boxed, 144, box, num_warmup=10) == "diagonal"
     assert metric("nuts-values", boxed, 144, box) == "diagonal"
 
 
 def test_target_accept_prob_replaces_the_kernels_own(tmp_path):
     """``target_accept_prob`` reaches the kernel object; a kernel without a step-size
     target, or a value outside (0, 1), is refused before any row runs."""
-    default = KERNELS["exact-values"][0].target_accept_prob
-    assert kernel_objects("exact-values", 1.0)[0].target_accept_prob == default
-    assert kernel_objects("exact-values", 1.0, 0.7)[0].target_accept_prob == 0.7
+    default = KERNELS["refractive-nuts"][0].target_accept_prob
+    assert kernel_objects("refractive-nuts", 1.0)[0].target_accept_prob == default
+    assert kernel_objects("refractive-nuts", 1.0, 0.7)[0].target_accept_prob == 0.7
     assert kernel_objects("mh", 1.0, 0.3)[0].target_accept_prob == 0.3
-    assert KERNELS["exact-values"][0].target_accept_prob == default  # not changed in place
+    assert KERNELS["refractive-nuts"][0].target_accept_prob == default  # not changed in place
     with pytest.raises(ValueError, match="policywalk has none"):
         kernel_objects("policywalk", 0.1, 0.7)
     with pytest.raises(ValueError, match="map-values has none"):
@@ -197,7 +202,7 @@ def test_benchmark_starts_chains_at_the_map(tmp_path):
     """``start="map"``: recorded per row; Laplace rows keep their own start."""
     rows = run(
         [2],
-        ["map-values", "nuts-values-nojac:diagonal", "nuts-values-nojac"],
+        ["map-values", "nuts-values-valuewalk:diagonal", "nuts-values-valuewalk"],
         tmp_path,
         task="valuewalk",
         warmup=20,
@@ -226,27 +231,31 @@ def test_agreement_compares_kernels_with_the_same_target():
     rows = [
         row("nuts", [0.0, 0.0], ess=500.0),
         row("nuts-values", [0.0, 0.5], rhat=1.5),  # 0.5 / hypot(0.1, 0.1) = 3.54
-        row("nuts-values-nojac", [3.0, 3.0]),  # alone with its target: nothing to compare
+        row("nuts-values-valuewalk", [3.0, 3.0]),  # alone with its target: nothing to compare
         {"task": "valuewalk", "states": 5, "kernel": "policywalk"},  # skipped row
     ]
     (result,) = agreement(rows)
     assert result["kernel"] == "nuts-values:diagonal"
     assert result["reference"] == "nuts:diagonal"
-    assert result["posterior"] == "exact"
+    assert result["posterior"] == "stated"
     np.testing.assert_allclose(result["max_z_mean"], 0.5 / np.hypot(0.1, 0.1))
     assert result["max_sd_ratio_error"] == 0.0
 
 
-def test_no_jacobian_kernel_on_rewards():
-    """``nuts-nojac``: reward-space NUTS on the no-Jacobian posterior, compared with
+def test_valuewalk_kernel_on_rewards():
+    """``nuts-valuewalk``: reward-space NUTS on ValueWalk's posterior, compared with
     the value-space chains of that posterior."""
-    kernel, parameterisation = kernel_objects("nuts-nojac", 0.1)
+    kernel, parameterisation = kernel_objects("nuts-valuewalk", 0.1)
     assert (kernel, parameterisation) == (NUTS(), Rewards(posterior="valuewalk"))
     assert kernel_objects("policywalk", 0.5)[0] == PolicyWalk(step_size=0.5)
-    assert set(KERNELS) >= {"nuts", "mh", "policywalk", "map", "nuts-values-nojac"}
+    # the method column: the sampler, whatever the space and the posterior
+    methods = {name: kernel_method(name) for name in ("nuts-valuewalk", "mh-values-valuewalk")}
+    assert methods == {"nuts-valuewalk": "nuts", "mh-values-valuewalk": "mh"}
+    assert kernel_method("refractive-nuts") == "refractive-nuts"
+    assert set(KERNELS) >= {"nuts", "mh", "policywalk", "map", "nuts-values-valuewalk"}
     default = TASK_DEFAULTS["valuewalk"]["mass_matrix"]
     problem = _problem(144, dist.Normal(0.0, 10.0))
-    assert kernel_mass_matrix("nuts-nojac", default, problem, 100) == "diagonal"
+    assert kernel_mass_matrix("nuts-valuewalk", default, problem, 100) == "diagonal"
     rows = [
         {
             "task": "valuewalk",
@@ -257,10 +266,10 @@ def test_no_jacobian_kernel_on_rewards():
             "min_ess": ess,
             "moments": {"mean": np.zeros(2), "sd": np.ones(2), "mcse": np.full(2, 0.1)},
         }
-        for kernel, ess in (("nuts-nojac", 100.0), ("nuts-values-nojac", 500.0))
+        for kernel, ess in (("nuts-valuewalk", 100.0), ("nuts-values-valuewalk", 500.0))
     ]
     (result,) = agreement(rows)
-    assert (result["kernel"], result["posterior"]) == ("nuts-nojac:diagonal", "no-jacobian")
+    assert (result["kernel"], result["posterior"]) == ("nuts-valuewalk:diagonal", "valuewalk")
 
 
 def test_planning_row_counts_warm_start_sweeps():

@@ -243,7 +243,7 @@ def test_the_benchmark_command_counts_what_its_rows_loaded(tmp_path):
         "--sizes",
         "2",
         "--methods",
-        "exact-values",
+        "refractive-nuts",
         "--warmup",
         "20",
         "--samples",
