@@ -1,0 +1,152 @@
+"""Fitting the hierarchical trial-by-trial model of many participants.
+
+:func:`fit_participants` samples :func:`models.participants.participants_model` by
+NUTS (:class:`inference.kernels.NUTS`'s NumPyro kernel, through the same chain runtime
+as :func:`inference.fit`: :func:`inference.runtime.sampling.run_chain` and
+:func:`~inference.runtime.sampling.map_chains`) and returns an ArviZ ``DataTree`` with
+the posterior, the sampler's statistics and the per-block log-likelihood (group
+``log_likelihood``, variable ``block``, dims ``participant`` and ``block``): the unit
+PSIS-LOO leaves out is one participant's block.
+
+The whole run (initialisation, warm-up, draws, every chain) is one ``jax.jit`` whose
+static argument is the model's structure (learner, sizes, conditions, run lengths)
+and whose data are arguments: a second fit of the same structure -- another dataset of
+the same shape, a simulated one in a recovery study -- runs the compiled program
+again instead of compiling it.
+"""
+
+import functools
+
+import arviz as az
+import jax
+import numpy as np
+from numpyro.infer.util import initialize_model
+
+from inference.kernels import NUTS
+from inference.runtime.programs import count_trace
+from inference.runtime.sampling import Plan, map_chains, run_chain
+from inference.tuning.metric import Diagonal
+from models.checks import check_count, check_seed
+from models.learners import LEARNERS
+from models.participants import (
+    demonstrated_conditions,
+    num_local_states,
+    participants_data,
+    participants_model,
+    population_sites,
+)
+from models.trials import Trials
+
+__all__ = ["fit_participants", "ParticipantsFit"]
+
+
+
+class ParticipantsFit:
+    """A fitted hierarchical model.
+
+    Attributes:
+        idata: the ArviZ ``DataTree`` (``posterior``, ``sample_stats``,
+            ``log_likelihood``).
+        learner: the learner fitted.
+        trials: the :class:`~models.trials.Trials` it was fitted to.
+        population: the population-level site names (what convergence is judged on).
+    """
+
+    def __init__(self, idata, learner: str, trials: Trials, population: tuple[str, ...]):
+        self.idata, self.learner, self.trials, self.population = idata, learner, trials, population
+
+    def summary(self):
+        """ArviZ's summary of the population-level sites."""
+        return az.summary(self.idata, var_names=list(self.population))
+
+
+@functools.partial(jax.jit, static_argnames=("options", "plan"))
+def _program(options: tuple, plan: Plan, key, data):
+    """``(samples, stats)`` of every chain, ``[chains, draws, ...]``."""
+    count_trace("participants")
+    model = functools.partial(participants_model, **dict(options))
+    key_init, key_chains = jax.random.split(key)
+    keys = jax.random.split(key_chains, plan.num_chains)
+    _, potential_fn, postprocess, _ = initialize_model(key_init, model, model_args=(data,))
+
+    def initial(key):
+        return initialize_model(key, model, model_args=(data,))[0].z
+
+    starts = jax.vmap(initial)(keys)
+    kernel = plan.kernel.mcmc_kernel(potential_fn=potential_fn, metric=plan.metric)
+    chain = functools.partial(run_chain, kernel, plan, model_args=(), postprocess=postprocess)
+    return map_chains(chain, plan, keys, starts)
+
+
+def fit_participants(
+    trials: Trials,
+    learner: str,
+    *,
+    eta: float | None = 1.0,
+    num_warmup: int = 1000,
+    num_samples: int = 1000,
+    num_chains: int = 2,
+    seed: int = 0,
+) -> ParticipantsFit:
+    """Sample the hierarchical model of ``learner`` given every participant's trials.
+
+    Args:
+        trials: :func:`models.trials.trials_from_table` of the experiment.
+        learner: one of :data:`models.learners.LEARNERS`.
+        eta: the demonstrator's rationality assumed by ``goal_inference`` (fixed), or
+            ``None`` to infer it per participant; must be left at its default for
+            the other learners, which do not use it.
+        num_warmup, num_samples: per chain.
+        num_chains: chains, in parallel where there are as many devices
+            (:func:`inference.use_cpu_cores`), else one after the other.
+        seed: the PRNG seed.
+
+    Raises:
+        ValueError: an unknown learner, ``eta`` given to a learner that does not use it
+            or not positive, a bad count or seed.
+    """
+    if learner not in LEARNERS:
+        raise ValueError(f"learner must be one of {LEARNERS}, got {learner!r}")
+    if not isinstance(trials, Trials):
+        raise ValueError(f"trials must be models.trials.Trials, got {type(trials).__name__}")
+    if learner != "goal_inference" and eta != 1.0:
+        raise ValueError(f"eta applies to the goal_inference learner only, not {learner!r}")
+    if eta is not None and (isinstance(eta, bool) or not float(eta) > 0):
+        raise ValueError(f"eta must be a positive number or None (latent), got {eta!r}")
+    num_warmup = check_count("num_warmup", num_warmup)
+    num_samples = check_count("num_samples", num_samples)
+    num_chains = check_count("num_chains", num_chains)
+    seed = check_seed(seed)
+
+    data = participants_data(trials, eta=eta)
+    options = dict(
+        learner=learner,
+        num_states=num_local_states(data),
+        num_actions=trials.num_actions,
+        num_conditions=len(trials.conditions),
+        demonstrated=demonstrated_conditions(trials),
+        eta=eta,
+    )
+    parallel = 1 < num_chains <= jax.local_device_count()
+    plan = Plan(
+        kernel=NUTS(),
+        parameterisation=None,
+        metric=Diagonal(),
+        num_warmup=num_warmup,
+        num_samples=num_samples,
+        num_chains=num_chains,
+        chain_method="parallel" if parallel else "sequential",
+        start=False,
+    )
+    samples, stats = _program(tuple(sorted(options.items())), plan, jax.random.key(seed), data)
+    draws = {k: np.asarray(v) for k, v in samples.items()}
+    block = draws.pop("block_log_lik")
+    idata = az.from_dict(
+        {
+            "posterior": draws,
+            "sample_stats": {k: np.asarray(v) for k, v in stats.items()},
+            "log_likelihood": {"block": block},
+        },
+        dims={"block": ["participant", "block"]},
+    )
+    return ParticipantsFit(idata, learner, trials, population_sites(learner, eta))

@@ -1,0 +1,195 @@
+"""A hierarchical model of many participants' trial-by-trial choices (NumPyro).
+
+Every participant-level parameter is drawn from a population distribution,
+non-centred (a population location and scale, and a standard-normal offset per
+participant), on an unconstrained scale:
+
+    alpha_p   = sigmoid(mu_alpha + sd_alpha z_alpha_p)          learning rate
+    beta_p    = exp(mu_beta + sd_beta z_beta_p)                 choice sensitivity
+    alpha_i   = sigmoid(mu_alpha_i[c] + sd_alpha_i z_alpha_i_p)  imitation rate in
+                                                                 condition c (decision
+                                                                 biasing, value shaping)
+    lambda_G  = sigmoid(mu_lambda_G[c] + sd_lambda_G z_p)        goal weight in condition
+                                                                 c (goal inference;
+                                                                 lambda_A = 1 - lambda_G)
+    eta_p     = exp(mu_eta + sd_eta z_eta_p)                     where eta is latent
+
+Conditions enter as population-level locations: ``mu_alpha_i[c]`` (or
+``mu_lambda_G[c]``) for each condition ``c`` in which a demonstrator was watched, so a
+difference between conditions (skilled against unskilled, say) is a difference of these
+with its posterior. In a condition without a demonstrator the imitation parameter does
+nothing (``alpha_i = 0``, ``lambda_G = 0``): it would only be confounded with ``beta``.
+Participants keep one offset across conditions, so a within-participant design shares
+each participant's tendency to imitate.
+
+The likelihood of each block is :func:`models.learners.block_log_likelihood`, vmapped
+over blocks and participants; the per-block log-likelihoods are kept (site
+``block_log_lik``, ``[P, B]``) for leave-one-block-out cross-validation.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import numpyro
+import numpyro.distributions as dist
+
+from models.learners import (
+    LEARNERS,
+    LearnerParams,
+    block_log_likelihood,
+    goal_values,
+    watched_counts,
+)
+from models.trials import Trials
+
+__all__ = [
+    "participants_data",
+    "num_local_states",
+    "demonstrated_conditions",
+    "participants_model",
+    "population_sites",
+]
+
+_BLOCK_FIELDS = ("states", "actions", "own", "watched", "outcomes", "seen")
+
+
+def participants_data(trials: Trials, *, eta: float | None = 1.0) -> dict:
+    """The arrays the model conditions on, as a dict of NumPy arrays (a pytree).
+
+    Each block's states are renumbered ``0..k-1`` in order of appearance (learning
+    starts afresh in every block, so only the states a block shows matter), which
+    keeps the value tables as small as the largest block's set of states. Where
+    ``eta`` is fixed the goal values of every trial are data, computed here once.
+
+    Returns:
+        ``{field: [P, B, T]}`` for the trial fields, ``q_goal`` ``[P, B, T, A]`` (zeros
+        where ``eta`` is latent), ``block_conditions`` and ``block_valid`` ``[P, B]``.
+    """
+    data = {name: np.asarray(getattr(trials, name)) for name in _BLOCK_FIELDS}
+    data["outcomes"] = data["outcomes"].astype(float)
+    data["states"] = _local_states(data["states"], data["own"] | data["watched"])
+    num_local = int(data["states"].max()) + 1
+    data["block_conditions"] = np.asarray(trials.block_conditions)
+    data["block_valid"] = np.asarray(trials.block_valid)
+    shape = data["states"].shape + (trials.num_actions,)
+    data["q_goal"] = np.zeros(shape)
+    if eta is not None and trials.num_actions == 2:
+        counts = jax.vmap(
+            jax.vmap(watched_counts, in_axes=(0, 0, 0, None, None)), in_axes=(0, 0, 0, None, None)
+        )(data["states"], data["actions"], data["watched"], num_local, trials.num_actions)
+        data["q_goal"] = np.asarray(goal_values(counts, float(eta)))
+    return data
+
+
+def _local_states(states: np.ndarray, real: np.ndarray) -> np.ndarray:
+    """``[P, B, T]`` each block's states renumbered in order of appearance."""
+    local = np.zeros_like(states)
+    for index in np.ndindex(states.shape[:2]):
+        shown = states[index][real[index]]
+        order = {s: i for i, s in enumerate(dict.fromkeys(shown.tolist()))}
+        local[index] = [order.get(s, 0) for s in states[index].tolist()]
+    return local
+
+
+def num_local_states(data: dict) -> int:
+    """The value table's number of states: the most any block shows."""
+    return int(np.max(data["states"])) + 1
+
+
+def demonstrated_conditions(trials: Trials) -> tuple[int, ...]:
+    """The indices of the conditions in which some demonstrator's choice was watched."""
+    watched = np.asarray(trials.watched).any(-1)  # [P, B]
+    return tuple(sorted({int(c) for c in np.asarray(trials.block_conditions)[watched]}))
+
+
+def _population(name: str, shape=(), *, loc: float = 0.0, scale: float = 1.5):
+    return numpyro.sample(f"mu_{name}", dist.Normal(loc, scale).expand(shape).to_event(len(shape)))
+
+
+def _participants(name: str, num: int, sd_scale: float = 1.0):
+    sd = numpyro.sample(f"sd_{name}", dist.HalfNormal(sd_scale))
+    with numpyro.plate("participants", num):
+        z = numpyro.sample(f"z_{name}", dist.Normal(0.0, 1.0))
+    return sd * z
+
+
+def participants_model(
+    data: dict,
+    *,
+    learner: str,
+    num_states: int,
+    num_actions: int,
+    num_conditions: int,
+    demonstrated: tuple[int, ...],
+    eta: float | None = 1.0,
+    q0: float = 0.5,
+):
+    """The hierarchical model (module docstring) of every participant's own choices.
+
+    Args:
+        data: :func:`participants_data` of the trials.
+        learner: one of :data:`models.learners.LEARNERS`.
+        num_states: :func:`num_local_states` of ``data``; num_actions: the task's.
+        num_conditions: the number of conditions (``len(trials.conditions)``).
+        demonstrated: :func:`demonstrated_conditions` of the trials.
+        eta: the demonstrator's rationality assumed by goal inference (the one
+            ``data`` was made with), or ``None`` for a latent one per participant
+            (hierarchical too).
+        q0: the values every block starts from.
+    """
+    num_participants = data["states"].shape[0]
+    alpha = jax.nn.sigmoid(_population("alpha") + _participants("alpha", num_participants))
+    beta = jnp.exp(
+        _population("beta", loc=1.5, scale=1.0) + _participants("beta", num_participants)
+    )
+    zeros = jnp.zeros((num_participants, num_conditions))
+    imitation = zeros  # [P, C] alpha_i or lambda_G
+    eta_p = jnp.full(num_participants, 1.0 if eta is None else float(eta))
+    if learner != "private" and demonstrated:
+        name = "lambda_G" if learner == "goal_inference" else "alpha_i"
+        mu = _population(name, (len(demonstrated),))
+        offsets = _participants(name, num_participants)
+        rate = jax.nn.sigmoid(mu[None, :] + offsets[:, None])  # [P, len(demonstrated)]
+        imitation = zeros.at[:, jnp.asarray(demonstrated)].set(rate)
+        numpyro.deterministic(f"population_{name}", jax.nn.sigmoid(mu))
+    if learner == "goal_inference" and eta is None:
+        eta_p = jnp.exp(_population("eta", scale=1.0) + _participants("eta", num_participants, 0.5))
+    block_imitation = jnp.take_along_axis(imitation, data["block_conditions"], axis=1)  # [P, B]
+
+    fixed_goal = eta is not None
+
+    def one_block(a, b, rate, e, block, q_goal):
+        weights = jnp.stack([1.0 - rate, rate])
+        params = LearnerParams(alpha=a, beta=b, alpha_i=rate, weights=weights, eta=e)
+        return block_log_likelihood(
+            learner,
+            params,
+            block,
+            num_states=num_states,
+            num_actions=num_actions,
+            q0=q0,
+            q_goal=q_goal if fixed_goal else None,
+        )
+
+    blocks = tuple(data[name] for name in _BLOCK_FIELDS)
+    over_blocks = jax.vmap(one_block, in_axes=(None, None, 0, None, 0, 0))
+    over_participants = jax.vmap(over_blocks, in_axes=(0, 0, 0, 0, 0, 0))
+    log_lik = over_participants(alpha, beta, block_imitation, eta_p, blocks, data["q_goal"])
+    log_lik = jnp.where(data["block_valid"], log_lik, 0.0)
+    numpyro.deterministic("block_log_lik", log_lik)
+    numpyro.factor("choices", log_lik.sum())
+
+
+def population_sites(learner: str, eta: float | None = 1.0) -> tuple[str, ...]:
+    """The population-level sites of a learner's model (what convergence is judged on)."""
+    if learner not in LEARNERS:
+        raise ValueError(f"learner must be one of {LEARNERS}, got {learner!r}")
+    sites = ["mu_alpha", "sd_alpha", "mu_beta", "sd_beta"]
+    if learner != "private":
+        name = "lambda_G" if learner == "goal_inference" else "alpha_i"
+        sites += [f"mu_{name}", f"sd_{name}"]
+    if learner == "goal_inference" and eta is None:
+        sites += ["mu_eta", "sd_eta"]
+    return tuple(sites)
