@@ -142,6 +142,16 @@ class BIRLProblem:
                 f"reward_model gives rewards of shape {reward.shape}; expected "
                 f"[{mdp.num_states}] or [{mdp.num_states}, {mdp.num_actions}]"
             )
+        if reward.shape == (mdp.num_states,) and mdp.num_actions > 1:
+            if mdp.actions_differ() is False:
+                raise ValueError(
+                    "a state reward cannot tell this MDP's actions apart: every action "
+                    "leads to the same successor distribution in every state, so Q_r(x, a) "
+                    "is the same for all a and a demonstration says nothing about r (the "
+                    "posterior would be the prior); use "
+                    f"StateActionReward({mdp.num_states}, {mdp.num_actions}), or features "
+                    "of the actions in LinearReward"
+                )
 
     # -- pytree ------------------------------------------------------------------------
     def tree_flatten(self):

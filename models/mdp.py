@@ -354,6 +354,27 @@ class MDP:
             )
         return self._planes
 
+    def actions_differ(self) -> bool | None:
+        """Whether some state has two actions with different successor distributions.
+
+        ``False`` means a state reward cannot tell the actions apart: ``Q_r(x, a)`` is
+        then the same for every ``a``. ``None`` where the rows are not on the host (an
+        MDP rebuilt inside a trace). Rows are compared to within ``1e-12``, as sets of
+        ``(successor, probability)`` pairs for successor lists.
+        """
+        if self._rows is None:
+            return None
+        probs = np.asarray(self._rows.probs, dtype=float)
+        if self._rows.indices is None:
+            return not np.allclose(probs, probs[:1], rtol=0.0, atol=1e-12)
+        indices = np.broadcast_to(np.asarray(self._rows.indices), probs.shape)
+        keyed = np.where(probs > 0, indices, -1)  # padding of weight zero sorts first
+        order = np.argsort(keyed, axis=-1, kind="stable")
+        keyed = np.take_along_axis(keyed, order, axis=-1)
+        probs = np.take_along_axis(probs, order, axis=-1)
+        same = (keyed == keyed[:1]).all() and np.allclose(probs, probs[:1], rtol=0.0, atol=1e-12)
+        return not same
+
     @property
     def plane_partners(self) -> tuple:
         return self.plane_tables()[0]

@@ -3,7 +3,7 @@
 import jax
 import numpy as np
 import pytest
-from conftest import random_mdp_arrays
+from conftest import THREE_STATE_TRANSITIONS, random_mdp_arrays
 
 from models import MDP, BIRLProblem, Demonstration, uniform_box
 from models.mdp import MIN_SPARSE_STATES, prefers_sparse
@@ -328,3 +328,35 @@ def test_problem_backup_reads_planning():
         mdp, uniform_box(), planning={"backup_kind": "soft", "soft_temperature": 0.5}
     )
     assert soft.backup == ("soft", 0.5)
+
+
+def _bandit(num_states=1):
+    """Every action leads to the same place: only a state-action reward can tell them apart."""
+    return MDP(np.ones((2, num_states, num_states)) / num_states, discount=0.9)
+
+
+@pytest.mark.parametrize("num_states", [1, 3])
+def test_a_state_reward_that_cannot_tell_the_actions_apart_is_refused(num_states):
+    import numpyro.distributions as dist
+
+    from inference import fit
+    from models import BIRLProblem, Demonstration, StateActionReward
+
+    mdp = _bandit(num_states)
+    assert mdp.actions_differ() is False
+    demo = Demonstration(mdp, [0, 0, 0], [1, 1, 0])
+    with pytest.raises(ValueError, match="cannot tell this MDP's actions apart.*StateActionReward"):
+        fit(mdp, demo, dist.Normal(0.0, 1.0), num_warmup=10, num_samples=10)
+    with pytest.raises(ValueError, match="cannot tell this MDP's actions apart"):
+        BIRLProblem(mdp, dist.Normal(0.0, 1.0))
+    BIRLProblem(mdp, dist.Normal(0.0, 1.0), reward_model=StateActionReward(num_states, 2))
+
+
+def test_actions_differ_on_successor_lists_whatever_their_order():
+    probs = np.array([[[0.3, 0.7], [1.0, 0.0]], [[0.7, 0.3], [1.0, 0.0]]])  # [A, S, K]
+    listed = {"successor_probs": probs, "discount": 0.9, "storage": "sparse"}
+    same = MDP(successors=np.array([[[0, 1], [1, 0]], [[1, 0], [1, 1]]]), **listed)
+    other = MDP(successors=np.array([[[0, 1], [1, 0]], [[0, 1], [1, 0]]]), **listed)
+    assert same.actions_differ() is False
+    assert other.actions_differ() is True
+    assert MDP(THREE_STATE_TRANSITIONS, discount=0.9).actions_differ() is True
