@@ -299,11 +299,15 @@ def _diagnosis(prior: float, likelihood: float, threshold: float = THRESHOLD) ->
 
 
 def _components(dataset, variable: str) -> list[tuple[str, float]]:
+    """``(label, value)`` of every component of ``variable``, of any rank: the labels of a
+    ``[S, A]`` reward are ``"x,a"`` (their coordinates, joined), of a scalar ``""``."""
     values = dataset[variable]
-    if values.ndim == 0:
-        return [("", float(values))]
-    dim = values.dims[0]
-    return [(str(label), float(v)) for label, v in zip(values[dim].values, values.values)]
+    labels = [values[dim].values for dim in values.dims]
+    array = np.asarray(values.values)
+    return [
+        (",".join(str(axis[i]) for axis, i in zip(labels, index)), float(array[index]))
+        for index in np.ndindex(array.shape)
+    ]
 
 
 def precise_log_likelihood(posterior) -> np.ndarray:

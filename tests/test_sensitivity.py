@@ -17,12 +17,14 @@ from models import MDP, BIRLProblem, Demonstration
 FOUR_ACTIONS = random_mdp_arrays(np.random.default_rng(7), 3, 4)
 
 
-def _posterior(prior, demo_actions=(1, 2, 0, 3, 1, 2), eta=2.0, seed=0, draws=250):
+def _posterior(
+    prior, demo_actions=(1, 2, 0, 3, 1, 2), eta=2.0, seed=0, draws=250, reward_model=None
+):
     """A :class:`Posterior` holding prior draws: what the helpers compute is a function of
     the draws and their densities alone, whatever sampled them."""
     mdp = MDP(FOUR_ACTIONS, discount=0.9)
     demo = Demonstration(mdp, states=[0, 1, 1, 2, 2, 2], actions=list(demo_actions))
-    problem = BIRLProblem(mdp, prior, eta=eta)
+    problem = BIRLProblem(mdp, prior, eta=eta, reward_model=reward_model)
     theta = problem.prior.sample(jax.random.key(seed), (2 * draws,))
     # the same function and shapes as Posterior.q_value_samples: compiled once per prior
     q_values = np.asarray(q_value_draws(problem, theta, mdp))
@@ -30,7 +32,7 @@ def _posterior(prior, demo_actions=(1, 2, 0, 3, 1, 2), eta=2.0, seed=0, draws=25
     pointwise = log_policy[:, np.asarray(demo.states), np.asarray(demo.actions)]
     return Posterior(
         problem, demo, NUTS(), Rewards(), Diagonal(),
-        {"reward": np.asarray(theta).reshape(2, draws, 3)}, {},
+        {"reward": np.asarray(theta).reshape((2, draws) + problem.reward_model.param_shape)}, {},
         pointwise.reshape(2, draws, len(demo)),
     )  # fmt: skip
 
@@ -69,6 +71,20 @@ def test_sensitivity_rows_are_arviz_psense_and_a_flat_prior_is_insensitive():
     assert sensitivity._diagnosis(0.1, 0.01) == "potential strong prior / weak likelihood"
     overview = sensitivity.psense_overview(rows + flat)
     assert [o["components"] for o in overview] == [3, 3]
+
+
+def test_sensitivity_rows_of_a_state_action_reward_name_both_coordinates():
+    import arviz_stats as azs
+
+    from models import StateActionReward
+
+    post = _posterior(dist.Normal(0.0, 0.5), reward_model=StateActionReward(3, 4))
+    rows = sensitivity.sensitivity_rows(post, "normal", "test")
+    assert [r["component"] for r in rows] == [f"{x},{a}" for x in range(3) for a in range(4)]
+    with sensitivity._quiet_arviz():
+        tree = sensitivity.checked_tree(post)
+        prior = azs.psense(tree, var_names=["reward"], group="prior")["reward"].values
+    np.testing.assert_allclose([r["prior_sensitivity_cjs"] for r in rows], prior.ravel())
 
 
 def test_loo_rows_rank_models_of_one_demonstration():
