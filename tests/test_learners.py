@@ -96,3 +96,34 @@ def test_an_unknown_learner_is_refused():
     params = LearnerParams(alpha=0.1, beta=1.0)
     with pytest.raises(ValueError, match="learner must be one of"):
         trial_log_likelihoods("imitation", params, block, num_states=S, num_actions=A)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("n0, n1, eta", [(1, 4, 1.0), (4, 16, 2.0)])
+def test_goal_values_are_fits_posterior_mean_on_a_one_state_task(n0, n1, eta):
+    """The bandit's goal posterior by fit's NUTS on the same watched choices (a one-state,
+    two-action MDP with a state-action reward): each mean within 4 MCSE (two components,
+    a false-failure rate under 1.3e-4 by the union bound)."""
+    import numpyro.distributions as dist
+    from conftest import mean_and_mcse
+
+    from inference import NUTS, fit
+    from models import MDP, Demonstration, StateActionReward
+
+    mdp = MDP(np.ones((2, 1, 1)), discount=0.9)
+    demo = Demonstration(mdp, [0] * (n0 + n1), [0] * n0 + [1] * n1)
+    post = fit(
+        mdp,
+        demo,
+        dist.Normal(0.0, 1.0),
+        eta=eta,
+        reward_model=StateActionReward(1, 2),
+        kernel=NUTS(),
+        num_warmup=500,
+        num_samples=3000,
+        num_chains=2,
+        seed=0,
+    )
+    estimate, mcse = mean_and_mcse(post.samples["reward"][:, :, 0, :])
+    exact = np.asarray(goal_values([n0, n1], eta))
+    assert np.all(np.abs(estimate - exact) <= 4.0 * mcse), (estimate, exact, mcse)
