@@ -103,7 +103,9 @@ LOO_COLUMNS = (
     "pareto_k_threshold",
     "bad_pareto_k_fraction",
     "max_rhat",
+    "min_ess_bulk",
     "divergences",
+    "convergence",
 )
 #: the model whose posterior predictive and LOO-PIT the gridworld's figures show
 CHECKED_MODEL = "uniform"
@@ -445,7 +447,10 @@ def loo_rows(posteriors: dict, comparison: str = "", world: str = "") -> list[di
                 "weight_fraction": float(line["weight"]),
                 **pareto_k_summary(results[name]),
                 "max_rhat": float(d.max_rhat),
+                "min_ess_bulk": float(d.min_ess_bulk),
                 "divergences": int(d.num_divergences),
+                # an unconverged fit's elpd is not comparable: the table says so itself
+                "convergence": "; ".join(d.problems) or "ok",
             }
         )
     return rows
@@ -709,7 +714,7 @@ def _best(rows: list[dict], comparison: str) -> str:
 SECTION_LOO_COLUMNS = [
     "comparison", "model", "rank", "elpd_loo_nats", "se_nats", "elpd_diff_nats",
     "dse_nats", "p_loo", "weight_fraction", "max_pareto_k", "bad_pareto_k_fraction",
-    "max_rhat", "divergences",
+    "max_rhat", "divergences", "convergence",
 ]  # fmt: skip
 """The columns of the report's PSIS-LOO tables."""
 

@@ -104,6 +104,13 @@ def test_loo_rows_rank_models_of_one_demonstration():
         assert row["elpd_loo_nats"] == pytest.approx(float(loo.elpd))
         assert row["max_pareto_k"] == pytest.approx(float(np.max(loo.pareto_k)))
         assert set(row) == set(sensitivity.LOO_COLUMNS)
+    for row in rows:  # the fit's own diagnosis, or "ok"
+        problems = models[row["model"]].diagnostics(warn=False).problems
+        assert row["convergence"] == ("; ".join(problems) or "ok")
+    stuck = _posterior(dist.Normal(0.0, 1.0), seed=3)
+    stuck.samples["reward"] = stuck.samples["reward"] + np.array([[[0.0]], [[3.0]]])  # chain 2 away
+    flagged = {r["model"]: r for r in sensitivity.loo_rows({**models, "stuck": stuck})}
+    assert flagged["stuck"]["convergence"].startswith("R-hat")
     other = {"a": models["normal"], "b": _posterior(dist.Normal(0.0, 1.0), (0, 0, 0, 0, 0, 0))}
     with pytest.raises(ValueError, match="one demonstration"):
         sensitivity.loo_rows(other)
