@@ -418,7 +418,8 @@ def test_value_space_nuts_is_exact_for_the_soft_backup():
     assert post.diagnostics().max_rhat < 1.01
     estimate, mcse = mean_and_mcse(post.samples["reward"])
     assert np.all(np.abs(estimate - mean) <= Z * mcse + 2e-3), (estimate, mean, mcse)
-    np.testing.assert_allclose(post.samples["reward"].reshape(-1, 3).std(0), sd, rtol=0.05)
+    spread, spread_mcse = sd_and_mcse(post.samples["reward"])
+    assert np.all(np.abs(spread - sd) <= Z * spread_mcse + 2e-3), (spread, sd, spread_mcse)
 
 
 @pytest.mark.slow
