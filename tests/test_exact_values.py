@@ -32,6 +32,9 @@ from models import MDP, BIRLProblem, Demonstration, PartialStateReward, StateAct
 from models.planning import value_iteration
 from models.priors import uniform_box
 
+# a component outside Z MCSE of its exact value has probability 6.3e-5 (two-sided), so an
+# assertion over at most six components (three means and three sds) fails wrongly at most
+# 3.8e-4 of the time, whatever their correlation (the union bound)
 Z = 4.0
 
 

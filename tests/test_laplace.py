@@ -16,6 +16,9 @@ from inference.tuning.laplace import (
     mean_hessian,
 )
 
+# a component outside Z MCSE of its exact value has probability 6.3e-5 (two-sided), so an
+# assertion over at most six components (three means and three sds) fails wrongly at most
+# 3.8e-4 of the time, whatever their correlation (the union bound)
 Z = 4.0
 
 

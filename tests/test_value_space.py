@@ -17,6 +17,9 @@ from models import MDP, Demonstration
 from models.planning import value_iteration
 from models.value_space import log_abs_det_jacobian, q_from_values, reward_from_values
 
+# a component outside Z MCSE of its exact value has probability 6.3e-5 (two-sided), so an
+# assertion over at most six components (three means and three sds) fails wrongly at most
+# 3.8e-4 of the time, whatever their correlation (the union bound)
 Z = 4.0
 
 
