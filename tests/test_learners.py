@@ -127,3 +127,30 @@ def test_goal_values_are_fits_posterior_mean_on_a_one_state_task(n0, n1, eta):
     estimate, mcse = mean_and_mcse(post.samples["reward"][:, :, 0, :])
     exact = np.asarray(goal_values([n0, n1], eta))
     assert np.all(np.abs(estimate - exact) <= 4.0 * mcse), (estimate, exact, mcse)
+
+
+@pytest.mark.parametrize("learner", LEARNERS)
+def test_a_simulated_block_scores_as_the_likelihood_scores_it(learner):
+    """The simulator's log-probability of each choice it made equals the likelihood's on
+    the simulated block: the two implementations of each learner agree."""
+    from models.simulation import simulate_block
+
+    rng = np.random.default_rng(10 + LEARNERS.index(learner))
+    states = rng.integers(0, S, T)
+    watched = rng.random(T) < 0.4
+    own = ~watched
+    params = LearnerParams(
+        alpha=jax.numpy.asarray(0.3),
+        beta=jax.numpy.asarray(4.0),
+        alpha_i=jax.numpy.asarray(0.4),
+        weights=jax.numpy.asarray([0.35, 0.65]),
+        eta=jax.numpy.asarray(2.0),
+    )
+    wins = np.array([[0.3, 0.7], [0.7, 0.3], [0.5, 0.8]])
+    sim = simulate_block(
+        learner, params, jax.random.key(0), states, own, watched, rng.integers(0, A, T), wins
+    )
+    block = (states, np.asarray(sim.actions), own, watched, np.asarray(sim.outcomes), own)
+    ours = trial_log_likelihoods(learner, params, block, num_states=S, num_actions=A)
+    np.testing.assert_allclose(np.asarray(ours), np.asarray(sim.log_probs), atol=1e-6, rtol=0)
+    assert np.asarray(sim.log_probs)[own].sum() < 0  # choices were made and scored
