@@ -158,7 +158,8 @@ def test_value_space_map_agrees_with_the_reward_space_search():
 
 
 def test_value_space_rejects_what_it_cannot_do():
-    mdp = MDP(np.ones((2, 2, 2)) / 2, 0.5)
+    # the actions differ (a state reward must be able to tell them apart)
+    mdp = MDP(np.array([[[0.5, 0.5], [0.5, 0.5]], [[0.9, 0.1], [0.1, 0.9]]]), 0.5)
     demo = Demonstration(mdp, [0], [1])
     with pytest.raises(ValueError, match="unbounded support"):
         fit(mdp, demo, dist.Uniform(-1.0, 1.0), parameterisation=Values())
