@@ -26,12 +26,15 @@ per state, so a two-option utility keeps its magnitude (a min-max rescaling per 
 would turn any two values into 0 and 1, keeping only their order). ``lambda`` then
 weighs sources of fixed units, and ``beta`` is the choice's sensitivity to ``Q*``.
 
-Every function here is pure JAX over one block, with no loop over its trials: the
-delta-rule updates are affine maps of the values, so the values before every trial
-are one associative scan (:func:`values_before`), and what a learner remembers of the
-demonstrator (its counts, its latest watched choice) is a function of the data alone.
+Every learner is one per-trial step, :func:`choice_log_probs` then :func:`remember`,
+over a small :class:`Memory` (values, decision biasing's pending policy, watched
+counts); a block is a ``lax.scan`` of that step (:func:`trial_log_likelihoods`), and
+the simulator (:mod:`models.simulation`) runs the same step with sampled choices.
 :func:`block_log_likelihood` is vmapped over blocks and participants by the callers,
-so one compiled program serves every participant of a design.
+so the scan's body works on every block at once and one compiled program serves every
+participant of a design. (A sequential scan is faster here than an associative scan
+of the affine delta-rule maps: the blocks are short and the per-trial state is tiny,
+so the work is per-operation overhead, and the scan has the fewest operations.)
 """
 
 from __future__ import annotations
@@ -46,7 +49,11 @@ __all__ = [
     "LearnerParams",
     "goal_values",
     "watched_counts",
-    "values_before",
+    "Memory",
+    "initial_memory",
+    "choice_log_probs",
+    "remember",
+    "check_learner",
     "block_log_likelihood",
     "trial_log_likelihoods",
 ]
@@ -117,30 +124,90 @@ def _at_own_state(table, states) -> jax.Array:
     return jnp.take_along_axis(table, states[:, None, None], axis=1)[:, 0, :]
 
 
-def _compose(first, second):
-    """The affine map ``x -> c x + d`` of ``second`` after ``first`` (associative)."""
-    (c1, d1), (c2, d2) = first, second
-    return c2 * c1, c2 * d1 + d2
+class Memory(NamedTuple):
+    """What a learner carries from one trial to the next within a block.
 
-
-def values_before(rates, targets, q0) -> jax.Array:
-    """``[T, S, A]`` values before each trial, from per-trial delta-rule updates.
-
-    Trial ``t`` moves ``Q[s, a]`` toward ``targets[t, s, a]`` at rate ``rates[t, s, a]``
-    (zero where it does not touch ``(s, a)``): ``Q <- (1 - rate) Q + rate target``, an
-    affine map, so the values after every prefix of trials are an associative scan of
-    the maps, ``log T`` deep instead of ``T`` sequential steps.
+    Attributes:
+        q: ``[S, A]`` its own values.
+        biased: ``[S, A]`` decision biasing's policy after a watched choice.
+        pending: ``[S]`` bool, a biased policy waits for the next own choice there.
+        counts: ``[S, A]`` how often each action was watched in each state.
     """
-    c, d = jax.lax.associative_scan(_compose, (1.0 - rates, rates * targets))
-    after = c * q0 + d
-    return jnp.concatenate([jnp.full_like(after[:1], q0), after[:-1]], axis=0)
+
+    q: jax.Array
+    biased: jax.Array
+    pending: jax.Array
+    counts: jax.Array
 
 
-def _last_before(mask, states) -> jax.Array:
-    """``[T]`` the latest ``u < t`` with ``mask[u]`` in trial ``t``'s state (-1: none)."""
-    times = jnp.arange(states.shape[0])
-    earlier = (times[None, :] < times[:, None]) & (states[None, :] == states[:, None])
-    return jnp.max(jnp.where(earlier & mask[None, :], times[None, :], -1), axis=1)
+def initial_memory(num_states: int, num_actions: int, q0: float = 0.5, dtype=None) -> Memory:
+    """The memory every block starts from: values ``q0``, nothing watched."""
+    dtype = dtype or jnp.result_type(float)
+    shape = (num_states, num_actions)
+    return Memory(
+        q=jnp.full(shape, q0, dtype),
+        biased=jnp.full(shape, 1.0 / num_actions, dtype),
+        pending=jnp.zeros(num_states, bool),
+        counts=jnp.zeros(shape, dtype),
+    )
+
+
+def choice_log_probs(learner: str, params: LearnerParams, memory: Memory, s, q_goal=None):
+    """``[A]`` log-probabilities of an own choice in state ``s``.
+
+    Args:
+        q_goal: ``[A]`` the goal values in ``s`` where known beforehand (``eta``
+            fixed); default :func:`goal_values` of the memory's counts.
+    """
+    # rows are picked by a one-hot product, not by indexing: vmapped over blocks an
+    # index becomes a gather, many times slower on a CPU than a [S, A] product
+    at_s = jax.nn.one_hot(s, memory.q.shape[0], dtype=memory.q.dtype)
+    q = at_s @ memory.q
+    utility = q
+    if learner == "goal_inference":
+        if q_goal is None:
+            q_goal = goal_values(at_s @ memory.counts, params.eta)
+        utility = params.weights[0] * q + params.weights[1] * q_goal
+    log_p = jax.nn.log_softmax(params.beta * utility)
+    if learner == "decision_biasing":
+        pending = jnp.any(memory.pending & (at_s > 0))
+        log_p = jnp.where(pending, jnp.log(at_s @ memory.biased), log_p)
+    return log_p
+
+
+def remember(learner: str, params: LearnerParams, memory: Memory, trial) -> Memory:
+    """The memory after one trial ``(s, a, own, watched, outcome, seen)`` (scalars)."""
+    s, a, own, watched, outcome, seen = trial
+    num_states, num_actions = memory.q.shape
+    dtype = memory.q.dtype
+    at_s = jax.nn.one_hot(s, num_states, dtype=dtype)
+    at_sa = at_s[:, None] * jax.nn.one_hot(a, num_actions, dtype=dtype)[None, :]  # [S, A]
+    q = memory.q
+    q = q + jnp.where(own & seen, params.alpha, 0.0) * at_sa * (outcome - q)
+    pending = memory.pending & ~((at_s > 0) & own)
+    biased = memory.biased
+    if learner == "decision_biasing":
+        pi = jax.nn.softmax(params.beta * (at_s @ memory.q))
+        moved = pi + params.alpha_i * (jax.nn.one_hot(a, num_actions, dtype=dtype) - pi)
+        here = (at_s > 0)[:, None] & watched
+        biased = jnp.where(here, moved[None, :], biased)
+        pending = pending | ((at_s > 0) & watched)
+    if learner == "value_shaping":  # a watched choice: a pseudo-reward of 1
+        q = q + jnp.where(watched, params.alpha_i, 0.0) * at_sa * (1.0 - q)
+    counts = memory.counts + jnp.where(watched, 1.0, 0.0) * at_sa
+    return Memory(q, biased, pending, counts)
+
+
+def check_learner(learner: str, num_actions: int) -> None:
+    """Raise ``ValueError`` for an unknown learner or one the task's size rules out."""
+    if learner not in LEARNERS:
+        raise ValueError(f"learner must be one of {LEARNERS}, got {learner!r}")
+    if learner == "goal_inference" and num_actions != 2:
+        raise ValueError(
+            f"goal_inference's exact goal posterior is for two-option tasks, got "
+            f"num_actions={num_actions}; for a general MDP fit the demonstrator's reward "
+            f"with inference.fit and pass its posterior-mean values"
+        )
 
 
 def trial_log_likelihoods(
@@ -165,45 +232,21 @@ def trial_log_likelihoods(
             (``eta`` fixed: :func:`goal_values` of :func:`watched_counts`, computed once
             instead of at every evaluation); default computed from ``params.eta``.
     """
-    if learner not in LEARNERS:
-        raise ValueError(f"learner must be one of {LEARNERS}, got {learner!r}")
-    if learner == "goal_inference" and num_actions != 2:
-        raise ValueError(
-            f"goal_inference's exact goal posterior is for two-option tasks, got "
-            f"num_actions={num_actions}; for a general MDP fit the demonstrator's reward "
-            f"with inference.fit and pass its posterior-mean values"
-        )
+    check_learner(learner, num_actions)
     states, actions, own, watched, outcomes, seen = block
     dtype = jnp.result_type(float)
-    touched = (
-        jax.nn.one_hot(states, num_states, dtype=dtype)[:, :, None]
-        * jax.nn.one_hot(actions, num_actions, dtype=dtype)[:, None, :]
-    )  # [T, S, A]
-    learn = (own & seen)[:, None, None] * touched
-    rates = params.alpha * learn
-    targets = jnp.broadcast_to(jnp.asarray(outcomes, dtype)[:, None, None], touched.shape)
-    if learner == "value_shaping":  # a watched choice: a pseudo-reward of 1
-        shaped = watched[:, None, None] * touched
-        rates = rates + params.alpha_i * shaped
-        targets = jnp.where(shaped > 0, 1.0, targets)
-    q = _at_own_state(values_before(rates, targets, q0), states)  # [T, A]
-    utility = q
-    if learner == "goal_inference":
-        if q_goal is None:
-            counts = watched_counts(states, actions, watched, num_states, num_actions)
-            q_goal = goal_values(counts, params.eta)
-        utility = params.weights[0] * q + params.weights[1] * q_goal
-    log_p = jax.nn.log_softmax(params.beta * utility, axis=-1)
-    if learner == "decision_biasing":
-        # the latest watched choice in the state since the last own one biases this one
-        source = _last_before(watched, states)
-        biased = (source > _last_before(own, states))[:, None]
-        at = jnp.maximum(source, 0)
-        pi = jax.nn.softmax(params.beta * q[at], axis=-1)
-        moved = pi + params.alpha_i * (jax.nn.one_hot(actions[at], num_actions) - pi)
-        log_p = jnp.where(biased, jnp.log(moved), log_p)
-    chosen = jnp.take_along_axis(log_p, actions[:, None], axis=1)[:, 0]
-    return jnp.where(own, chosen, 0.0)
+    known_goal = q_goal is not None
+
+    def step(memory, trial):
+        s, a, is_own, is_watched, outcome, is_seen, goal = trial
+        log_p = choice_log_probs(learner, params, memory, s, goal if known_goal else None)
+        memory = remember(learner, params, memory, (s, a, is_own, is_watched, outcome, is_seen))
+        return memory, jnp.where(is_own, log_p[a], 0.0)
+
+    goal = q_goal if known_goal else jnp.zeros(jnp.shape(states) + (num_actions,), dtype)
+    trials = (states, actions, own, watched, jnp.asarray(outcomes, dtype), seen, goal)
+    _, log_probs = jax.lax.scan(step, initial_memory(num_states, num_actions, q0, dtype), trials)
+    return log_probs
 
 
 def block_log_likelihood(learner: str, params: LearnerParams, block, **options) -> jax.Array:
