@@ -17,6 +17,7 @@ from experiments import (
     fit_weights,
     jacobian,
     light_box,
+    participants_sbc,
     recognition_errors,
     recycling,
     sensitivity,
@@ -35,6 +36,7 @@ REGISTRY: tuple[Experiment, ...] = (
     sensitivity.EXPERIMENT,
     active_learning.EXPERIMENT,
     jacobian.EXPERIMENT,
+    participants_sbc.EXPERIMENT,
 )
 
 

@@ -55,13 +55,21 @@ __all__ = [
 _BLOCK_FIELDS = ("states", "actions", "own", "watched", "outcomes", "seen")
 
 
-def participants_data(trials: Trials, *, eta: float | None = 1.0) -> dict:
+def participants_data(
+    trials: Trials, *, eta: float | None = 1.0, learner: str | None = None
+) -> dict:
     """The arrays the model conditions on, as a dict of NumPy arrays (a pytree).
 
     Each block's states are renumbered ``0..k-1`` in order of appearance (learning
     starts afresh in every block, so only the states a block shows matter), which
     keeps the value tables as small as the largest block's set of states. Where
     ``eta`` is fixed the goal values of every trial are data, computed here once.
+
+    Where ``learner`` is given and a watched trial cannot change what it remembers
+    (``private``, and ``goal_inference`` with ``eta`` fixed, whose goal values are
+    then data), each block keeps its own trials only, in order, and the trial axis
+    is cut to the most own trials of any block: the likelihood is the same, and the
+    scan over trials, the fit's whole cost, is as long as the own choices.
 
     Returns:
         ``{field: [P, B, T]}`` for the trial fields, ``q_goal`` ``[P, B, T, A]`` (zeros
@@ -80,7 +88,31 @@ def participants_data(trials: Trials, *, eta: float | None = 1.0) -> dict:
             jax.vmap(watched_counts, in_axes=(0, 0, 0, None, None)), in_axes=(0, 0, 0, None, None)
         )(data["states"], data["actions"], data["watched"], num_local, trials.num_actions)
         data["q_goal"] = np.asarray(goal_values(counts, float(eta)))
+    if learner == "private" or (learner == "goal_inference" and eta is not None):
+        data = _own_trials_only(data)
     return data
+
+
+def _own_trials_only(data: dict) -> dict:
+    """``data`` with each block's own trials first (in order) and the rest cut off.
+
+    A stable sort on "not own" keeps the own trials' order; the trials after them
+    are marked neither own nor watched, so they are padding, and the trial axis is
+    cut to the longest block's count of own trials.
+    """
+    own = data["own"]
+    order = np.argsort(~own, axis=-1, kind="stable")  # [P, B, T]
+    length = max(1, int(own.sum(-1).max()))
+    out = dict(data)
+    for name in (*_BLOCK_FIELDS, "q_goal"):
+        values = data[name]
+        index = order if values.ndim == 3 else order[..., None]
+        out[name] = np.take_along_axis(values, index, axis=2)[:, :, :length]
+    kept = out["own"]
+    out["watched"] = np.zeros_like(kept)
+    out["seen"] = out["seen"] & kept
+    out["states"] = np.where(kept, out["states"], 0)
+    return out
 
 
 def _local_states(states: np.ndarray, real: np.ndarray) -> np.ndarray:

@@ -122,3 +122,33 @@ def test_a_second_fit_of_the_same_structure_does_not_compile():
 def test_eta_is_refused_where_the_learner_does_not_use_it():
     with pytest.raises(ValueError, match="eta applies to the goal_inference learner only"):
         fit_participants(_design(), "private", eta=3.0)
+
+
+@pytest.mark.parametrize("learner", ["private", "goal_inference"])
+def test_dropping_watched_trials_keeps_every_block_log_likelihood(learner):
+    # private and goal inference with eta fixed ignore watched trials: the compact data
+    # (own trials only, a shorter scan) must give every block the same log-likelihood
+    trials = _design()
+    full = participants_data(trials, eta=2.0)
+    compact = participants_data(trials, eta=2.0, learner=learner)
+    own = compact["own"]
+    assert own.sum() == full["own"].sum() and not compact["watched"].any()
+    # each block's own trials come first: a block's count of them is a prefix of trues
+    counts = own.sum(-1, keepdims=True)
+    assert np.array_equal(own, np.arange(own.shape[-1]) < counts)
+    options = dict(
+        learner=learner,
+        num_states=num_local_states(full),
+        num_actions=2,
+        num_conditions=len(trials.conditions),
+        demonstrated=demonstrated_conditions(trials),
+        eta=2.0,
+    )
+    model = functools.partial(participants_model, **options)
+    logs = [
+        np.asarray(
+            handlers.trace(handlers.seed(model, 3)).get_trace(data)["block_log_lik"]["value"]
+        )
+        for data in (full, compact)
+    ]
+    np.testing.assert_allclose(logs[1], logs[0], rtol=1e-6, atol=1e-9)

@@ -40,7 +40,6 @@ from models.trials import Trials
 __all__ = ["fit_participants", "ParticipantsFit"]
 
 
-
 class ParticipantsFit:
     """A fitted hierarchical model.
 
@@ -118,7 +117,7 @@ def fit_participants(
     num_chains = check_count("num_chains", num_chains)
     seed = check_seed(seed)
 
-    data = participants_data(trials, eta=eta)
+    data = participants_data(trials, eta=eta, learner=learner)
     options = dict(
         learner=learner,
         num_states=num_local_states(data),
