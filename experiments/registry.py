@@ -15,6 +15,7 @@ from experiments import (
     benchmark,
     calibration,
     fit_weights,
+    human_imitation,
     jacobian,
     light_box,
     participants_sbc,
@@ -37,6 +38,7 @@ REGISTRY: tuple[Experiment, ...] = (
     active_learning.EXPERIMENT,
     jacobian.EXPERIMENT,
     participants_sbc.EXPERIMENT,
+    human_imitation.EXPERIMENT,
 )
 
 

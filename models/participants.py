@@ -1,11 +1,11 @@
 """A hierarchical model of many participants' trial-by-trial choices (NumPyro).
 
-Every participant-level parameter is drawn from a population distribution,
-non-centred (a population location and scale, and a standard-normal offset per
-participant), on an unconstrained scale:
+Every participant-level parameter is drawn from a population distribution on an
+unconstrained scale, a population location ``mu`` and scale ``sd``:
 
-    alpha_p   = sigmoid(mu_alpha + sd_alpha z_alpha_p)          learning rate
-    beta_p    = exp(mu_beta + sd_beta z_beta_p)                 choice sensitivity
+    alpha_p   = sigmoid(theta_alpha_p),  theta_alpha_p ~ N(mu_alpha, sd_alpha)   learning rate
+    beta_p    = exp(theta_beta_p),       theta_beta_p ~ N(mu_beta, sd_beta)      choice
+                                                                                 sensitivity
     alpha_i   = sigmoid(mu_alpha_i[c] + sd_alpha_i z_alpha_i_p)  imitation rate in
                                                                  condition c (decision
                                                                  biasing, value shaping)
@@ -13,6 +13,16 @@ participant), on an unconstrained scale:
                                                                  c (goal inference;
                                                                  lambda_A = 1 - lambda_G)
     eta_p     = exp(mu_eta + sd_eta z_eta_p)                     where eta is latent
+
+with ``z ~ N(0, 1)``. The imitation parameters and ``eta`` are non-centred (``mu +
+sd z``): each participant's watched trials inform them weakly, and non-centred
+offsets keep the sampler out of the funnel between ``sd`` and the offsets. The
+learning rate and the choice sensitivity are by default centred (``theta ~ N(mu,
+sd)``, :data:`CENTRED`): every own choice informs them, and in the non-centred form
+the data pin ``mu + sd z_p`` for each participant, a ridge along which NUTS needs
+long trajectories (on the 24 participants of Najar et al. 2020 the non-centred form
+took twice the leapfrog steps per draw for half the ESS). ``centred=()`` gives the
+fully non-centred model; :func:`participant_values` reads either.
 
 Conditions enter as population-level locations: ``mu_alpha_i[c]`` (or
 ``mu_lambda_G[c]``) for each condition ``c`` in which a demonstrator was watched, so a
@@ -45,6 +55,9 @@ from models.learners import (
 from models.trials import Trials
 
 __all__ = [
+    "CENTRED",
+    "check_centred",
+    "participant_values",
     "participants_data",
     "num_local_states",
     "demonstrated_conditions",
@@ -53,6 +66,37 @@ __all__ = [
 ]
 
 _BLOCK_FIELDS = ("states", "actions", "own", "watched", "outcomes", "seen")
+
+#: the participant-level parameters centred by default (the module docstring)
+CENTRED = ("alpha", "beta")
+#: those that may be centred: each has one value per participant
+_CENTRABLE = ("alpha", "beta")
+
+
+def check_centred(centred) -> tuple[str, ...]:
+    """``centred`` as a sorted tuple, or ``ValueError`` naming what cannot be centred."""
+    if isinstance(centred, str):
+        centred = (centred,)
+    centred = tuple(sorted(set(centred)))
+    bad = [name for name in centred if name not in _CENTRABLE]
+    if bad:
+        raise ValueError(f"centred may name {_CENTRABLE}, got {bad}")
+    return centred
+
+
+def participant_values(draws: dict, name: str) -> np.ndarray:
+    """``[N, P]`` each participant's unconstrained ``name`` (before its sigmoid or exp).
+
+    Reads ``theta_<name>`` where the parameter is centred, else ``mu_<name> + sd_<name>
+    z_<name>``; for an imitation parameter (one location per demonstrated condition)
+    ``[N, P, conditions]``. ``draws``: ``{site: [N, ...]}``.
+    """
+    if f"theta_{name}" in draws:
+        return np.asarray(draws[f"theta_{name}"])
+    mu, sd, z = (np.asarray(draws[f"{k}_{name}"]) for k in ("mu", "sd", "z"))
+    if mu.ndim == 2:  # [N, conditions]: the participant's offset is shared by all
+        return mu[:, None, :] + sd[:, None, None] * z[:, :, None]
+    return mu[:, None] + sd[:, None] * z
 
 
 def participants_data(
@@ -141,10 +185,21 @@ def _population(name: str, shape=(), *, loc: float = 0.0, scale: float = 1.5):
 
 
 def _participants(name: str, num: int, sd_scale: float = 1.0):
+    """``[P]`` non-centred offsets ``sd z_p`` (added to the location by the caller)."""
     sd = numpyro.sample(f"sd_{name}", dist.HalfNormal(sd_scale))
     with numpyro.plate("participants", num):
         z = numpyro.sample(f"z_{name}", dist.Normal(0.0, 1.0))
     return sd * z
+
+
+def _participant_parameter(name: str, num: int, centred: tuple, **population):
+    """``[P]`` unconstrained values: ``theta_p ~ N(mu, sd)`` or ``mu + sd z_p``."""
+    mu = _population(name, **population)
+    if name not in centred:
+        return mu + _participants(name, num)
+    sd = numpyro.sample(f"sd_{name}", dist.HalfNormal(1.0))
+    with numpyro.plate("participants", num):
+        return numpyro.sample(f"theta_{name}", dist.Normal(mu, sd))
 
 
 def participants_model(
@@ -157,6 +212,7 @@ def participants_model(
     demonstrated: tuple[int, ...],
     eta: float | None = 1.0,
     q0: float = 0.5,
+    centred: tuple[str, ...] = CENTRED,
 ):
     """The hierarchical model (module docstring) of every participant's own choices.
 
@@ -170,12 +226,11 @@ def participants_model(
             ``data`` was made with), or ``None`` for a latent one per participant
             (hierarchical too).
         q0: the values every block starts from.
+        centred: the parameters drawn centred (:data:`CENTRED`; ``()`` for none).
     """
     num_participants = data["states"].shape[0]
-    alpha = jax.nn.sigmoid(_population("alpha") + _participants("alpha", num_participants))
-    beta = jnp.exp(
-        _population("beta", loc=1.5, scale=1.0) + _participants("beta", num_participants)
-    )
+    alpha = jax.nn.sigmoid(_participant_parameter("alpha", num_participants, centred))
+    beta = jnp.exp(_participant_parameter("beta", num_participants, centred, loc=1.5, scale=1.0))
     zeros = jnp.zeros((num_participants, num_conditions))
     imitation = zeros  # [P, C] alpha_i or lambda_G
     eta_p = jnp.full(num_participants, 1.0 if eta is None else float(eta))

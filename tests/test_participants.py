@@ -70,8 +70,8 @@ def test_block_log_likelihoods_are_each_participants_learner(learner):
     trace = handlers.trace(handlers.seed(model, 0)).get_trace(data)
     values = {name: site["value"] for name, site in trace.items() if site["type"] == "sample"}
     block = np.asarray(trace["block_log_lik"]["value"])
-    alpha = jax.nn.sigmoid(values["mu_alpha"] + values["sd_alpha"] * values["z_alpha"])
-    beta = jnp.exp(values["mu_beta"] + values["sd_beta"] * values["z_beta"])
+    alpha = jax.nn.sigmoid(values["theta_alpha"])  # centred by default
+    beta = jnp.exp(values["theta_beta"])
     name = "lambda_G" if learner == "goal_inference" else "alpha_i"
     for p in range(trials.shape[0]):
         for b in range(trials.shape[1]):
@@ -152,3 +152,32 @@ def test_dropping_watched_trials_keeps_every_block_log_likelihood(learner):
         for data in (full, compact)
     ]
     np.testing.assert_allclose(logs[1], logs[0], rtol=1e-6, atol=1e-9)
+
+
+def test_centred_and_non_centred_models_agree_where_their_parameters_do():
+    # the same participants' values, drawn centred (theta) or as mu + sd z: the same
+    # block log-likelihoods
+    trials = _design()
+    data = participants_data(trials, eta=2.0)
+    options = dict(
+        learner="value_shaping",
+        num_states=num_local_states(data),
+        num_actions=2,
+        num_conditions=len(trials.conditions),
+        demonstrated=demonstrated_conditions(trials),
+        eta=2.0,
+    )
+    plain = functools.partial(participants_model, centred=(), **options)
+    trace = handlers.trace(handlers.seed(plain, 5)).get_trace(data)
+    values = {k: v["value"] for k, v in trace.items() if v["type"] == "sample"}
+    for name in ("alpha", "beta"):
+        values[f"theta_{name}"] = values[f"mu_{name}"] + values[f"sd_{name}"] * values.pop(
+            f"z_{name}"
+        )
+    centred = handlers.condition(functools.partial(participants_model, **options), values)
+    again = handlers.trace(handlers.seed(centred, 6)).get_trace(data)
+    np.testing.assert_allclose(
+        again["block_log_lik"]["value"], trace["block_log_lik"]["value"], rtol=1e-6, atol=1e-9
+    )
+    with pytest.raises(ValueError, match="centred may name"):
+        fit_participants(trials, "private", centred=("alpha_i",))

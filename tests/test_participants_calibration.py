@@ -107,7 +107,7 @@ def test_the_design_alternates_watched_and_own_trials_in_demonstrated_blocks():
 def test_prior_draws_follow_the_models_prior():
     trials = pc.design_trials(pc.bandit_design(num_participants=4))
     draws = pc.draw_prior(trials, "goal_inference", jax.random.key(0), 4000)
-    assert draws["mu_lambda_G"].shape == (4000, 1) and draws["z_alpha"].shape == (4000, 4)
+    assert draws["mu_lambda_G"].shape == (4000, 1) and draws["theta_alpha"].shape == (4000, 4)
     # the model's priors (models.participants): a KS test each at level 1e-4, seven
     # tests: a false-failure rate at most 7e-4 by the union bound
     expected = {
@@ -117,7 +117,7 @@ def test_prior_draws_follow_the_models_prior():
         "sd_beta": stats.halfnorm(scale=1.0),
         "mu_lambda_G": stats.norm(0.0, 1.5),
         "sd_lambda_G": stats.halfnorm(scale=1.0),
-        "z_beta": stats.norm(0.0, 1.0),
+        "z_lambda_G": stats.norm(0.0, 1.0),
     }
     for site, law in expected.items():
         assert stats.kstest(draws[site].ravel()[:4000], law.cdf).pvalue > 1e-4, site
@@ -137,7 +137,7 @@ def test_simulated_choices_have_the_models_likelihood_at_the_drawn_parameters(le
     for j in range(3):
         trials = pc.simulated_trials(design, simulated, j)
         data, options = pc.model_options(trials, learner)
-        sites = {k: v[j] for k, v in draws.items() if k.startswith(("mu_", "sd_", "z_"))}
+        sites = {k: v[j] for k, v in draws.items() if k.startswith(("mu_", "sd_", "z_", "theta_"))}
         model = handlers.condition(functools.partial(participants_model, **options), sites)
         trace = handlers.trace(handlers.seed(model, 0)).get_trace(data)
         np.testing.assert_allclose(

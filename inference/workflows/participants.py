@@ -29,6 +29,8 @@ from inference.tuning.metric import Diagonal
 from models.checks import check_count, check_seed
 from models.learners import LEARNERS
 from models.participants import (
+    CENTRED,
+    check_centred,
     demonstrated_conditions,
     num_local_states,
     participants_data,
@@ -86,6 +88,7 @@ def fit_participants(
     num_samples: int = 1000,
     num_chains: int = 2,
     seed: int = 0,
+    centred: tuple[str, ...] = CENTRED,
 ) -> ParticipantsFit:
     """Sample the hierarchical model of ``learner`` given every participant's trials.
 
@@ -99,6 +102,9 @@ def fit_participants(
         num_chains: chains, in parallel where there are as many devices
             (:func:`inference.use_cpu_cores`), else one after the other.
         seed: the PRNG seed.
+        centred: the participant-level parameters drawn centred
+            (:data:`models.participants.CENTRED`, the learning rate and the choice
+            sensitivity); ``()`` draws every one non-centred.
 
     Raises:
         ValueError: an unknown learner, ``eta`` given to a learner that does not use it
@@ -116,6 +122,7 @@ def fit_participants(
     num_samples = check_count("num_samples", num_samples)
     num_chains = check_count("num_chains", num_chains)
     seed = check_seed(seed)
+    centred = check_centred(centred)
 
     data = participants_data(trials, eta=eta, learner=learner)
     options = dict(
@@ -125,6 +132,7 @@ def fit_participants(
         num_conditions=len(trials.conditions),
         demonstrated=demonstrated_conditions(trials),
         eta=eta,
+        centred=centred,
     )
     parallel = 1 < num_chains <= jax.local_device_count()
     plan = Plan(

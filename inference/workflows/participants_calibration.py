@@ -52,6 +52,7 @@ from models.learners import LEARNERS, LearnerParams
 from models.participants import (
     demonstrated_conditions,
     num_local_states,
+    participant_values,
     participants_data,
     participants_model,
     population_sites,
@@ -233,8 +234,8 @@ def block_parameters(
     """Every participant's :class:`~models.learners.LearnerParams` in every block.
 
     The model's transforms of its sites (the module docstring of
-    :mod:`models.participants`): ``alpha = sigmoid(mu_alpha + sd_alpha z_alpha)``,
-    ``beta = exp(mu_beta + sd_beta z_beta)``, the imitation parameter
+    :mod:`models.participants`, read by :func:`~models.participants.participant_values`):
+    ``alpha = sigmoid(theta_alpha)``, ``beta = exp(theta_beta)``, the imitation parameter
     ``sigmoid(mu[c] + sd z)`` in a demonstrated condition ``c`` and 0 elsewhere, and
     ``eta`` (fixed, or ``exp(mu_eta + sd_eta z_eta)``).
 
@@ -245,20 +246,16 @@ def block_parameters(
         ``LearnerParams`` whose leaves are ``[N, P, B]`` (``weights`` ``[N, P, B, 2]``).
     """
 
-    def participant(name):
-        return draws[f"mu_{name}"][:, None] + draws[f"sd_{name}"][:, None] * draws[f"z_{name}"]
-
-    alpha = _sigmoid(participant("alpha"))  # [N, P]
-    beta = np.exp(participant("beta"))
+    alpha = _sigmoid(participant_values(draws, "alpha"))  # [N, P]
+    beta = np.exp(participant_values(draws, "beta"))
     num, num_participants = alpha.shape
     imitation = np.zeros((num, num_participants, len(trials.conditions)))  # [N, P, C]
     demonstrated = demonstrated_conditions(trials)
     if learner != "private" and demonstrated:
         name = "lambda_G" if learner == "goal_inference" else "alpha_i"
-        offsets = draws[f"sd_{name}"][:, None, None] * draws[f"z_{name}"][:, :, None]
-        imitation[:, :, list(demonstrated)] = _sigmoid(draws[f"mu_{name}"][:, None, :] + offsets)
+        imitation[:, :, list(demonstrated)] = _sigmoid(participant_values(draws, name))
     if learner == "goal_inference" and eta is None:
-        eta_p = np.exp(participant("eta"))
+        eta_p = np.exp(participant_values(draws, "eta"))
     else:
         eta_p = np.full((num, num_participants), 1.0 if eta is None else float(eta))
     conditions = np.broadcast_to(np.asarray(trials.block_conditions), (num,) + trials.shape[:2])
