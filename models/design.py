@@ -18,6 +18,7 @@ with ``S`` the most states any block shows.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass
 
 import jax
@@ -203,14 +204,8 @@ def simulate_design(learner: str, params: LearnerParams, key, design: Design) ->
             f"params must be [..., P, B] = [..., {design.shape[0]}, {design.shape[1]}], "
             f"got alpha of shape {batch}"
         )
-    leading = batch[:-2]
     keys = jax.random.split(key, int(np.prod(batch)))
     keys = keys.reshape(batch + keys.shape[1:])  # raw keys keep their trailing [2]
-
-    def block(params, key, states, own, watched, demo, win):
-        return simulate_block(learner, params, key, states, own, watched, demo, win)
-
-    run = block
     fields = (
         design.states,
         design.own,
@@ -218,11 +213,26 @@ def simulate_design(learner: str, params: LearnerParams, key, design: Design) ->
         design.demonstrator_actions,
         design.win_probabilities,
     )
+    params = jax.tree.map(jnp.asarray, params)
+    return _simulate_blocks(
+        learner, len(batch) - 2, params, keys, *(jnp.asarray(f) for f in fields)
+    )
+
+
+@functools.partial(jax.jit, static_argnames=("learner", "leading"))
+def _simulate_blocks(learner: str, leading: int, params, keys, *fields):
+    """:func:`simulate_design`'s program: one per learner and number of leading axes,
+    so that a loop of simulations (recovery studies) compiles once."""
+
+    def block(params, key, states, own, watched, demo, win):
+        return simulate_block(learner, params, key, states, own, watched, demo, win)
+
+    run = block
     for _ in range(2):  # blocks, then participants
         run = jax.vmap(run, in_axes=(0, 0, 0, 0, 0, 0, 0))
-    for _ in leading:  # posterior draws share the design
+    for _ in range(leading):  # posterior draws share the design
         run = jax.vmap(run, in_axes=(0, 0) + (None,) * len(fields))
-    return jax.jit(run)(params, keys, *(jnp.asarray(f) for f in fields))
+    return run(params, keys, *fields)
 
 
 def simulated_trials(trials: Trials, simulated: SimulatedBlock) -> Trials:
