@@ -75,23 +75,28 @@ def simulate_block(
     dtype = win_probabilities.dtype
 
     def step(memory: Memory, trial):
-        s, is_own, is_watched, a_demo, key = trial
-        key_choice, key_outcome = jax.random.split(key)
+        s, is_own, is_watched, a_demo, u = trial
         log_p = choice_log_probs(learner, params, memory, s)
-        a = jnp.where(is_own, jax.random.categorical(key_choice, log_p), a_demo)
-        won = jax.random.bernoulli(key_outcome, win_probabilities[s, a]).astype(dtype)
+        # the choice by inverse CDF of one uniform, the outcome by another: one draw of
+        # [T, 2] uniforms per block instead of a key split per trial, which vmapped
+        # over draws, participants and blocks compiles many times slower
+        chosen = jnp.sum(jnp.cumsum(jnp.exp(log_p))[:-1] < u[0])
+        a = jnp.where(is_own, chosen, a_demo)
+        at_s = jax.nn.one_hot(s, num_states, dtype=dtype)
+        p_win = (at_s @ win_probabilities) @ jax.nn.one_hot(a, num_actions, dtype=dtype)
+        won = (u[1] < p_win).astype(dtype)
         memory = remember(learner, params, memory, (s, a, is_own, is_watched, won, is_own))
         out = (a, jnp.where(is_own, won, 0.0), is_own, jnp.where(is_own, log_p[a], 0.0))
         return memory, out
 
     states = jnp.asarray(states)
-    keys = jax.random.split(key, states.shape[0])
+    uniforms = jax.random.uniform(key, (states.shape[0], 2), dtype)
     trials = (
         states,
         jnp.asarray(own),
         jnp.asarray(watched),
         jnp.asarray(demonstrator_actions),
-        keys,
+        uniforms,
     )
     start = initial_memory(num_states, num_actions, q0, dtype)
     _, (actions, outcomes, seen, log_probs) = jax.lax.scan(step, start, trials)
