@@ -1111,8 +1111,8 @@ FULL = {
     "recovery_samples": 300,
 }
 QUICK = {
-    "num_warmup": 100,
-    "num_samples": 100,
+    "num_warmup": 60,
+    "num_samples": 60,
     "num_replications": 30,
     "recovery_datasets": 1,
     "model_recovery_datasets": 0,
