@@ -870,6 +870,15 @@ def _recovery_piece(command: Run) -> dict:
     }
 
 
+#: the sizes only the recovery piece uses
+RECOVERY_SIZES = (
+    "recovery_datasets",
+    "model_recovery_datasets",
+    "recovery_warmup",
+    "recovery_samples",
+)
+
+
 def pieces(sizes: dict) -> list[Piece]:
     """The fits to the data, then the recovery studies (which read the fits' posteriors)."""
     settings = sizes.get(NAME, QUICK)
@@ -889,8 +898,11 @@ def pieces(sizes: dict) -> list[Piece]:
         f"{NAME}/{f}"
         for f in ("recovery.csv", "recovery_summary.csv", "model_recovery.csv", "recovery.png")
     )
+    # the fits do not depend on the recovery sizes: --resume with other recovery sizes
+    # keeps them
+    fit_settings = {k: v for k, v in settings.items() if k not in RECOVERY_SIZES}
     return [
-        Piece(f"{NAME}/fits", fit_outputs, _fits_piece, settings),
+        Piece(f"{NAME}/fits", fit_outputs, _fits_piece, fit_settings),
         Piece(
             f"{NAME}/recovery", recovery_outputs, _recovery_piece, settings, after=(f"{NAME}/fits",)
         ),

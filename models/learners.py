@@ -43,6 +43,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 __all__ = [
     "LEARNERS",
@@ -54,6 +55,8 @@ __all__ = [
     "choice_log_probs",
     "remember",
     "check_learner",
+    "decision_bias",
+    "shaping_counts",
     "block_log_likelihood",
     "trial_log_likelihoods",
 ]
@@ -219,6 +222,8 @@ def trial_log_likelihoods(
     num_actions: int,
     q0: float = 0.5,
     q_goal=None,
+    bias=None,
+    shaping=None,
 ) -> jax.Array:
     """``[T]`` log-probability of each own choice of one block (0 elsewhere).
 
@@ -231,22 +236,119 @@ def trial_log_likelihoods(
         q_goal: ``[T, A]`` goal values of each trial, where they are known beforehand
             (``eta`` fixed: :func:`goal_values` of :func:`watched_counts`, computed once
             instead of at every evaluation); default computed from ``params.eta``.
+        bias: decision biasing's ``(biased [T] bool, bias_action [T] int)`` where they
+            are known beforehand (:func:`decision_bias`): whether each own choice is
+            the first in its state since a watched choice there, and the last watched
+            action. A watched choice then changes nothing the learner carries, so the
+            block may hold its own trials only. Default: carried in the memory.
+        shaping: value shaping's ``[T, S, A]`` counts of the choices watched since the
+            previous own trial (:func:`shaping_counts`), applied at the start of each
+            trial: ``k`` pseudo-rewards of 1 move a value to ``1 - (1 - alpha_i)^k (1 -
+            Q)``, whatever their order among options. The block may then hold its own
+            trials only. Default: each watched trial is a step of the scan.
     """
     check_learner(learner, num_actions)
     states, actions, own, watched, outcomes, seen = block
     dtype = jnp.result_type(float)
     known_goal = q_goal is not None
+    known_bias = bias is not None and learner == "decision_biasing"
+    known_shaping = shaping is not None and learner == "value_shaping"
+    compact = known_bias or known_shaping
 
     def step(memory, trial):
-        s, a, is_own, is_watched, outcome, is_seen, goal = trial
-        log_p = choice_log_probs(learner, params, memory, s, goal if known_goal else None)
-        memory = remember(learner, params, memory, (s, a, is_own, is_watched, outcome, is_seen))
+        s, a, is_own, is_watched, outcome, is_seen, goal, biased, demo, shaped = trial
+        if known_shaping:
+            kept = jnp.exp(shaped * jnp.log1p(-params.alpha_i))  # (1 - alpha_i)^k
+            memory = memory._replace(q=1.0 - kept * (1.0 - memory.q))
+        if known_bias:
+            # the policy at the watched trial is the policy now: Q[s] moves only with
+            # own choices in s, and none came between
+            q = jax.nn.one_hot(s, memory.q.shape[0], dtype=dtype) @ memory.q
+            pi = jax.nn.softmax(params.beta * q)
+            pull = jnp.where(biased, params.alpha_i, 0.0)
+            log_p = jnp.log(pi + pull * (jax.nn.one_hot(demo, num_actions, dtype=dtype) - pi))
+        else:
+            log_p = choice_log_probs(learner, params, memory, s, goal if known_goal else None)
+        memory = remember(
+            "private" if compact else learner,
+            params,
+            memory,
+            (s, a, is_own, is_watched, outcome, is_seen),
+        )
         return memory, jnp.where(is_own, log_p[a], 0.0)
 
-    goal = q_goal if known_goal else jnp.zeros(jnp.shape(states) + (num_actions,), dtype)
-    trials = (states, actions, own, watched, jnp.asarray(outcomes, dtype), seen, goal)
+    shape = jnp.shape(states)
+    goal = q_goal if known_goal else jnp.zeros(shape + (num_actions,), dtype)
+    biased, demo = bias if known_bias else (jnp.zeros(shape, bool), jnp.zeros(shape, jnp.int32))
+    shaped = (
+        jnp.asarray(shaping, dtype)
+        if known_shaping
+        else jnp.zeros(shape + (num_states, num_actions))
+    )
+    trials = (
+        states,
+        actions,
+        own,
+        watched,
+        jnp.asarray(outcomes, dtype),
+        seen,
+        goal,
+        biased,
+        demo,
+        shaped,
+    )
     _, log_probs = jax.lax.scan(step, initial_memory(num_states, num_actions, q0, dtype), trials)
     return log_probs
+
+
+def decision_bias(states, actions, own, watched) -> tuple[np.ndarray, np.ndarray]:
+    """Decision biasing's pending bias of every own choice, read from the data.
+
+    Args:
+        states, actions, own, watched: ``[..., T]`` blocks' trials (NumPy).
+
+    Returns:
+        ``(biased, bias_action)``, ``[..., T]``: whether an own choice is the first in
+        its state since a watched choice there, and the last action watched there
+        (0 where not biased). A loop over the ``T`` trials, each step over every
+        block at once: data preparation, run once per fit.
+    """
+    states, actions = np.asarray(states), np.asarray(actions)
+    own, watched = np.asarray(own, bool), np.asarray(watched, bool)
+    batch = states.shape[:-1]
+    index = tuple(np.indices(batch))
+    last = np.full(batch + (int(states.max()) + 1,), -1)  # last watched action per state
+    biased = np.zeros(states.shape, bool)
+    bias_action = np.zeros(states.shape, np.int32)
+    for t in range(states.shape[-1]):
+        here = index + (states[..., t],)
+        pending = last[here]
+        biased[..., t] = own[..., t] & (pending >= 0)
+        bias_action[..., t] = np.where(biased[..., t], pending, 0)
+        last[here] = np.where(watched[..., t], actions[..., t], np.where(own[..., t], -1, pending))
+    return biased, bias_action
+
+
+def shaping_counts(states, actions, own, watched, num_states: int, num_actions: int) -> np.ndarray:
+    """Value shaping's watched choices, gathered onto the own trial that follows them.
+
+    Args:
+        states, actions, own, watched: ``[..., T]`` blocks' trials (NumPy).
+
+    Returns:
+        ``[..., T, S, A]``: entry ``j`` counts the choices watched (per state and
+        action) after the ``j``-th own trial of the block and before the next (the
+        first entry: before the first); watched choices after the last own trial are
+        dropped (no choice follows them).
+    """
+    states, actions = np.asarray(states), np.asarray(actions)
+    own, watched = np.asarray(own, bool), np.asarray(watched, bool)
+    counts = np.zeros(states.shape + (num_states, num_actions))
+    before = np.cumsum(own, axis=-1) - own  # own trials before each trial
+    where = np.nonzero(watched & (before < own.sum(-1, keepdims=True)))
+    target = where[:-1] + (before[where], states[where], actions[where])
+    np.add.at(counts, target, 1.0)
+    return counts
 
 
 def block_log_likelihood(learner: str, params: LearnerParams, block, **options) -> jax.Array:

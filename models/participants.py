@@ -49,7 +49,9 @@ from models.learners import (
     LEARNERS,
     LearnerParams,
     block_log_likelihood,
+    decision_bias,
     goal_values,
+    shaping_counts,
     watched_counts,
 )
 from models.trials import Trials
@@ -110,8 +112,12 @@ def participants_data(
     ``eta`` is fixed the goal values of every trial are data, computed here once.
 
     Where ``learner`` is given and a watched trial cannot change what it remembers
-    (``private``, and ``goal_inference`` with ``eta`` fixed, whose goal values are
-    then data), each block keeps its own trials only, in order, and the trial axis
+    (``private``; ``goal_inference`` with ``eta`` fixed, whose goal values are then
+    data; ``decision_biasing``, whose pending bias is then data too,
+    :func:`models.learners.decision_bias`; ``value_shaping``, whose pseudo-rewards are
+    gathered onto the next own trial, :func:`models.learners.shaping_counts`), each
+    block keeps its own trials only, in
+    order, and the trial axis
     is cut to the most own trials of any block: the likelihood is the same, and the
     scan over trials, the fit's whole cost, is as long as the own choices.
 
@@ -132,7 +138,22 @@ def participants_data(
             jax.vmap(watched_counts, in_axes=(0, 0, 0, None, None)), in_axes=(0, 0, 0, None, None)
         )(data["states"], data["actions"], data["watched"], num_local, trials.num_actions)
         data["q_goal"] = np.asarray(goal_values(counts, float(eta)))
-    if learner == "private" or (learner == "goal_inference" and eta is not None):
+    if learner == "decision_biasing":
+        data["biased"], data["bias_action"] = decision_bias(
+            data["states"], data["actions"], data["own"], data["watched"]
+        )
+    if learner == "value_shaping":
+        data["shaping"] = shaping_counts(
+            data["states"],
+            data["actions"],
+            data["own"],
+            data["watched"],
+            num_local_states(data),
+            trials.num_actions,
+        )
+    if learner in ("private", "decision_biasing", "value_shaping") or (
+        learner == "goal_inference" and eta is not None
+    ):
         data = _own_trials_only(data)
     return data
 
@@ -148,7 +169,11 @@ def _own_trials_only(data: dict) -> dict:
     order = np.argsort(~own, axis=-1, kind="stable")  # [P, B, T]
     length = max(1, int(own.sum(-1).max()))
     out = dict(data)
-    for name in (*_BLOCK_FIELDS, "q_goal"):
+    if "shaping" in data:  # already indexed by own trial: only cut
+        out["shaping"] = data["shaping"][:, :, :length]
+    for name in (*_BLOCK_FIELDS, "q_goal", "biased", "bias_action"):
+        if name not in data:
+            continue
         values = data[name]
         index = order if values.ndim == 3 else order[..., None]
         out[name] = np.take_along_axis(values, index, axis=2)[:, :, :length]
@@ -247,7 +272,10 @@ def participants_model(
 
     fixed_goal = eta is not None
 
-    def one_block(a, b, rate, e, block, q_goal):
+    known_bias = "biased" in data  # decision biasing's, read from the data
+    known_shaping = "shaping" in data  # value shaping's
+
+    def one_block(a, b, rate, e, block, q_goal, bias, shaping):
         weights = jnp.stack([1.0 - rate, rate])
         params = LearnerParams(alpha=a, beta=b, alpha_i=rate, weights=weights, eta=e)
         return block_log_likelihood(
@@ -258,12 +286,18 @@ def participants_model(
             num_actions=num_actions,
             q0=q0,
             q_goal=q_goal if fixed_goal else None,
+            bias=bias if known_bias else None,
+            shaping=shaping if known_shaping else None,
         )
 
     blocks = tuple(data[name] for name in _BLOCK_FIELDS)
-    over_blocks = jax.vmap(one_block, in_axes=(None, None, 0, None, 0, 0))
-    over_participants = jax.vmap(over_blocks, in_axes=(0, 0, 0, 0, 0, 0))
-    log_lik = over_participants(alpha, beta, block_imitation, eta_p, blocks, data["q_goal"])
+    bias = (data["biased"], data["bias_action"]) if known_bias else data["q_goal"][..., 0]
+    shaping = data["shaping"] if known_shaping else data["q_goal"][..., 0]
+    over_blocks = jax.vmap(one_block, in_axes=(None, None, 0, None, 0, 0, 0, 0))
+    over_participants = jax.vmap(over_blocks, in_axes=(0, 0, 0, 0, 0, 0, 0, 0))
+    log_lik = over_participants(
+        alpha, beta, block_imitation, eta_p, blocks, data["q_goal"], bias, shaping
+    )
     log_lik = jnp.where(data["block_valid"], log_lik, 0.0)
     numpyro.deterministic("block_log_lik", log_lik)
     numpyro.factor("choices", log_lik.sum())

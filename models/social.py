@@ -365,9 +365,7 @@ def _policy(q_values, rule: str, choice_temperature: float):
     return is_best / jnp.sum(is_best, axis=-1, keepdims=True)
 
 
-def learner_policy(
-    q_values, *, rule: str = "greedy", choice_temperature: float = 1.0
-) -> jax.Array:
+def learner_policy(q_values, *, rule: str = "greedy", choice_temperature: float = 1.0) -> jax.Array:
     """The learner's action probabilities on ``Q*``.
 
     Args:

@@ -117,9 +117,7 @@ def choice_utilities(
             f"need q_goal [D, S, A] and a state in [0, S), got {q_goal.shape}, {state}"
         )
     draws = np.asarray(
-        jax.random.randint(
-            jax.random.key(seed), (num_learners, draws_per_run), 0, q_goal.shape[0]
-        )
+        jax.random.randint(jax.random.key(seed), (num_learners, draws_per_run), 0, q_goal.shape[0])
     )
     goal = q_goal[draws, state].mean(axis=1)  # [M, A]
     action = np.broadcast_to(np.asarray(utilities.q_action)[state], goal.shape)

@@ -124,10 +124,13 @@ def test_eta_is_refused_where_the_learner_does_not_use_it():
         fit_participants(_design(), "private", eta=3.0)
 
 
-@pytest.mark.parametrize("learner", ["private", "goal_inference"])
+@pytest.mark.parametrize(
+    "learner", ["private", "goal_inference", "decision_biasing", "value_shaping"]
+)
 def test_dropping_watched_trials_keeps_every_block_log_likelihood(learner):
-    # private and goal inference with eta fixed ignore watched trials: the compact data
-    # (own trials only, a shorter scan) must give every block the same log-likelihood
+    # private, goal inference with eta fixed and decision biasing with its bias read
+    # from the data ignore watched trials: the compact data (own trials only, a
+    # shorter scan) must give every block the same log-likelihood as the memory's
     trials = _design()
     full = participants_data(trials, eta=2.0)
     compact = participants_data(trials, eta=2.0, learner=learner)
