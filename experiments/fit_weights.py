@@ -190,10 +190,9 @@ def run_fit(
     import arviz as az
 
     from inference.workflows.weights import fit_weight_model
-    from models import weights
 
     mcmc_seed, predictive_seed = derive_seeds(seed, 2)
-    mcmc = fit_weight_model(
+    fit = fit_weight_model(
         data,
         seed=mcmc_seed,
         num_warmup=num_warmup,
@@ -202,14 +201,10 @@ def run_fit(
         choice_temperature=choice_temperature,
     )
     conditions = list(data.conditions)
-    idata = az.from_numpyro(
-        mcmc,
-        coords={"source": list(weights.SOURCES), "condition": conditions},
-        dims={"lambda": ["source"], "p_head": ["condition"], "head": ["condition"]},
-    )
+    idata = fit.idata
     var_names = ["lambda"] + (["choice_temperature"] if choice_temperature is None else [])
     summary = az.summary(idata, var_names=var_names, ci_prob=0.95, ci_kind="eti", round_to="none")
-    samples = {k: np.asarray(v) for k, v in mcmc.get_samples().items()}
+    samples = fit.get_samples()
     p_head = samples["p_head"]  # [draws, C]
     rng = np.random.default_rng(predictive_seed)
     predictive = rng.binomial(data.trials, p_head) / data.trials  # [draws, C]

@@ -9,7 +9,8 @@ import pytest
 
 from experiments import fit_weights as experiment
 from experiments import light_box
-from inference.workflows.weights import fit_weight_model
+from inference.runtime.programs import trace_counts
+from inference.workflows.weights import WeightModelFit, fit_weight_model
 from models import weights as w
 
 # The same small light-box learner as tests/test_light_box.py
@@ -103,6 +104,82 @@ def test_weights_model_rejects_bad_inputs(data_template):
         fit_weight_model(data_template, seed=-1)
     with pytest.raises(ValueError):
         experiment.build_data([1, 2, 3], [4, 4, 4], reward_samples={})
+
+
+def _synthetic_data(head=(5, 2), trials=(10, 10), *, num_learners=20, seed=0):
+    """Two conditions of random utilities: the structure of the experiment's data."""
+    utilities = np.random.default_rng(seed).normal(size=(2, num_learners, 3, 2))
+    return w.WeightData(("a", "b"), utilities, np.asarray(head), np.asarray(trials), action=1)
+
+
+@pytest.mark.parametrize(
+    "kwargs, error",
+    [
+        ({"num_warmup": -1}, ValueError),
+        ({"num_samples": 0}, ValueError),
+        ({"num_chains": 1.5}, ValueError),
+        ({"target_accept_prob": 1.0}, ValueError),
+        ({"concentration": 0.0}, ValueError),
+        ({"choice_temperature_log_sd": -1.0}, ValueError),
+        ({"choice_temperature": np.inf}, ValueError),
+        ({"temperature": 0.1}, TypeError),
+    ],
+)
+def test_fit_options_are_refused_before_tracing(kwargs, error):
+    before = trace_counts().get("weights", 0)
+    with pytest.raises(error):
+        fit_weight_model(_synthetic_data(), **kwargs)
+    assert trace_counts().get("weights", 0) == before
+
+
+@pytest.mark.parametrize("action", [2, -1, 0.5, True])
+def test_the_counted_action_must_index_the_utilities(action):
+    utilities = _synthetic_data().utilities
+    with pytest.raises(ValueError, match="action"):
+        fit_weight_model(w.WeightData(("a", "b"), utilities, [1, 1], [2, 2], action=action))
+
+
+@pytest.mark.slow  # two small fits: seconds
+def test_a_second_fit_of_the_same_structure_does_not_compile():
+    sizes = dict(num_warmup=100, num_samples=50, num_chains=2)
+    first = fit_weight_model(_synthetic_data(head=(5, 2)), seed=3, **sizes)
+    before = trace_counts().get("weights", 0)
+    second = fit_weight_model(_synthetic_data(head=(1, 8)), seed=3, **sizes)
+    assert trace_counts().get("weights", 0) == before  # other counts: the same program
+    again = fit_weight_model(_synthetic_data(head=(1, 8)), seed=3, **sizes)
+    assert trace_counts().get("weights", 0) == before
+    assert isinstance(second, WeightModelFit)
+    for site in ("lambda", "choice_temperature", "p_head"):
+        np.testing.assert_array_equal(second.samples[site], again.samples[site])
+    # the counts are data, not constants of the program
+    assert not np.array_equal(first.samples["lambda"], second.samples["lambda"])
+
+    assert second.samples["lambda"].shape == (2, 50, 3)
+    assert second.samples["p_head"].shape == (2, 50, 2)
+    assert second.samples["choice_temperature"].shape == (2, 50)
+    assert set(second.stats) >= {"diverging", "num_steps", "accept_prob", "potential_energy"}
+    assert second.stats["diverging"].shape == (2, 50)
+    flat = second.get_samples()
+    assert flat["lambda"].shape == (100, 3)
+    np.testing.assert_array_equal(flat["lambda"][50:], second.samples["lambda"][1])
+    np.testing.assert_allclose(flat["lambda"].sum(axis=1), 1.0, rtol=1e-5)
+
+    tree = second.idata
+    assert {"posterior", "sample_stats", "observed_data"} <= set(tree.children)
+    assert tree["posterior"]["lambda"].dims == ("chain", "draw", "source")
+    assert list(tree["posterior"]["lambda"].coords["source"].values) == list(w.SOURCES)
+    assert tree["posterior"]["p_head"].dims == ("chain", "draw", "condition")
+    assert list(tree["observed_data"]["head"].values) == [1, 8]
+    assert tree["observed_data"]["head"].dims == ("condition",)
+    assert {"diverging", "n_steps", "lp", "acceptance_rate"} <= set(tree["sample_stats"])
+
+    # a fixed choice temperature: its value is data too
+    fixed = fit_weight_model(_synthetic_data(), choice_temperature=0.2, **sizes)
+    before = trace_counts().get("weights", 0)
+    other = fit_weight_model(_synthetic_data(), choice_temperature=0.5, **sizes)
+    assert trace_counts().get("weights", 0) == before
+    assert "choice_temperature" not in fixed.samples
+    assert not np.array_equal(fixed.samples["p_head"], other.samples["p_head"])
 
 
 @pytest.mark.slow
