@@ -195,9 +195,9 @@ class HumanImitationConfig(SamplerSettings):
     eta: float = 1.0
     num_replications: int = 200
     recovery_datasets: int = 2
-    model_recovery_datasets: int = 2
-    recovery_warmup: int = 300
-    recovery_samples: int = 300
+    model_recovery_datasets: int = 1
+    recovery_warmup: int = 200
+    recovery_samples: int = 200
     max_participants: int | None = None
 
     def __post_init__(self):
@@ -544,7 +544,13 @@ class HumanImitationResult(NamedTuple):
     """``{learner: seconds of its fit}``, compiling included."""
 
 
-def _fit(trials, learner, config, warmup, samples, seed):
+#: the recovery refits' largest NUTS tree (127 leapfrog steps): a simulated population
+#: with extreme participants can make a fit take trees of 1023 steps for minutes,
+#: and a refit's posterior mean needs no more than this
+RECOVERY_TREE_DEPTH = 7
+
+
+def _fit(trials, learner, config, warmup, samples, seed, max_tree_depth=10):
     from inference.workflows.participants import fit_participants
 
     eta = config.eta if learner == "goal_inference" else 1.0
@@ -556,6 +562,7 @@ def _fit(trials, learner, config, warmup, samples, seed):
         num_samples=samples,
         num_chains=config.num_chains,
         seed=seed,
+        max_tree_depth=max_tree_depth,
     )
 
 
@@ -674,6 +681,7 @@ def recover(config: HumanImitationConfig, draws_of: dict, progress=None) -> Reco
             config.recovery_warmup,
             config.recovery_samples,
             int(rng.integers(2**31)),
+            max_tree_depth=RECOVERY_TREE_DEPTH,
         )
         true_values = participant_values(truth, target, demonstrated)
         found = participant_values(posterior_draws(fit.idata), target, demonstrated)
@@ -734,6 +742,7 @@ def recover(config: HumanImitationConfig, draws_of: dict, progress=None) -> Reco
                     config.recovery_warmup,
                     config.recovery_samples,
                     int(rng.integers(2**31)),
+                    max_tree_depth=RECOVERY_TREE_DEPTH,
                 )
                 elpd.append(block_loo(fit.idata, data.block_valid).elpd_i.sum())
             counts[g, int(np.argmax(elpd))] += 1
@@ -1118,9 +1127,9 @@ FULL = {
     "num_samples": 1000,
     "num_replications": 200,
     "recovery_datasets": 2,
-    "model_recovery_datasets": 2,
-    "recovery_warmup": 300,
-    "recovery_samples": 300,
+    "model_recovery_datasets": 1,
+    "recovery_warmup": 200,
+    "recovery_samples": 200,
 }
 QUICK = {
     "num_warmup": 60,

@@ -89,6 +89,7 @@ def fit_participants(
     num_chains: int = 2,
     seed: int = 0,
     centred: tuple[str, ...] = CENTRED,
+    max_tree_depth: int = 10,
 ) -> ParticipantsFit:
     """Sample the hierarchical model of ``learner`` given every participant's trials.
 
@@ -105,6 +106,9 @@ def fit_participants(
         centred: the participant-level parameters drawn centred
             (:data:`models.participants.CENTRED`, the learning rate and the choice
             sensitivity); ``()`` draws every one non-centred.
+        max_tree_depth: NUTS's largest tree, ``2**max_tree_depth`` leapfrog steps (a
+            bound on a draw's time where a simulated data set's posterior is awkward,
+            as in a recovery study; the default is NumPyro's).
 
     Raises:
         ValueError: an unknown learner, ``eta`` given to a learner that does not use it
@@ -123,6 +127,7 @@ def fit_participants(
     num_chains = check_count("num_chains", num_chains)
     seed = check_seed(seed)
     centred = check_centred(centred)
+    max_tree_depth = check_count("max_tree_depth", max_tree_depth)
 
     data = participants_data(trials, eta=eta, learner=learner)
     options = dict(
@@ -136,7 +141,7 @@ def fit_participants(
     )
     parallel = 1 < num_chains <= jax.local_device_count()
     plan = Plan(
-        kernel=NUTS(),
+        kernel=NUTS(max_tree_depth=max_tree_depth),
         parameterisation=None,
         metric=Diagonal(),
         num_warmup=num_warmup,
