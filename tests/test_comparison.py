@@ -356,3 +356,20 @@ def test_models_fitted_to_other_blocks_are_refused():
         comparison_rows(_loos(), GROUPS[:3])
     with pytest.raises(ValueError, match="at least one model"):
         comparison_rows({})
+
+
+def test_block_loo_of_draws_that_did_not_move_is_flagged_not_an_error():
+    # identical draws (a stuck chain): PSIS has no tail to fit; the plain
+    # importance-sampling estimate comes back with infinite Pareto k
+    import arviz as az
+
+    from inference.workflows.comparison import block_loo
+
+    log_lik = np.full((2, 50, 2, 3), -4.0)
+    tree = az.from_dict(
+        {"posterior": {"x": np.zeros((2, 50))}, "log_likelihood": {"block": log_lik}},
+        dims={"block": ["participant", "block"]},
+    )
+    found = block_loo(tree)
+    np.testing.assert_allclose(found.elpd_i, -4.0, rtol=0, atol=1e-12)
+    assert np.all(np.isinf(found.pareto_k))

@@ -136,11 +136,21 @@ def block_loo(idata, valid=None) -> BlockLOO:
         {"posterior": posterior, "log_likelihood": {"block": log_lik}},
         dims={"block": ["unit"]},
     )
-    with _quiet():
-        result = loo(tree, pointwise=True, var_name="block")
-    elpd_i = np.asarray(result.elpd_i.values, dtype=float).ravel()
     draws = log_lik.shape[0] * log_lik.shape[1]
-    lppd_i = logsumexp(log_lik.reshape(draws, -1), axis=0) - np.log(draws)
+    flat = log_lik.reshape(draws, -1)
+    lppd_i = logsumexp(flat, axis=0) - np.log(draws)
+    try:
+        with _quiet():
+            result = loo(tree, pointwise=True, var_name="block")
+    except ValueError as error:
+        # PSIS cannot fit a Pareto tail to identical values: draws that did not move
+        # (a stuck chain). The plain importance-sampling estimate is then returned
+        # with every Pareto k infinite, so that every table flags the fit
+        if "tail values are the same" not in str(error):
+            raise
+        elpd_i = -(logsumexp(-flat, axis=0) - np.log(draws))
+        return BlockLOO(elpd_i, lppd_i - elpd_i, np.full(elpd_i.shape, np.inf), units)
+    elpd_i = np.asarray(result.elpd_i.values, dtype=float).ravel()
     pareto_k = np.asarray(result.pareto_k.values, dtype=float).ravel()
     return BlockLOO(elpd_i, lppd_i - elpd_i, pareto_k, units)
 
