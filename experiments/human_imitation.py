@@ -55,7 +55,6 @@ Outputs (``DIR/human-imitation/``, written atomically): ``comparison.csv``/``.md
 ``model_recovery.png``.
 """
 
-from __future__ import annotations
 
 import dataclasses
 import json
