@@ -55,7 +55,6 @@ Outputs (``DIR/human-imitation/``, written atomically): ``comparison.csv``/``.md
 ``model_recovery.png``.
 """
 
-
 import dataclasses
 import json
 import time
@@ -179,6 +178,10 @@ class HumanImitationConfig(SamplerSettings):
         recovery_warmup, recovery_samples: NUTS sizes of every recovery refit.
         max_participants: fit the table's first participants only (in order of
             appearance; ``None``: all of them), for a first look.
+        centred: the participant-level parameters drawn centred in every fit
+            (:func:`inference.workflows.participants.fit_participants`): the learning
+            rate and the choice sensitivity, which 240 own choices per participant
+            inform well (half the leapfrog steps on these data); ``()`` for none.
         seed: master seed.
     """
 
@@ -198,6 +201,7 @@ class HumanImitationConfig(SamplerSettings):
     recovery_warmup: int = 200
     recovery_samples: int = 200
     max_participants: int | None = None
+    centred: tuple[str, ...] = ("alpha", "beta")
 
     def __post_init__(self):
         super().__post_init__()
@@ -562,6 +566,7 @@ def _fit(trials, learner, config, warmup, samples, seed, max_tree_depth=10):
         num_chains=config.num_chains,
         seed=seed,
         max_tree_depth=max_tree_depth,
+        centred=config.centred,
     )
 
 

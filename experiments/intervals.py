@@ -58,7 +58,5 @@ def t_interval(values, level: float = 0.95, axis: int = -1):
     if not 0.0 < level < 1.0:
         raise ValueError(f"level must be in (0, 1), got {level}")
     mean = values.mean(axis=axis)
-    half = (
-        stats.t.ppf(0.5 * (1.0 + level), num - 1) * values.std(axis=axis, ddof=1) / np.sqrt(num)
-    )
+    half = stats.t.ppf(0.5 * (1.0 + level), num - 1) * values.std(axis=axis, ddof=1) / np.sqrt(num)
     return mean, mean - half, mean + half

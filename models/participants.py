@@ -3,9 +3,8 @@
 Every participant-level parameter is drawn from a population distribution on an
 unconstrained scale, a population location ``mu`` and scale ``sd``:
 
-    alpha_p   = sigmoid(theta_alpha_p),  theta_alpha_p ~ N(mu_alpha, sd_alpha)   learning rate
-    beta_p    = exp(theta_beta_p),       theta_beta_p ~ N(mu_beta, sd_beta)      choice
-                                                                                 sensitivity
+    alpha_p   = sigmoid(mu_alpha + sd_alpha z_alpha_p)          learning rate
+    beta_p    = exp(mu_beta + sd_beta z_beta_p)                 choice sensitivity
     alpha_i   = sigmoid(mu_alpha_i[c] + sd_alpha_i z_alpha_i_p)  imitation rate in
                                                                  condition c (decision
                                                                  biasing, value shaping)
@@ -14,15 +13,16 @@ unconstrained scale, a population location ``mu`` and scale ``sd``:
                                                                  lambda_A = 1 - lambda_G)
     eta_p     = exp(mu_eta + sd_eta z_eta_p)                     where eta is latent
 
-with ``z ~ N(0, 1)``. The imitation parameters and ``eta`` are non-centred (``mu +
-sd z``): each participant's watched trials inform them weakly, and non-centred
-offsets keep the sampler out of the funnel between ``sd`` and the offsets. The
-learning rate and the choice sensitivity are by default centred (``theta ~ N(mu,
-sd)``, :data:`CENTRED`): every own choice informs them, and in the non-centred form
-the data pin ``mu + sd z_p`` for each participant, a ridge along which NUTS needs
-long trajectories (on the 24 participants of Najar et al. 2020 the non-centred form
-took twice the leapfrog steps per draw for half the ESS). ``centred=()`` gives the
-fully non-centred model; :func:`participant_values` reads either.
+with ``z ~ N(0, 1)``. By default every one is non-centred (``mu + sd z``), which keeps
+NUTS out of the funnel between ``sd`` and the participants' values when the data say
+little about each participant: on a small simulated design (8 participants, 4 blocks
+of 20 trials) the centred form diverged in 98.5% of 200 fits. Where every participant
+makes many own choices the data pin each ``mu + sd z_p`` instead, a ridge along which
+NUTS needs long trajectories; there ``centred=CENTRED`` draws the learning rate and
+the choice sensitivity centred (``theta_p ~ N(mu, sd)``): on the 24 participants of
+Najar et al. (2020), 240 own choices each, it halved the leapfrog steps per draw and
+doubled their ESS. The imitation parameters and ``eta``, which watched trials inform
+weakly, are always non-centred; :func:`participant_values` reads either form.
 
 Conditions enter as population-level locations: ``mu_alpha_i[c]`` (or
 ``mu_lambda_G[c]``) for each condition ``c`` in which a demonstrator was watched, so a
@@ -69,7 +69,8 @@ __all__ = [
 
 _BLOCK_FIELDS = ("states", "actions", "own", "watched", "outcomes", "seen")
 
-#: the participant-level parameters centred by default (the module docstring)
+#: the participant-level parameters to centre where every participant makes many own
+#: choices (the module docstring); the default centres none
 CENTRED = ("alpha", "beta")
 #: those that may be centred: each has one value per participant
 _CENTRABLE = ("alpha", "beta")
@@ -237,7 +238,7 @@ def participants_model(
     demonstrated: tuple[int, ...],
     eta: float | None = 1.0,
     q0: float = 0.5,
-    centred: tuple[str, ...] = CENTRED,
+    centred: tuple[str, ...] = (),
 ):
     """The hierarchical model (module docstring) of every participant's own choices.
 
@@ -251,7 +252,8 @@ def participants_model(
             ``data`` was made with), or ``None`` for a latent one per participant
             (hierarchical too).
         q0: the values every block starts from.
-        centred: the parameters drawn centred (:data:`CENTRED`; ``()`` for none).
+        centred: the parameters drawn centred (default none; :data:`CENTRED` where every
+            participant makes many own choices).
     """
     num_participants = data["states"].shape[0]
     alpha = jax.nn.sigmoid(_participant_parameter("alpha", num_participants, centred))

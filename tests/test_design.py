@@ -334,6 +334,7 @@ def test_simulated_choices_have_the_hierarchical_models_block_log_likelihood():
         num_conditions=len(trials.conditions),
         demonstrated=demonstrated,
         eta=None,
+        centred=("alpha", "beta"),
     )
     conditioned = handlers.condition(model, {k: jnp.asarray(v) for k, v in sites.items()})
     trace = handlers.trace(handlers.seed(conditioned, 0)).get_trace(data)

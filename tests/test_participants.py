@@ -70,8 +70,8 @@ def test_block_log_likelihoods_are_each_participants_learner(learner):
     trace = handlers.trace(handlers.seed(model, 0)).get_trace(data)
     values = {name: site["value"] for name, site in trace.items() if site["type"] == "sample"}
     block = np.asarray(trace["block_log_lik"]["value"])
-    alpha = jax.nn.sigmoid(values["theta_alpha"])  # centred by default
-    beta = jnp.exp(values["theta_beta"])
+    alpha = jax.nn.sigmoid(values["mu_alpha"] + values["sd_alpha"] * values["z_alpha"])
+    beta = jnp.exp(values["mu_beta"] + values["sd_beta"] * values["z_beta"])
     name = "lambda_G" if learner == "goal_inference" else "alpha_i"
     for p in range(trials.shape[0]):
         for b in range(trials.shape[1]):
@@ -177,7 +177,9 @@ def test_centred_and_non_centred_models_agree_where_their_parameters_do():
         values[f"theta_{name}"] = values[f"mu_{name}"] + values[f"sd_{name}"] * values.pop(
             f"z_{name}"
         )
-    centred = handlers.condition(functools.partial(participants_model, **options), values)
+    centred = handlers.condition(
+        functools.partial(participants_model, centred=("alpha", "beta"), **options), values
+    )
     again = handlers.trace(handlers.seed(centred, 6)).get_trace(data)
     np.testing.assert_allclose(
         again["block_log_lik"]["value"], trace["block_log_lik"]["value"], rtol=1e-6, atol=1e-9

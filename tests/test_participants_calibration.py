@@ -107,7 +107,7 @@ def test_the_design_alternates_watched_and_own_trials_in_demonstrated_blocks():
 def test_prior_draws_follow_the_models_prior():
     trials = pc.design_trials(pc.bandit_design(num_participants=4))
     draws = pc.draw_prior(trials, "goal_inference", jax.random.key(0), 4000)
-    assert draws["mu_lambda_G"].shape == (4000, 1) and draws["theta_alpha"].shape == (4000, 4)
+    assert draws["mu_lambda_G"].shape == (4000, 1) and draws["z_alpha"].shape == (4000, 4)
     # the model's priors (models.participants): a KS test each at level 1e-4, seven
     # tests: a false-failure rate at most 7e-4 by the union bound
     expected = {

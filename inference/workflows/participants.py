@@ -29,7 +29,6 @@ from inference.tuning.metric import Diagonal
 from models.checks import check_count, check_seed
 from models.learners import LEARNERS
 from models.participants import (
-    CENTRED,
     check_centred,
     demonstrated_conditions,
     num_local_states,
@@ -88,7 +87,7 @@ def fit_participants(
     num_samples: int = 1000,
     num_chains: int = 2,
     seed: int = 0,
-    centred: tuple[str, ...] = CENTRED,
+    centred: tuple[str, ...] = (),
     max_tree_depth: int = 10,
 ) -> ParticipantsFit:
     """Sample the hierarchical model of ``learner`` given every participant's trials.
@@ -103,9 +102,11 @@ def fit_participants(
         num_chains: chains, in parallel where there are as many devices
             (:func:`inference.use_cpu_cores`), else one after the other.
         seed: the PRNG seed.
-        centred: the participant-level parameters drawn centred
-            (:data:`models.participants.CENTRED`, the learning rate and the choice
-            sensitivity); ``()`` draws every one non-centred.
+        centred: the participant-level parameters drawn centred: none by default
+            (robust where each participant's data say little);
+            :data:`models.participants.CENTRED` (the learning rate and the choice
+            sensitivity) where every participant makes many own choices, as in Najar et
+            al. (2020): half the leapfrog steps there.
         max_tree_depth: NUTS's largest tree, ``2**max_tree_depth`` leapfrog steps (a
             bound on a draw's time where a simulated data set's posterior is awkward,
             as in a recovery study; the default is NumPyro's).
