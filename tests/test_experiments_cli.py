@@ -34,6 +34,25 @@ TINY = {
     "active-learning": {"runs": 2, "budget": 1, "num_draws": 4},
     "sensitivity": {"num_warmup": 40, "num_samples": 60, "num_chains": 2},
     "jacobian": {"size": 2, "num_warmup": 20, "num_samples": 40},
+    "participants-sbc": {
+        "num_simulations": 3,
+        "num_warmup": 20,
+        "num_samples": 20,
+        "num_participants": 3,
+        "num_blocks": 2,
+        "num_trials": 6,
+    },
+    "human-imitation": {
+        "num_warmup": 20,
+        "num_samples": 20,
+        "num_replications": 5,
+        "recovery_datasets": 1,
+        "model_recovery_datasets": 0,
+        "recovery_warmup": 20,
+        "recovery_samples": 20,
+        "max_participants": 3,
+        "learners": ["private", "goal_inference"],
+    },
 }
 
 
@@ -234,9 +253,13 @@ def test_all_resumes_after_one_experiment_and_writes_everything(tmp_path, tiny):
         "sensitivity/gridworld_loo_pit.png",
         "sensitivity/light-box_psense.png",
         "jacobian/jacobian.png",
+        "participants-sbc/ecdf_goal_inference.png",
+        "human-imitation/learning_curves.png",
+        "human-imitation/recovery.png",
     ):
         assert f"]({image})" in report
-    assert report.count("**Paper:**") == 9 and "Not run yet" not in report
+    assert report.count("**Paper:**") == 10 and "Not run yet" not in report
+    assert "**Published** (Najar et al. 2020" in report
     assert "**Here** (8 simulations per sampler" in report
     assert "| light-box | uniform | 3 | 0 |" in report  # a flat prior: no prior sensitivity
     assert "15 of 15 states for Demo 1" in report
