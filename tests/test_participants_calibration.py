@@ -104,6 +104,7 @@ def test_the_design_alternates_watched_and_own_trials_in_demonstrated_blocks():
         pc.bandit_design(demonstrated_blocks=(0, 1, 2, 3))
 
 
+@pytest.mark.slow  # 4000 prior draws of the model: seconds
 def test_prior_draws_follow_the_models_prior():
     trials = pc.design_trials(pc.bandit_design(num_participants=4))
     draws = pc.draw_prior(trials, "goal_inference", jax.random.key(0), 4000)
@@ -123,6 +124,7 @@ def test_prior_draws_follow_the_models_prior():
         assert stats.kstest(draws[site].ravel()[:4000], law.cdf).pvalue > 1e-4, site
 
 
+@pytest.mark.slow  # compiles a simulation per learner
 @pytest.mark.parametrize("learner", ["goal_inference", "value_shaping"])
 def test_simulated_choices_have_the_models_likelihood_at_the_drawn_parameters(learner):
     """The parameters the simulation uses are the model's: at each prior draw, the
