@@ -61,6 +61,7 @@ __all__ = [
     "check_centred",
     "participant_values",
     "participants_data",
+    "model_inputs",
     "num_local_states",
     "demonstrated_conditions",
     "participants_model",
@@ -193,6 +194,24 @@ def _local_states(states: np.ndarray, real: np.ndarray) -> np.ndarray:
         order = {s: i for i, s in enumerate(dict.fromkeys(shown.tolist()))}
         local[index] = [order.get(s, 0) for s in states[index].tolist()]
     return local
+
+
+def model_inputs(
+    trials: Trials, learner: str, *, eta: float | None = 1.0, centred: tuple[str, ...] = ()
+) -> tuple[dict, dict]:
+    """``(data, options)``: :func:`participants_data` of ``trials`` and the keywords of
+    :func:`participants_model` for ``learner`` on them (the model's structure)."""
+    data = participants_data(trials, eta=eta, learner=learner)
+    options = dict(
+        learner=learner,
+        num_states=num_local_states(data),
+        num_actions=trials.num_actions,
+        num_conditions=len(trials.conditions),
+        demonstrated=demonstrated_conditions(trials),
+        eta=eta,
+        centred=centred,
+    )
+    return data, options
 
 
 def num_local_states(data: dict) -> int:

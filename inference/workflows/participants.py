@@ -30,9 +30,7 @@ from models.checks import check_count, check_seed
 from models.learners import LEARNERS
 from models.participants import (
     check_centred,
-    demonstrated_conditions,
-    num_local_states,
-    participants_data,
+    model_inputs,
     participants_model,
     population_sites,
 )
@@ -130,16 +128,7 @@ def fit_participants(
     centred = check_centred(centred)
     max_tree_depth = check_count("max_tree_depth", max_tree_depth)
 
-    data = participants_data(trials, eta=eta, learner=learner)
-    options = dict(
-        learner=learner,
-        num_states=num_local_states(data),
-        num_actions=trials.num_actions,
-        num_conditions=len(trials.conditions),
-        demonstrated=demonstrated_conditions(trials),
-        eta=eta,
-        centred=centred,
-    )
+    data, options = model_inputs(trials, learner, eta=eta, centred=centred)
     parallel = 1 < num_chains <= jax.local_device_count()
     plan = Plan(
         kernel=NUTS(max_tree_depth=max_tree_depth),

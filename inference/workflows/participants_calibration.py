@@ -51,9 +51,8 @@ from models.checks import check_count, check_seed
 from models.learners import LEARNERS, LearnerParams
 from models.participants import (
     demonstrated_conditions,
-    num_local_states,
+    model_inputs,
     participant_values,
-    participants_data,
     participants_model,
     population_sites,
 )
@@ -197,16 +196,7 @@ def design_trials(design: BanditDesign, actions=None, outcomes=None) -> Trials:
 
 def model_options(trials: Trials, learner: str, eta: float | None = 1.0) -> tuple[dict, dict]:
     """``(data, options)``: the model's data and keywords, as ``fit_participants`` builds them."""
-    data = participants_data(trials, eta=eta, learner=learner)
-    options = dict(
-        learner=learner,
-        num_states=num_local_states(data),
-        num_actions=trials.num_actions,
-        num_conditions=len(trials.conditions),
-        demonstrated=demonstrated_conditions(trials),
-        eta=eta,
-    )
-    return data, options
+    return model_inputs(trials, learner, eta=eta)
 
 
 def draw_prior(trials: Trials, learner: str, key, num_simulations: int, eta: float | None = 1.0):
