@@ -656,7 +656,6 @@ def recover(config: HumanImitationConfig, draws_of: dict, progress=None) -> Reco
         draws_of: ``{learner: posterior_draws(...)}`` of the fits to the data.
     """
     from inference.workflows.comparison import block_loo
-    from models.design import simulated_trials
     from models.participants import demonstrated_conditions
 
     start = time.perf_counter()
@@ -670,23 +669,8 @@ def recover(config: HumanImitationConfig, draws_of: dict, progress=None) -> Reco
         else next((n for n in draws_of if n in IMITATION), config.learners[0])
     )
     for j in range(config.recovery_datasets):
-        total = len(draws_of[target]["mu_alpha"])
-        truth = fresh_participants(
-            draws_of[target], int(rng.integers(total)), int(rng.integers(2**31))
-        )
-        simulated = simulate_from(
-            truth, target, trials, design, int(rng.integers(2**31)), config.eta
-        )
-        data = simulated_trials(trials, _first(simulated))
-        fit = _fit(
-            data,
-            target,
-            config,
-            config.recovery_warmup,
-            config.recovery_samples,
-            int(rng.integers(2**31)),
-            max_tree_depth=RECOVERY_TREE_DEPTH,
-        )
+        truth, data = _simulated_population(draws_of[target], target, trials, design, rng, config)
+        fit = _refit(data, target, config, rng)
         true_values = participant_values(truth, target, demonstrated)
         found = participant_values(posterior_draws(fit.idata), target, demonstrated)
         for name in true_values:
@@ -729,25 +713,12 @@ def recover(config: HumanImitationConfig, draws_of: dict, progress=None) -> Reco
     counts = np.zeros((len(names), len(names)), int)
     for g, generating in enumerate(names):
         for j in range(config.model_recovery_datasets):
-            total = len(draws_of[generating]["mu_alpha"])
-            truth = fresh_participants(
-                draws_of[generating], int(rng.integers(total)), int(rng.integers(2**31))
+            _, data = _simulated_population(
+                draws_of[generating], generating, trials, design, rng, config
             )
-            simulated = simulate_from(
-                truth, generating, trials, design, int(rng.integers(2**31)), config.eta
-            )
-            data = simulated_trials(trials, _first(simulated))
             elpd = []
             for name in names:
-                fit = _fit(
-                    data,
-                    name,
-                    config,
-                    config.recovery_warmup,
-                    config.recovery_samples,
-                    int(rng.integers(2**31)),
-                    max_tree_depth=RECOVERY_TREE_DEPTH,
-                )
+                fit = _refit(data, name, config, rng)
                 elpd.append(block_loo(fit.idata, data.block_valid).elpd_i.sum())
             counts[g, int(np.argmax(elpd))] += 1
             if progress is not None:
@@ -767,6 +738,30 @@ def recover(config: HumanImitationConfig, draws_of: dict, progress=None) -> Reco
         summary,
         confusion if config.model_recovery_datasets else [],
         time.perf_counter() - start,
+    )
+
+
+def _simulated_population(draws: dict, learner: str, trials, design, rng, config):
+    """``(truth, trials)``: new participants from a random posterior draw of ``learner``'s
+    population, and their run on the design as :class:`~models.trials.Trials`."""
+    from models.design import simulated_trials
+
+    total = len(draws["mu_alpha"])
+    truth = fresh_participants(draws, int(rng.integers(total)), int(rng.integers(2**31)))
+    simulated = simulate_from(truth, learner, trials, design, int(rng.integers(2**31)), config.eta)
+    return truth, simulated_trials(trials, _first(simulated))
+
+
+def _refit(data, learner: str, config, rng):
+    """A recovery refit of ``learner`` (the recovery sizes, trees of at most 127 steps)."""
+    return _fit(
+        data,
+        learner,
+        config,
+        config.recovery_warmup,
+        config.recovery_samples,
+        int(rng.integers(2**31)),
+        max_tree_depth=RECOVERY_TREE_DEPTH,
     )
 
 
