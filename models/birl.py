@@ -17,11 +17,14 @@ arguments. A loop of fits of one structure therefore compiles once.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import numpyro
 import numpyro.distributions as dist
+from jax import lax
 
 from models.demonstration import Demonstration
 from models.likelihood import pointwise_log_likelihood
@@ -31,10 +34,17 @@ from models.priors import prior_for_shape
 from models.rewards import RewardModel, StateReward
 from models.sorted_leaves import SortedLeaves
 
-__all__ = ["BIRLProblem", "birl_model", "PLANNING_OPTIONS"]
+__all__ = [
+    "BIRLProblem",
+    "birl_model",
+    "PLANNING_OPTIONS",
+    "WARM_STARTS",
+    "Reference",
+    "MAX_TANGENT_PARAMETERS",
+]
 
 #: options of :func:`models.planning.value_iteration` a problem may fix
-PLANNING_OPTIONS = (
+SOLVER_OPTIONS = (
     "backup_kind",
     "soft_temperature",
     "tolerance",
@@ -42,6 +52,31 @@ PLANNING_OPTIONS = (
     "adjoint",
     "solver",
 )
+
+#: the planning options: the solver's, and where each value iteration starts
+PLANNING_OPTIONS = SOLVER_OPTIONS + ("warm_start",)
+
+#: where each value iteration of the likelihood starts (planning option ``warm_start``):
+#: ``"zeros"``; ``"reference"``, the values ``V(theta_0)`` of a reference point; or
+#: ``"tangent"``, their first-order prediction ``V(theta_0) + J (theta - theta_0)``
+#: with ``J = dV/dtheta`` at ``theta_0`` (exact while the greedy policy is that of
+#: ``theta_0``: under the hard backup ``V`` is linear in ``r`` on each policy's region)
+WARM_STARTS = ("zeros", "reference", "tangent")
+
+#: the most reward parameters of ``warm_start="tangent"``: its ``[S, P]`` Jacobian takes
+#: ``P`` backward solves to build and ``S * P`` floats to keep
+MAX_TANGENT_PARAMETERS = 64
+
+
+class Reference(NamedTuple):
+    """The point that ``warm_start`` starts value iteration from (a pytree of arrays)."""
+
+    theta: jax.Array
+    """``[*P]`` reference reward parameters ``theta_0``."""
+    values: jax.Array
+    """``[S]`` their optimal values ``V(theta_0)``."""
+    tangent: jax.Array | None
+    """``[S, *P]`` ``dV/dtheta`` at ``theta_0`` (``warm_start="tangent"``), else ``None``."""
 
 
 def _float_leaves(tree):
@@ -83,7 +118,23 @@ def _check_planning(planning) -> tuple:
             hash(value)
         except TypeError:
             raise ValueError(f"planning option {name!r} must be a plain value, got {value!r}")
+    if planning.get("warm_start", "zeros") not in WARM_STARTS:
+        raise ValueError(
+            f"planning option 'warm_start' must be one of {WARM_STARTS}, "
+            f"got {planning['warm_start']!r}"
+        )
     return tuple(sorted(planning.items()))
+
+
+def _check_warm_start(planning: tuple, param_shape: tuple) -> None:
+    """Refuse ``warm_start="tangent"`` where its Jacobian would be too large to build."""
+    size = int(np.prod(param_shape))
+    if dict(planning).get("warm_start") == "tangent" and size > MAX_TANGENT_PARAMETERS:
+        raise ValueError(
+            f"planning option 'warm_start'='tangent' keeps an [S, P] Jacobian, built by P "
+            f"backward solves: P = {size} reward parameters, more than "
+            f"{MAX_TANGENT_PARAMETERS}; use 'reference'"
+        )
 
 
 @jax.tree_util.register_pytree_node_class
@@ -99,7 +150,11 @@ class BIRLProblem:
             and ``eta`` above is not used (give one or the other).
         reward_model: maps ``theta`` to the reward (default: state reward).
         planning: options of :func:`models.planning.value_iteration`
-            (:data:`PLANNING_OPTIONS`), e.g. ``{"backup_kind": "soft"}``.
+            (:data:`PLANNING_OPTIONS`), e.g. ``{"backup_kind": "soft"}``, and
+            ``warm_start`` (:data:`WARM_STARTS`): where each value iteration of the
+            likelihood starts once a :class:`Reference` is set
+            (:meth:`with_reference`; :class:`~inference.kernels.NUTS` sets it at a
+            short MAP search). It changes the cost, not the answer: the same tolerance.
     """
 
     def __init__(
@@ -136,6 +191,8 @@ class BIRLProblem:
         self.eta_prior = None if eta_prior is None else _float_leaves(eta_prior)
         self.reward_model = reward_model
         self._planning = _check_planning(planning)
+        _check_warm_start(self._planning, reward_model.param_shape)
+        self.reference = None
         reward = jax.eval_shape(reward_model, jnp.zeros(reward_model.param_shape))
         if reward.shape not in ((mdp.num_states,), (mdp.num_states, mdp.num_actions)):
             raise ValueError(
@@ -157,7 +214,7 @@ class BIRLProblem:
     def tree_flatten(self):
         # the priors' leaves sorted by name: the same program in every process
         prior, eta_prior = SortedLeaves(self.prior), SortedLeaves(self.eta_prior)
-        return (self.mdp, prior, self.eta, eta_prior), (
+        return (self.mdp, prior, self.eta, eta_prior, self.reference), (
             self.reward_model,
             self._planning,
         )
@@ -165,7 +222,7 @@ class BIRLProblem:
     @classmethod
     def tree_unflatten(cls, aux, children):
         problem = object.__new__(cls)
-        problem.mdp, prior, problem.eta, eta_prior = children
+        problem.mdp, prior, problem.eta, eta_prior, problem.reference = children
         problem.prior, problem.eta_prior = prior.distribution, eta_prior.distribution
         problem.reward_model, problem._planning = aux
         return problem
@@ -181,8 +238,49 @@ class BIRLProblem:
     # -- names -------------------------------------------------------------------------
     @property
     def planning(self) -> dict:
-        """Options of :func:`models.planning.value_iteration` for this problem."""
-        return dict(self._planning)
+        """Options of :func:`models.planning.value_iteration` for this problem (the
+        solver's; not ``warm_start``, which is :attr:`warm_start`)."""
+        return {k: v for k, v in self._planning if k in SOLVER_OPTIONS}
+
+    @property
+    def warm_start(self) -> str:
+        """Where the likelihood's value iterations start (:data:`WARM_STARTS`)."""
+        return dict(self._planning).get("warm_start", "zeros")
+
+    def with_reference(self, theta) -> BIRLProblem:
+        """This problem with its :class:`Reference` at ``theta`` (traceable).
+
+        Args:
+            theta: ``[*P]`` reward parameters (a mode, say); with ``warm_start="zeros"``
+                the problem is returned unchanged.
+        """
+        if self.warm_start == "zeros":
+            return self
+        theta = jnp.asarray(theta, jnp.result_type(float))
+        values = self.solve(theta).values
+        tangent = None
+        if self.warm_start == "tangent":
+            # the implicit gradient has no forward mode: P backward solves
+            tangent = jax.jacrev(lambda t: self.solve(t).values)(theta)
+        problem = object.__new__(type(self))
+        problem.__dict__.update(self.__dict__)
+        problem.reference = Reference(theta, lax.stop_gradient(values), tangent)
+        return problem
+
+    def values_init(self, theta):
+        """``[S]`` start of the value iteration for ``theta`` (``None``: zeros).
+
+        The reference's values, or their first-order prediction at ``theta``; no
+        gradient flows through it (the solve's gradient is the implicit one).
+        """
+        reference = self.reference
+        if self.warm_start == "zeros" or reference is None:
+            return None
+        if reference.tangent is None:
+            return reference.values
+        step = jnp.asarray(theta) - reference.theta
+        axes = (tuple(range(1, reference.tangent.ndim)), tuple(range(step.ndim)))
+        return lax.stop_gradient(reference.values + jnp.tensordot(reference.tangent, step, axes))
 
     @property
     def param_site(self) -> str:
@@ -219,8 +317,12 @@ class BIRLProblem:
         return self.reward_model(theta)
 
     def solve(self, theta, mdp: MDP | None = None):
-        """Value iteration for the reward of ``theta`` (in ``mdp``, default the teacher's)."""
-        return value_iteration(mdp or self.mdp, self.reward(theta), **self.planning)
+        """Value iteration for the reward of ``theta`` (in ``mdp``, default the teacher's,
+        from the :meth:`values_init` there)."""
+        values_init = None if mdp is not None else self.values_init(theta)
+        return value_iteration(
+            mdp or self.mdp, self.reward(theta), values_init=values_init, **self.planning
+        )
 
     def eta_of(self, params):
         return params["eta"] if self.latent_eta else self.eta
@@ -296,7 +398,8 @@ def birl_model(problem: BIRLProblem, demonstration: Demonstration, record: bool 
     if not problem.reward_model.is_identity:
         numpyro.deterministic("reward", reward)
     eta = numpyro.sample("eta", problem.eta_prior) if problem.latent_eta else problem.eta
-    solution = value_iteration(problem.mdp, reward, **problem.planning)
+    values_init = problem.values_init(theta)
+    solution = value_iteration(problem.mdp, reward, values_init=values_init, **problem.planning)
     q_values = solution.q_values
     logits = eta * q_values
     if record:

@@ -113,6 +113,8 @@ class Kernel:
     valuewalk: bool = True
     #: NumPyro state fields recorded per draw (ArviZ's names in inference.results.posterior)
     extra_fields: tuple[str, ...] = ()
+    #: whether it sets the reference of the planning option ``warm_start`` (on Rewards())
+    warm_starts: bool = False
 
     @property
     def name(self) -> str:
@@ -131,6 +133,13 @@ class Kernel:
             raise ValueError(f"posterior='valuewalk' is not available with {name}")
         if problem.latent_eta and not self.latent_eta:
             raise ValueError(f"{name} samples the reward only: give a fixed eta")
+        if problem.warm_start != "zeros" and not (
+            self.warm_starts and isinstance(parameterisation, Rewards)
+        ):
+            raise ValueError(
+                f"planning option 'warm_start'={problem.warm_start!r} applies to NUTS on "
+                f"Rewards(), not {name} on {type(parameterisation).__name__}()"
+            )
         self.check(problem, parameterisation)
 
     def check(self, problem, parameterisation) -> None:
@@ -233,6 +242,7 @@ class NUTS(MCMCKernelSpec):
     step_size: float = 1.0
     metrics = (Diagonal, Dense, Laplace)
     vectorized = True
+    warm_starts = True
     extra_fields = ("potential_energy", "diverging", "accept_prob", "num_steps")
 
     def __post_init__(self):
@@ -241,6 +251,23 @@ class NUTS(MCMCKernelSpec):
         check_count("max_tree_depth", self.max_tree_depth)
         if not self.step_size > 0:
             raise ValueError(f"step_size must be positive, got {self.step_size}")
+
+    def chains(self, plan, args, key, keys, init_theta) -> Draws:
+        """The chains on the model's potential, with the problem's warm-start reference
+        set first (:meth:`~models.birl.BIRLProblem.with_reference`): at ``init_theta``
+        where one is given, else at a short MAP search
+        (:func:`~inference.kernels.map_estimate.warm_start_reference`)."""
+        problem, demonstration = args
+        if problem.warm_start != "zeros" and problem.reference is None:
+            if plan.start:
+                theta = init_theta
+            else:
+                from inference.kernels.map_estimate import warm_start_reference
+
+                # its own key: the chains' initialisation draws what it would without it
+                theta = warm_start_reference(problem, demonstration, jax.random.fold_in(key, 1))
+            problem = problem.with_reference(theta)
+        return potential_chains(plan, (problem, demonstration), key, keys, init_theta)
 
     def mcmc_kernel(self, model=None, potential_fn=None, *, metric=None, **kw):
         options = (metric or Diagonal()).options() | kw

@@ -214,3 +214,18 @@ def find_value_space_map(
     if problem.latent_eta:
         params["eta"] = sites["eta"].constrain(z_best["eta"])
     return MAPResult(params, log_joints[best], log_joints, nonfinite)
+
+
+#: Adam steps of the short MAP search that places a warm start's reference
+WARM_START_MAP_STEPS = 200
+
+
+def warm_start_reference(problem: BIRLProblem, demonstration: Demonstration, key):
+    """``[*P]`` the reference point of ``problem.warm_start``: a short MAP search.
+
+    One start, :data:`WARM_START_MAP_STEPS` Adam steps: the reference needs to be
+    near the posterior's bulk, not at its mode, since it changes the cost of each
+    value iteration and not its answer.
+    """
+    found = find_map(problem, demonstration, key, num_restarts=1, num_steps=WARM_START_MAP_STEPS)
+    return jax.lax.stop_gradient(found.params[problem.param_site])
