@@ -13,7 +13,7 @@ unconstrained scale, a population location ``mu`` and scale ``sd``:
                                                                  lambda_A = 1 - lambda_G)
     eta_p     = exp(mu_eta + sd_eta z_eta_p)                     where eta is latent
 
-with ``z ~ N(0, 1)``. By default every one is non-centred (``mu + sd z``), which keeps
+with ``z ~ N(0, 1)``. The model's default draws every one non-centred (``mu + sd z``), which keeps
 NUTS out of the funnel between ``sd`` and the participants' values when the data say
 little about each participant: on a small simulated design (8 participants, 4 blocks
 of 20 trials) the centred form diverged in 98.5% of 200 fits. Where every participant
@@ -21,8 +21,11 @@ makes many own choices the data pin each ``mu + sd z_p`` instead, a ridge along 
 NUTS needs long trajectories; there ``centred=CENTRED`` draws the learning rate and
 the choice sensitivity centred (``theta_p ~ N(mu, sd)``): on the 24 participants of
 Najar et al. (2020), 240 own choices each, it halved the leapfrog steps per draw and
-doubled their ESS. The imitation parameters and ``eta``, which watched trials inform
-weakly, are always non-centred; :func:`participant_values` reads either form.
+doubled their ESS. :func:`inference.workflows.participants.fit_participants` picks
+between the two by default (``centred="auto"``, :func:`resolve_centred`: centred from
+:data:`AUTO_CENTRED_MIN_OWN_CHOICES` own choices per participant). The imitation
+parameters and ``eta``, which watched trials inform weakly, are always non-centred;
+:func:`participant_values` reads either form.
 
 Conditions enter as population-level locations: ``mu_alpha_i[c]`` (or
 ``mu_lambda_G[c]``) for each condition ``c`` in which a demonstrator was watched, so a
@@ -59,6 +62,8 @@ from models.trials import Trials
 __all__ = [
     "CENTRED",
     "check_centred",
+    "resolve_centred",
+    "AUTO_CENTRED_MIN_OWN_CHOICES",
     "participant_values",
     "participants_data",
     "model_inputs",
@@ -75,6 +80,11 @@ _BLOCK_FIELDS = ("states", "actions", "own", "watched", "outcomes", "seen")
 CENTRED = ("alpha", "beta")
 #: those that may be centred: each has one value per participant
 _CENTRABLE = ("alpha", "beta")
+#: ``centred="auto"`` centres :data:`CENTRED` when every participant makes at least this
+#: many own choices. The two designs measured bracket it: 240 own choices each (Najar et
+#: al. 2020), where centring halved the steps per draw, and at most 80 (the SBC's
+#: design), where the centred form diverged in 98.5% of fits.
+AUTO_CENTRED_MIN_OWN_CHOICES = 150
 
 
 def check_centred(centred) -> tuple[str, ...]:
@@ -86,6 +96,16 @@ def check_centred(centred) -> tuple[str, ...]:
     if bad:
         raise ValueError(f"centred may name {_CENTRABLE}, got {bad}")
     return centred
+
+
+def resolve_centred(centred, trials: Trials) -> tuple[str, ...]:
+    """``centred`` checked, with ``"auto"`` read from the data: :data:`CENTRED` when
+    every participant makes at least :data:`AUTO_CENTRED_MIN_OWN_CHOICES` own choices,
+    else none."""
+    if isinstance(centred, str) and centred == "auto":
+        fewest = int(trials.own_choice_counts().min())
+        return CENTRED if fewest >= AUTO_CENTRED_MIN_OWN_CHOICES else ()
+    return check_centred(centred)
 
 
 def participant_values(draws: dict, name: str) -> np.ndarray:

@@ -35,7 +35,7 @@ from experiments import human_imitation as hi
 from experiments import plots
 from inference.workflows.comparison import block_loo, comparison_rows, convergence
 from inference.workflows.participants import fit_participants
-from models.participants import CENTRED, demonstrated_conditions
+from models.participants import demonstrated_conditions
 
 QUICK = os.environ.get("SOCIALLEARNING_QUICK") == "1"
 SIZES = dict(num_warmup=100, num_samples=100) if QUICK else {}  # {}: the defaults
@@ -66,9 +66,10 @@ demonstrated = demonstrated_conditions(trials)  # the conditions with a demonstr
 
 # %%
 # 240 own choices per participant inform the learning rate and the choice sensitivity
-# well: drawn centred, NUTS takes half the steps (the default, none centred, is the
-# robust choice for designs with few choices per participant)
-fit = fit_participants(trials, "goal_inference", seed=0, centred=CENTRED, **SIZES)
+# well, so the default (centred="auto") draws them centred, and NUTS takes half the
+# steps; with few choices per participant it would draw them non-centred
+fit = fit_participants(trials, "goal_inference", seed=0, **SIZES)
+print("drawn centred:", fit.centred)
 print(fit.summary()[["mean", "sd", "ess_bulk", "r_hat"]])
 print(convergence(fit.idata, fit.population))
 
@@ -111,7 +112,7 @@ print(
 # own choices of the better symbol at each own trial of a block.
 
 # %%
-value_shaping = fit_participants(trials, "value_shaping", seed=1, centred=CENTRED, **SIZES)
+value_shaping = fit_participants(trials, "value_shaping", seed=1, **SIZES)
 fits = {"goal_inference": fit, "value_shaping": value_shaping}
 replicated = {}
 for k, (name, one) in enumerate(fits.items()):

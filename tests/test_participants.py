@@ -186,3 +186,18 @@ def test_centred_and_non_centred_models_agree_where_their_parameters_do():
     )
     with pytest.raises(ValueError, match="centred may name"):
         fit_participants(trials, "private", centred=("alpha_i",))
+
+
+def test_auto_centring_follows_the_fewest_own_choices(monkeypatch):
+    import models.participants as participants
+
+    trials = _design()  # 24 own choices per participant: far fewer than the threshold
+    fewest = int(trials.own_choice_counts().min())
+    assert participants.resolve_centred("auto", trials) == ()
+    monkeypatch.setattr(participants, "AUTO_CENTRED_MIN_OWN_CHOICES", fewest)
+    assert participants.resolve_centred("auto", trials) == participants.CENTRED
+    monkeypatch.setattr(participants, "AUTO_CENTRED_MIN_OWN_CHOICES", fewest + 1)
+    assert participants.resolve_centred("auto", trials) == ()
+    assert participants.resolve_centred(("beta",), trials) == ("beta",)
+    with pytest.raises(ValueError, match="centred may name"):
+        participants.resolve_centred("automatic", trials)

@@ -29,10 +29,10 @@ from inference.tuning.metric import Diagonal
 from models.checks import check_count, check_seed
 from models.learners import LEARNERS
 from models.participants import (
-    check_centred,
     model_inputs,
     participants_model,
     population_sites,
+    resolve_centred,
 )
 from models.trials import Trials
 
@@ -48,10 +48,19 @@ class ParticipantsFit:
         learner: the learner fitted.
         trials: the :class:`~models.trials.Trials` it was fitted to.
         population: the population-level site names (what convergence is judged on).
+        centred: the participant-level parameters that were drawn centred.
     """
 
-    def __init__(self, idata, learner: str, trials: Trials, population: tuple[str, ...]):
+    def __init__(
+        self,
+        idata,
+        learner: str,
+        trials: Trials,
+        population: tuple[str, ...],
+        centred: tuple[str, ...] = (),
+    ):
         self.idata, self.learner, self.trials, self.population = idata, learner, trials, population
+        self.centred = centred
 
     def summary(self):
         """ArviZ's summary of the population-level sites."""
@@ -85,7 +94,7 @@ def fit_participants(
     num_samples: int = 1000,
     num_chains: int = 2,
     seed: int = 0,
-    centred: tuple[str, ...] = (),
+    centred: str | tuple[str, ...] = "auto",
     max_tree_depth: int = 10,
 ) -> ParticipantsFit:
     """Sample the hierarchical model of ``learner`` given every participant's trials.
@@ -100,11 +109,14 @@ def fit_participants(
         num_chains: chains, in parallel where there are as many devices
             (:func:`inference.use_cpu_cores`), else one after the other.
         seed: the PRNG seed.
-        centred: the participant-level parameters drawn centred: none by default
-            (robust where each participant's data say little);
+        centred: the participant-level parameters drawn centred: ``()`` (none: robust
+            where each participant's data say little),
             :data:`models.participants.CENTRED` (the learning rate and the choice
-            sensitivity) where every participant makes many own choices, as in Najar et
-            al. (2020): half the leapfrog steps there.
+            sensitivity: half the leapfrog steps where every participant makes many own
+            choices, as in Najar et al. 2020), or ``"auto"`` (the default): ``CENTRED``
+            when every participant makes at least
+            :data:`models.participants.AUTO_CENTRED_MIN_OWN_CHOICES` own choices, else
+            none. The fit's ``centred`` attribute says which was used.
         max_tree_depth: NUTS's largest tree, ``2**max_tree_depth`` leapfrog steps (a
             bound on a draw's time where a simulated data set's posterior is awkward,
             as in a recovery study; the default is NumPyro's).
@@ -125,7 +137,7 @@ def fit_participants(
     num_samples = check_count("num_samples", num_samples)
     num_chains = check_count("num_chains", num_chains)
     seed = check_seed(seed)
-    centred = check_centred(centred)
+    centred = resolve_centred(centred, trials)
     max_tree_depth = check_count("max_tree_depth", max_tree_depth)
 
     data, options = model_inputs(trials, learner, eta=eta, centred=centred)
@@ -151,4 +163,4 @@ def fit_participants(
         },
         dims={"block": ["participant", "block"]},
     )
-    return ParticipantsFit(idata, learner, trials, population_sites(learner, eta))
+    return ParticipantsFit(idata, learner, trials, population_sites(learner, eta), centred)
