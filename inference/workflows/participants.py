@@ -8,24 +8,19 @@ the posterior, the sampler's statistics and the per-block log-likelihood (group
 ``log_likelihood``, variable ``block``, dims ``participant`` and ``block``): the unit
 PSIS-LOO leaves out is one participant's block.
 
-The whole run (initialisation, warm-up, draws, every chain) is one ``jax.jit`` whose
-static argument is the model's structure (learner, sizes, conditions, run lengths)
-and whose data are arguments: a second fit of the same structure -- another dataset of
-the same shape, a simulated one in a recovery study -- runs the compiled program
-again instead of compiling it.
+The whole run (initialisation, warm-up, draws, every chain) is one program of
+:func:`inference.runtime.models.sample_model` whose static argument is the model's
+structure (learner, sizes, conditions, run lengths) and whose data are arguments: a
+second fit of the same structure -- another dataset of the same shape, a simulated one
+in a recovery study -- runs the compiled program again instead of compiling it.
 """
-
-import functools
 
 import arviz as az
 import jax
 import numpy as np
-from numpyro.infer.util import initialize_model
 
 from inference.kernels import NUTS
-from inference.runtime.programs import count_trace
-from inference.runtime.sampling import Plan, map_chains, run_chain
-from inference.tuning.metric import Diagonal
+from inference.runtime.models import nuts_plan, sample_model
 from models.checks import check_count, check_seed
 from models.learners import LEARNERS
 from models.participants import (
@@ -65,24 +60,6 @@ class ParticipantsFit:
     def summary(self):
         """ArviZ's summary of the population-level sites."""
         return az.summary(self.idata, var_names=list(self.population))
-
-
-@functools.partial(jax.jit, static_argnames=("options", "plan"))
-def _program(options: tuple, plan: Plan, key, data):
-    """``(samples, stats)`` of every chain, ``[chains, draws, ...]``."""
-    count_trace("participants")
-    model = functools.partial(participants_model, **dict(options))
-    key_init, key_chains = jax.random.split(key)
-    keys = jax.random.split(key_chains, plan.num_chains)
-    _, potential_fn, postprocess, _ = initialize_model(key_init, model, model_args=(data,))
-
-    def initial(key):
-        return initialize_model(key, model, model_args=(data,))[0].z
-
-    starts = jax.vmap(initial)(keys)
-    kernel = plan.kernel.mcmc_kernel(potential_fn=potential_fn, metric=plan.metric)
-    chain = functools.partial(run_chain, kernel, plan, model_args=(), postprocess=postprocess)
-    return map_chains(chain, plan, keys, starts)
 
 
 def fit_participants(
@@ -141,18 +118,16 @@ def fit_participants(
     max_tree_depth = check_count("max_tree_depth", max_tree_depth)
 
     data, options = model_inputs(trials, learner, eta=eta, centred=centred)
-    parallel = 1 < num_chains <= jax.local_device_count()
-    plan = Plan(
-        kernel=NUTS(max_tree_depth=max_tree_depth),
-        parameterisation=None,
-        metric=Diagonal(),
-        num_warmup=num_warmup,
-        num_samples=num_samples,
-        num_chains=num_chains,
-        chain_method="parallel" if parallel else "sequential",
-        start=False,
+    plan = nuts_plan(NUTS(max_tree_depth=max_tree_depth), num_warmup, num_samples, num_chains)
+    samples, stats = sample_model(
+        "participants",
+        participants_model,
+        tuple(sorted(options.items())),
+        plan,
+        jax.random.key(seed),
+        (data,),
+        {},
     )
-    samples, stats = _program(tuple(sorted(options.items())), plan, jax.random.key(seed), data)
     draws = {k: np.asarray(v) for k, v in samples.items()}
     block = draws.pop("block_log_lik")
     idata = az.from_dict(

@@ -1,19 +1,18 @@
 """NUTS on the social-learning weights model (:func:`models.weights.weights_model`).
 
-:func:`fit_weight_model` samples the model by :class:`inference.kernels.NUTS`'s NumPyro
-kernel through the shared chain runtime (:func:`inference.runtime.sampling.run_chain`
-and :func:`~inference.runtime.sampling.map_chains`, as
-:func:`inference.workflows.participants.fit_participants`) and returns a
-:class:`WeightModelFit`: the draws, the sampler's statistics and, on demand, an ArviZ
-``DataTree``.
+:func:`fit_weight_model` samples the model through
+:func:`inference.runtime.models.sample_model`, the sampling path it shares with the
+participants' model (:func:`inference.workflows.participants.fit_participants`), and
+returns a :class:`WeightModelFit`: the draws, the sampler's statistics and, on demand,
+an ArviZ ``DataTree``.
 
-The whole run (initialisation, warm-up, draws, every chain) is one ``jax.jit`` whose
-static arguments are the model's structure (the counted action, the prior's settings,
-whether the choice temperature is fixed) and the :class:`~inference.runtime.sampling.Plan`
-(kernel, metric, sizes), and whose data are arguments: the utilities, the counts and a
-fixed choice temperature's value. A second fit of the same structure and shapes --
-other counts, another calibration dataset, the next participant -- runs the compiled
-program again instead of compiling it.
+The whole run (initialisation, warm-up, draws, every chain) is one compiled program
+whose static arguments are the model's structure (the counted action, the prior's
+settings, whether the choice temperature is fixed) and the
+:class:`~inference.runtime.sampling.Plan` (kernel, metric, sizes), and whose data are
+arguments: the utilities, the counts and a fixed choice temperature's value. A second
+fit of the same structure and shapes -- other counts, another calibration dataset, the
+next participant -- runs the compiled program again instead of compiling it.
 """
 
 from __future__ import annotations
@@ -23,12 +22,9 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
-from numpyro.infer.util import initialize_model
 
 from inference.kernels import NUTS
-from inference.runtime.programs import count_trace
-from inference.runtime.sampling import Plan, map_chains, run_chain
-from inference.tuning.metric import Diagonal
+from inference.runtime.models import nuts_plan, sample_model
 from models.checks import check_count, check_seed
 from models.weights import SOURCES, WeightData, check_weight_data, weights_model
 
@@ -107,30 +103,6 @@ class WeightModelFit:
         )
 
 
-@functools.partial(jax.jit, static_argnames=("options", "plan"))
-def _program(options: tuple, plan: Plan, key, utilities, trials, head, choice_temperature):
-    """``(samples, stats)`` of every chain, ``[chains, draws, ...]``."""
-    count_trace("weights")
-    options = dict(options)
-    fixed = options.pop("fixed_temperature")
-    model = functools.partial(weights_model, **options)
-    model_args = (utilities, trials, head)
-    model_kwargs = {"choice_temperature": choice_temperature} if fixed else {}
-    key_init, key_chains = jax.random.split(key)
-    keys = jax.random.split(key_chains, plan.num_chains)
-    _, potential_fn, postprocess, _ = initialize_model(
-        key_init, model, model_args=model_args, model_kwargs=model_kwargs
-    )
-
-    def initial(key):
-        return initialize_model(key, model, model_args=model_args, model_kwargs=model_kwargs)[0].z
-
-    starts = jax.vmap(initial)(keys)
-    kernel = plan.kernel.mcmc_kernel(potential_fn=potential_fn, metric=plan.metric)
-    chain = functools.partial(run_chain, kernel, plan, model_args=(), postprocess=postprocess)
-    return map_chains(chain, plan, keys, starts)
-
-
 def _positive(name: str, value) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
         raise ValueError(f"{name} must be a positive number, got {value!r}")
@@ -200,26 +172,19 @@ def fit_weight_model(
         for name in ("choice_temperature_median", "choice_temperature_log_sd"):
             options[name] = _positive(name, given[name])
     kernel = NUTS(target_accept_prob=target_accept_prob)
-    parallel = 1 < num_chains <= jax.local_device_count()
-    plan = Plan(
-        kernel=kernel,
-        parameterisation=None,
-        metric=Diagonal(),
-        num_warmup=num_warmup,
-        num_samples=num_samples,
-        num_chains=num_chains,
-        chain_method="parallel" if parallel else "sequential",
-        start=False,
-    )
-    temperature = None if fixed is None else jnp.asarray(float(fixed), jnp.result_type(float))
-    samples, stats = _program(
-        tuple(sorted(options.items())),
+    plan = nuts_plan(kernel, num_warmup, num_samples, num_chains)
+    fixed_kwargs = {}
+    if fixed is not None:
+        fixed_kwargs["choice_temperature"] = jnp.asarray(float(fixed), jnp.result_type(float))
+    model_options = {k: v for k, v in options.items() if k != "fixed_temperature"}
+    samples, stats = sample_model(
+        "weights",
+        weights_model,
+        tuple(sorted(model_options.items())),
         plan,
         jax.random.key(seed),
-        jnp.asarray(utilities),
-        jnp.asarray(trials),
-        jnp.asarray(head),
-        temperature,
+        (jnp.asarray(utilities), jnp.asarray(trials), jnp.asarray(head)),
+        fixed_kwargs,
     )
     return WeightModelFit(
         {k: np.asarray(v) for k, v in samples.items()},
