@@ -9,6 +9,18 @@ action targets another 0.02), stored as sparse successor lists, discount 0.9:
     pairs: episodes of length 2N from the top-left cell under ``softmax(eta Q)`` of
     the true reward. Posterior: uniform box prior on ``[-1, 1]`` per cell, the same
     ``eta = 5``. Default 500 warm-up and 1000 draws per chain.
+``features``
+    Feature rewards ``r = Phi theta`` (:class:`~models.rewards.LinearReward`) on the
+    gridworld with discount 0.95: K random binary features (each cell on with
+    probability 0.2, seeded; :func:`feature_count` gives K) and a goal feature on
+    the top-right cell; true weights ``N(0, 1)``, the goal's +1. 200 pairs: states
+    uniform over the cells, actions from ``softmax(5 Q)`` of the true reward.
+    Posterior: ``N(0, 1)`` per weight, ``eta = 5``. Default 300 warm-up and 500
+    draws per chain; the kernels ``nuts`` (value iteration from zeros),
+    ``nuts-reference`` and ``nuts-tangent`` (the planning option ``warm_start``,
+    :mod:`models.birl`), whose rows add ``sweeps_per_gradient`` and
+    ``draw_gradient_s`` (:func:`warm_start_speed`). No size limit for the slow
+    kernels: the weights, not the states, are sampled.
 ``valuewalk``
     ValueWalk's benchmark (Bajgar et al., UAI 2024): N^2 cells plus one absorbing
     state entered from the top-right goal cell, whose reward is fixed at 0 (not
@@ -115,6 +127,8 @@ CROSSING_COLUMNS = (
 """Per trajectory (means over the draws): leapfrog steps, and the plane events of the
 refractive kernel (policy boundaries crossed, reflected from; box walls; drifts cut
 short by the event cap, which should be 0). Empty for kernels without them."""
+WARM_START_COLUMNS = ("warm_start", "sweeps_per_gradient", "draw_gradient_s")
+"""What :func:`warm_start_speed` measures for the :data:`WARM_START_KERNELS` rows."""
 COLUMNS = [
     "task",
     "states",
@@ -139,6 +153,7 @@ COLUMNS = [
     *CROSSING_COLUMNS,
     *PLANE_TIME_COLUMNS,
     *PLANNING_COLUMNS,
+    *WARM_START_COLUMNS,
 ]
 TABLE_COLUMNS = [
     "task",
@@ -157,6 +172,8 @@ TABLE_COLUMNS = [
     "gradient_s",
     "sweep_gb_s",
     "numpy_matvec_gb_s",
+    "sweeps_per_gradient",
+    "draw_gradient_s",
 ]
 KERNELS = {
     # name in the CSV's kernel column -> (kernel, parameterisation); PolicyWalk's
@@ -164,6 +181,8 @@ KERNELS = {
     "map": (MAP(), Rewards()),
     "map-values": (MAP(), Values()),
     "nuts": (NUTS(), Rewards()),
+    "nuts-reference": (NUTS(), Rewards()),
+    "nuts-tangent": (NUTS(), Rewards()),
     "nuts-valuewalk": (NUTS(), Rewards(posterior="valuewalk")),
     "mh": (MH(), Rewards()),
     "policywalk": (PolicyWalk(), Rewards()),
@@ -174,6 +193,9 @@ KERNELS = {
     "mh-values-valuewalk": (MH(), Values(posterior="valuewalk")),
 }
 """The benchmark's kernels by name: the objects that :func:`inference.fit` runs."""
+WARM_START_KERNELS = {"nuts": "zeros", "nuts-reference": "reference", "nuts-tangent": "tangent"}
+"""The planning option ``warm_start`` of the kernels on rewards that differ in it only
+(:data:`models.birl.WARM_STARTS`)."""
 METRICS = {
     "diagonal": Diagonal(),
     "dense": Dense(),
@@ -199,6 +221,15 @@ TASK_DEFAULTS = {
         # dense metric from each warm-up window's draws shrunk toward their diagonal;
         # at 144 states trees of 42-46 leaves against 112-140 for the diagonal one
         "mass_matrix": {"values": "diagonal", "reward": "diagonal", "refractive-nuts": FIT_METRIC},
+    },
+    "features": {
+        "warmup": 300,
+        "samples": 500,
+        "methods": ["nuts", "nuts-reference", "nuts-tangent"],
+        "policywalk_step": 0.1,
+        "mass_matrix": {"values": "diagonal", "reward": "diagonal"},
+        # the weights are sampled, not the states: no kernel is slow by the states
+        "max_slow_states": None,
     },
     "valuewalk": {
         "warmup": 100,
@@ -304,7 +335,61 @@ def valuewalk_task(size: int, seed: int):
     return mdp, demo, options
 
 
-TASKS = {"goal": goal_task, "valuewalk": valuewalk_task}
+FEATURE_DENSITY = 0.2
+"""The probability that a cell has one of the ``features`` task's random features."""
+FEATURE_PAIRS = 200
+"""The ``features`` task's demonstration pairs."""
+
+
+def feature_count(size: int) -> int:
+    """K, the random features of the ``features`` task on the ``size x size`` grid: 5
+    below 100 x 100, 10 from there."""
+    return 5 if size < 100 else 10
+
+
+def grid_features(size: int, num_features: int, rng) -> np.ndarray:
+    """``[N^2, K + 1]`` binary features: ``K`` random ones (each cell on with
+    probability :data:`FEATURE_DENSITY`), then the goal cell (top right)."""
+    cells = size * size
+    random = rng.random((cells, num_features)) < FEATURE_DENSITY
+    goal = np.arange(cells)[:, None] == size - 1
+    return np.concatenate([random, goal], axis=1).astype(float)
+
+
+def boltzmann_pairs(mdp, q_values, eta: float, num_pairs: int, rng):
+    """``(states, actions)`` ``[n]``: states uniform, ``a ~ softmax(eta Q(x, .))`` (Gumbel max)."""
+    states = rng.integers(0, mdp.num_states, num_pairs)
+    logits = eta * np.asarray(q_values, float)[states]
+    actions = np.argmax(logits + rng.gumbel(size=logits.shape), axis=-1)
+    return states, actions
+
+
+def features_task(size: int, seed: int):
+    """``(mdp, demonstration, fit options)`` of the feature-reward gridworld of side ``size``."""
+    import numpyro.distributions as dist
+
+    from models.demonstration import Demonstration
+    from models.planning import value_iteration
+    from models.rewards import LinearReward
+    from models.worlds.gridworld import gridworld
+
+    eta = 5.0
+    rng = np.random.default_rng(seed)
+    mdp = gridworld(size, sparse=True, discount=0.95)
+    num_features = feature_count(size)
+    features = grid_features(size, num_features, rng)
+    weights = np.append(rng.normal(size=num_features), 1.0)
+    q = value_iteration(mdp, features @ weights).q_values
+    states, actions = boltzmann_pairs(mdp, q, eta, FEATURE_PAIRS, rng)
+    options = {
+        "prior": dist.Normal(0.0, 1.0),
+        "eta": eta,
+        "reward_model": LinearReward(features),
+    }
+    return mdp, Demonstration(mdp, states, actions), options
+
+
+TASKS = {"goal": goal_task, "valuewalk": valuewalk_task, "features": features_task}
 
 
 def planning_speed(mdp) -> dict:
@@ -435,8 +520,64 @@ def kernel_objects(kernel: str, policywalk_step: float, target_accept_prob=None)
 
 def kernel_method(kernel: str) -> str:
     """The sampler of the benchmark kernel ``kernel``: its name without the
-    parameterisation's and the posterior's suffixes (``nuts-values-valuewalk``: ``nuts``)."""
+    parameterisation's, the posterior's and the warm start's suffixes
+    (``nuts-values-valuewalk``, ``nuts-tangent``: ``nuts``)."""
+    for suffix in ("-reference", "-tangent"):
+        kernel = kernel.removesuffix(suffix)
     return kernel.removesuffix("-valuewalk").removesuffix("-values")
+
+
+def with_warm_start(task_options: dict, kernel: str) -> dict:
+    """The task's fit options with the planning option ``warm_start`` of ``kernel``
+    (:data:`WARM_START_KERNELS`; the task's options unchanged for the others)."""
+    if kernel not in WARM_START_KERNELS or WARM_START_KERNELS[kernel] == "zeros":
+        return task_options
+    planning = dict(task_options.get("planning") or {})
+    return {**task_options, "planning": planning | {"warm_start": WARM_START_KERNELS[kernel]}}
+
+
+def warm_start_speed(post, seed: int, max_draws: int = 100) -> dict:
+    """Sweeps and seconds of a log-density gradient at the posterior's draws.
+
+    At up to ``max_draws`` draws spread over the pooled chains, with the problem's
+    warm start set as :class:`~inference.NUTS` sets it (the same short MAP search
+    from the same key): ``sweeps_per_gradient``, the mean number of forward Bellman
+    sweeps of the likelihood's value iteration, and ``draw_gradient_s``, the mean
+    wall time of one gradient of the log joint (one draw after another, materialised;
+    the best of three passes).
+    """
+    import jax
+    import jax.numpy as jnp
+
+    from inference.kernels.map_estimate import warm_start_reference
+
+    problem, demo = post.problem, post.demonstration
+    demo = demo.padded(len(demo))
+    site = problem.param_site
+    draws = np.asarray(post.samples[site])
+    draws = draws.reshape((-1,) + draws.shape[2:])
+    picked = jnp.asarray(
+        draws[np.linspace(0, len(draws) - 1, min(max_draws, len(draws))).astype(int)]
+    )
+    if problem.warm_start != "zeros":
+        # NUTS.chains' key: the program's preparation key, folded
+        key_prepare = jax.random.split(jax.random.key(seed))[0]
+        reference = warm_start_reference(
+            problem, post.demonstration, jax.random.fold_in(key_prepare, 1)
+        )
+        problem = problem.with_reference(reference)
+
+    def log_joint(theta):
+        return problem.log_joint({site: theta}, demo)
+
+    sweeps = jax.jit(jax.vmap(lambda t: problem.solve(t).num_iterations))(picked)
+    gradients = jax.jit(lambda thetas: jax.lax.map(jax.grad(log_joint), thetas))
+    total = _best_time(lambda: gradients(picked).block_until_ready(), repeats=3)
+    return {
+        "warm_start": problem.warm_start,
+        "sweeps_per_gradient": float(np.mean(np.asarray(sweeps))),
+        "draw_gradient_s": total / len(picked),
+    }
 
 
 def takes_target_accept_prob(kernel: str) -> bool:
@@ -525,6 +666,7 @@ def sample_speed(
 
     sampler, parameterisation = kernel_objects(kernel, policywalk_step, target_accept_prob)
     options = {"kernel": sampler, "parameterisation": parameterisation}
+    task_options = with_warm_start(task_options, kernel)
     compiled_before = compile_seconds()["total"]
     began = time.perf_counter()
     if isinstance(sampler, MAP):
@@ -662,7 +804,8 @@ def _measure(task: str, size: int, spec: str, settings: dict, planning: dict | N
         "mass_matrix": mass_matrix,
         **(planning or planning_speed(mdp)),
     }
-    if kernel in SLOW_KERNELS and mdp.num_states > settings["max_slow_states"]:
+    slow_limit = settings["max_slow_states"]
+    if kernel in SLOW_KERNELS and slow_limit is not None and mdp.num_states > slow_limit:
         row.update(wall_s="skipped", min_ess="", s_per_ess="", max_rhat="")
     else:
         row.update(
@@ -689,6 +832,8 @@ def _measure(task: str, size: int, spec: str, settings: dict, planning: dict | N
     post = row.pop("posterior", None)
     if post is not None and isinstance(post.kernel, RefractiveNUTS):
         row.update(plane_time(post, seed=settings["seed"]))
+    if post is not None and kernel in WARM_START_KERNELS:
+        row.update(warm_start_speed(post, settings["seed"]))
     return row
 
 
@@ -704,7 +849,7 @@ def run(
     seed=0,
     mass_matrix=None,
     policywalk_step=None,
-    max_slow_states=145,
+    max_slow_states=None,
     start="prior",
     transitions="successors",
     target_accept_prob=None,
@@ -715,8 +860,9 @@ def run(
     Then ``agreement.csv`` / ``agreement.md``: every kernel's posterior mean and sd
     against a reference kernel sampling the same posterior (see :func:`agreement`).
     ``mass_matrix`` defaults to the task's (recorded per row); ``max_slow_states``
-    skips :data:`SLOW_KERNELS` on larger MDPs; ``start="map"`` starts NUTS and MH
-    chains (other than Laplace-metric ones) at the MAP (:func:`kernel_start`);
+    skips :data:`SLOW_KERNELS` on larger MDPs (default the task's, else 145);
+    ``start="map"`` starts NUTS and MH chains (other than Laplace-metric ones) at the
+    MAP (:func:`kernel_start`);
     ``transitions`` says how the task's MDP reaches ``fit`` (:data:`TRANSITIONS`);
     ``target_accept_prob`` replaces every kernel's step-size target (each kernel must
     have one: NUTS, MH, RefractiveNUTS);
@@ -746,7 +892,9 @@ def run(
         "seed": seed,
         "mass_matrix": mass_matrix or defaults["mass_matrix"],
         "policywalk_step": policywalk_step or defaults["policywalk_step"],
-        "max_slow_states": max_slow_states,
+        "max_slow_states": (
+            defaults.get("max_slow_states", 145) if max_slow_states is None else max_slow_states
+        ),
         "start": start,
         "transitions": transitions,
         "target_accept_prob": target_accept_prob,
