@@ -11,7 +11,9 @@ from experiments.benchmark import (
     KERNELS,
     PLANNING_COLUMNS,
     TASK_DEFAULTS,
+    WARM_START_COLUMNS,
     agreement,
+    features_task,
     kernel_mass_matrix,
     kernel_method,
     kernel_objects,
@@ -35,6 +37,31 @@ def test_valuewalk_task_matches_its_specification():
     assert mdp.num_states == 37 and len(demo) == 50
     assert int(demo.states[0]) == 0 and 36 not in np.asarray(demo.states)
     assert options["reward_model"].param_shape == (36,)
+
+
+def test_features_task_matches_its_specification():
+    mdp, demo, options = features_task(4, seed=0)
+    features = options["reward_model"].features
+    assert mdp.num_states == 16 and float(mdp.discount) == pytest.approx(0.95)
+    assert features.shape == (16, 6) and set(np.unique(features)) <= {0.0, 1.0}
+    np.testing.assert_array_equal(features[:, -1], np.arange(16) == 3)  # the goal, top right
+    assert len(demo) == 200 and options["eta"] == 5.0
+    again = features_task(4, seed=0)[1]
+    np.testing.assert_array_equal(demo.actions, again.actions)  # seeded
+
+
+@pytest.mark.slow
+def test_features_benchmark_puts_cold_and_warm_rows_side_by_side(tmp_path):
+    rows = run([3], None, tmp_path, task="features", warmup=20, samples=20, quiet=True)
+    assert [r["kernel"] for r in rows] == TASK_DEFAULTS["features"]["methods"]
+    assert [r["warm_start"] for r in rows] == ["zeros", "reference", "tangent"]
+    assert all(r["method"] == "nuts" for r in rows)
+    for row in rows:
+        assert all(row[c] != "" for c in WARM_START_COLUMNS)
+        assert row["sweeps_per_gradient"] > 0 and row["draw_gradient_s"] > 0
+    assert rows[2]["sweeps_per_gradient"] < rows[0]["sweeps_per_gradient"]
+    with open(tmp_path / "benchmark.csv") as handle:
+        assert list(next(csv.DictReader(handle))) == COLUMNS
 
 
 @pytest.mark.slow
