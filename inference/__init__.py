@@ -8,7 +8,11 @@ from inference.kernels.policywalk import PolicyWalkKernel
 from inference.parameterisation import Parameterisation, Rewards, Values
 from inference.results.diagnostics import ConvergenceWarning, Diagnostics, diagnose
 from inference.results.posterior import MAPFit, Posterior
-from inference.runtime.compilation_cache import use_compilation_cache
+from inference.runtime.compilation_cache import (
+    disable_compilation_cache,
+    use_compilation_cache,
+    use_default_compilation_cache,
+)
 from inference.runtime.cores import use_cpu_cores
 from inference.runtime.programs import compile_seconds, trace_counts
 from inference.tuning.metric import Dense, Diagonal, Laplace, Metric
@@ -49,5 +53,10 @@ __all__ = [
     "trace_counts",
     "compile_seconds",
     "use_compilation_cache",
+    "disable_compilation_cache",
     "use_cpu_cores",
 ]
+
+# compiled fits persist between processes unless SOCIALLEARNING_COMPILATION_CACHE=off
+# (inference.runtime.compilation_cache)
+use_default_compilation_cache()

@@ -3,6 +3,9 @@
 import os
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
+# The tests count compilations and compile times, which a program loaded from the
+# user's persistent cache would not show; tests of the cache run their own processes.
+os.environ["SOCIALLEARNING_COMPILATION_CACHE"] = "off"
 
 from inference.runtime.cores import use_cpu_cores  # noqa: E402
 

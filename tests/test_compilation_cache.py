@@ -8,6 +8,7 @@ refusals, which raise before anything is changed.
 import json
 import math
 import os
+import stat
 import subprocess
 import sys
 from pathlib import Path
@@ -21,6 +22,7 @@ from inference.runtime.compilation_cache import use_compilation_cache
 from models.sorted_leaves import SortedLeaves
 
 ROOT = Path(__file__).resolve().parents[1]
+CACHE_VARIABLE = "SOCIALLEARNING_COMPILATION_CACHE"
 
 FIT = """
 import json, logging, sys
@@ -64,9 +66,15 @@ print(json.dumps({"raw": list(raw),
 """
 
 
-def _run(argv, *, hash_seed: int | None = None) -> str:
-    """The standard output of ``python *argv`` from the repository, which must succeed."""
+def _run(argv, *, hash_seed: int | None = None, environment: dict | None = None) -> str:
+    """The standard output of ``python *argv`` from the repository, which must succeed;
+    ``environment`` replaces variables (``None`` values remove them)."""
     env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    for name, value in (environment or {}).items():
+        if value is None:
+            env.pop(name, None)
+        else:
+            env[name] = value
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT), str(ROOT / "tests")])
     if hash_seed is not None:
         env["PYTHONHASHSEED"] = str(hash_seed)
@@ -77,9 +85,9 @@ def _run(argv, *, hash_seed: int | None = None) -> str:
     return done.stdout
 
 
-def _python(code: str, *args, hash_seed: int) -> dict:
+def _python(code: str, *args, hash_seed: int, environment: dict | None = None) -> dict:
     """The JSON that ``code`` prints last, run under ``PYTHONHASHSEED=hash_seed``."""
-    out = _run(["-c", code, *map(str, args)], hash_seed=hash_seed)
+    out = _run(["-c", code, *map(str, args)], hash_seed=hash_seed, environment=environment)
     return json.loads(out.strip().splitlines()[-1])
 
 
@@ -269,3 +277,63 @@ def test_the_benchmark_command_counts_what_its_rows_loaded(tmp_path):
     # counts the row's whole process, the leaf replay after the fit included
     compiled = [float(row["compile_s"]) for row in rows]
     assert compiled[1] < 0.5 * compiled[0]
+
+
+DEFAULT_FIT = FIT.replace("use_compilation_cache(sys.argv[1])\n", "")
+assert DEFAULT_FIT != FIT
+
+
+@pytest.mark.parametrize("value", ["off", "0", "False", " no ", ""])
+def test_the_environment_turns_the_default_cache_off(monkeypatch, value):
+    from inference.runtime.compilation_cache import default_cache_directory
+
+    monkeypatch.setenv("SOCIALLEARNING_COMPILATION_CACHE", value)
+    assert default_cache_directory() is None
+
+
+def test_the_default_cache_lives_in_the_users_cache_directory(monkeypatch, tmp_path):
+    from inference.runtime.compilation_cache import default_cache_directory
+
+    monkeypatch.delenv("SOCIALLEARNING_COMPILATION_CACHE", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    assert default_cache_directory() == tmp_path / "sociallearning" / "jax"
+    monkeypatch.delenv("XDG_CACHE_HOME")
+    assert default_cache_directory() == Path("~/.cache/sociallearning/jax").expanduser()
+    monkeypatch.setenv("SOCIALLEARNING_COMPILATION_CACHE", str(tmp_path / "mine"))
+    assert default_cache_directory() == tmp_path / "mine"
+
+
+@pytest.mark.slow
+def test_by_default_a_second_process_loads_the_fit_from_the_users_cache(tmp_path):
+    environment = {"SOCIALLEARNING_COMPILATION_CACHE": None, "XDG_CACHE_HOME": str(tmp_path)}
+    first = _python(DEFAULT_FIT, hash_seed=0, environment=environment)
+    cache = tmp_path / "sociallearning" / "jax"
+    assert "jit__program" not in first["hits"] and any(cache.iterdir())
+    for directory in (tmp_path / "sociallearning", cache):
+        assert stat.S_IMODE(directory.stat().st_mode) == 0o700
+    second = _python(DEFAULT_FIT, hash_seed=1, environment=environment)
+    assert "jit__program" in second["hits"]
+    np.testing.assert_array_equal(second["draws"], first["draws"])
+    # turned off, a third process compiles and loads nothing
+    third = _python(
+        DEFAULT_FIT, hash_seed=2, environment={**environment, CACHE_VARIABLE: "off"}
+    )
+    assert third["hits"] == [] and third["programs"] == 0
+    np.testing.assert_array_equal(third["draws"], first["draws"])
+
+
+def test_a_default_cache_others_can_write_is_not_used(tmp_path):
+    shared = tmp_path / "shared"
+    shared.mkdir()
+    shared.chmod(0o777)
+    code = (
+        "import warnings, json\n"
+        "with warnings.catch_warnings(record=True) as caught:\n"
+        "    warnings.simplefilter('always')\n"
+        "    import inference, jax\n"
+        "print(json.dumps({'dir': jax.config.jax_compilation_cache_dir,"
+        " 'warnings': [str(w.message) for w in caught]}))"
+    )
+    out = _python(code, hash_seed=0, environment={CACHE_VARIABLE: str(shared)})
+    assert out["dir"] is None
+    assert any("not cached between processes" in w and "writable" in w for w in out["warnings"])

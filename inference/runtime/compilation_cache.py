@@ -7,6 +7,15 @@ it again: on ValueWalk's 145-state task that is about 8 of the fit's 23 s. JAX's
 persistent compilation cache keeps each compiled program in a directory, keyed by the
 program, the compiler options, the devices and the JAX version, so the next process
 that traces the same structure loads it instead. The draws are the same either way.
+
+The cache is on by default: importing :mod:`inference` calls
+:func:`use_default_compilation_cache`, which keeps the programs in the user's cache
+directory (``$XDG_CACHE_HOME/sociallearning/jax``, else
+``~/.cache/sociallearning/jax``), created owner-only. The environment variable
+``SOCIALLEARNING_COMPILATION_CACHE`` moves it (a directory) or turns it off (``off``,
+``0``, ``false``, ``no`` or empty); :func:`disable_compilation_cache` turns it off for
+the rest of a process. A default directory that is not private to the user is not
+used: the import warns and compiles as without a cache.
 """
 
 from __future__ import annotations
@@ -14,13 +23,31 @@ from __future__ import annotations
 import math
 import os
 import stat
+import warnings
 from pathlib import Path
 
 import jax
 import jax.monitoring
 from jax.experimental.compilation_cache import compilation_cache
 
-__all__ = ["use_compilation_cache", "programs_from_cache", "compilation_cache_settings"]
+__all__ = [
+    "use_compilation_cache",
+    "use_default_compilation_cache",
+    "disable_compilation_cache",
+    "default_cache_directory",
+    "programs_from_cache",
+    "compilation_cache_settings",
+    "CACHE_ENVIRONMENT_VARIABLE",
+    "DEFAULT_MIN_COMPILE_TIME_S",
+]
+
+#: the environment variable that moves the default cache (a directory) or turns it off
+CACHE_ENVIRONMENT_VARIABLE = "SOCIALLEARNING_COMPILATION_CACHE"
+_OFF = ("", "0", "off", "false", "no")
+#: the default cache's threshold: a fit's sampling program compiles in about a second on
+#: a small MDP, under JAX's own default of 1 s on a fast machine, and it is the one
+#: worth keeping; the many small helper programs compile in milliseconds
+DEFAULT_MIN_COMPILE_TIME_S = 0.2
 
 _HITS = "/jax/compilation_cache/cache_hits"
 _SAVED = "/jax/compilation_cache/compile_time_saved_sec"
@@ -153,6 +180,56 @@ def use_compilation_cache(directory, *, min_compile_time_s: float = 1.0) -> Path
     compilation_cache.reset_cache()
     _listen()
     return path
+
+
+def default_cache_directory() -> Path | None:
+    """The default cache's directory, or ``None`` where the environment turns it off.
+
+    ``$SOCIALLEARNING_COMPILATION_CACHE`` when set (``None`` for ``off``, ``0``,
+    ``false``, ``no`` or an empty value), else ``$XDG_CACHE_HOME/sociallearning/jax``,
+    else ``~/.cache/sociallearning/jax``.
+    """
+    given = os.environ.get(CACHE_ENVIRONMENT_VARIABLE)
+    if given is not None:
+        if given.strip().lower() in _OFF:
+            return None
+        return Path(given).expanduser()
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path("~/.cache").expanduser())
+    return Path(base) / "sociallearning" / "jax"
+
+
+def use_default_compilation_cache() -> Path | None:
+    """Use :func:`default_cache_directory` as the persistent cache, unless it is off.
+
+    Called when :mod:`inference` is imported. A process that already set a cache
+    directory (JAX's own ``JAX_COMPILATION_CACHE_DIR``, say) keeps it. Where the
+    default directory cannot be used (it is not private to this user, or cannot be
+    created) the process warns and goes on without a cache, rather than fail to
+    import.
+
+    Returns:
+        the directory in use, or ``None``.
+    """
+    directory = default_cache_directory()
+    if directory is None:
+        return None
+    if jax.config.jax_compilation_cache_dir:
+        return Path(jax.config.jax_compilation_cache_dir)
+    try:
+        return use_compilation_cache(directory, min_compile_time_s=DEFAULT_MIN_COMPILE_TIME_S)
+    except ValueError as error:
+        warnings.warn(
+            f"compiled programs are not cached between processes: {error} (set "
+            f"{CACHE_ENVIRONMENT_VARIABLE} to a private directory, or to 'off')",
+            stacklevel=2,
+        )
+        return None
+
+
+def disable_compilation_cache() -> None:
+    """Stop saving and loading compiled programs in this process (the default included)."""
+    jax.config.update("jax_compilation_cache_dir", None)
+    compilation_cache.reset_cache()
 
 
 def programs_from_cache() -> dict:
