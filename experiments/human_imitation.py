@@ -275,6 +275,11 @@ def load(config: HumanImitationConfig):
     trials = trials_from_table(
         table, num_states=num_states, num_actions=config.num_actions, columns=columns
     )
+    if "all" in trials.conditions:  # the comparison's rows over every block are "all"
+        raise ValueError(
+            f"condition column {columns.condition or columns.block!r}: a condition may not "
+            f"be named 'all' (the name of the comparison's rows over every block); rename it"
+        )
     return trials, design_from_trials(trials, table, config.probabilities)
 
 
@@ -576,7 +581,7 @@ def _compare(fits: dict, trials):
     loos = {name: block_loo(fit.idata, trials.block_valid) for name, fit in fits.items()}
     flags = {name: convergence(fit.idata, fit.population) for name, fit in fits.items()}
     units = loos[next(iter(loos))].units
-    return loos, comparison_rows(loos, _unit_conditions(trials, units), flags)
+    return loos, comparison_rows(loos, _unit_conditions(trials, units), flags=flags)
 
 
 def run(config: HumanImitationConfig, progress=None) -> HumanImitationResult:

@@ -138,7 +138,7 @@ units = loos["goal_inference"].units
 groups = [
     trials.conditions[c] for c in np.asarray(trials.block_conditions)[units[:, 0], units[:, 1]]
 ]
-for row in comparison_rows(loos, groups, flags):
+for row in comparison_rows(loos, groups, flags=flags):
     print(
         f"{row['group']:>14} {row['model']:>15}  elpd diff {row['elpd_diff_nats']:7.1f}"
         f" ± {row['dse_nats']:4.1f}  weight {row['stacking_weight_fraction']:.2f}"

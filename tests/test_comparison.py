@@ -292,7 +292,7 @@ def _flags():
 
 def test_rows_rank_models_by_elpd_within_each_group():
     loos = _loos()
-    rows = comparison_rows(loos, GROUPS, _flags())
+    rows = comparison_rows(loos, GROUPS, flags=_flags())
     assert [row["group"] for row in rows] == ["all"] * 3 + ["b"] * 3 + ["a"] * 3
     for row in rows:
         assert set(row) == set(COMPARISON_COLUMNS)
@@ -323,7 +323,7 @@ def test_rows_rank_models_by_elpd_within_each_group():
 
 
 def test_the_difference_and_its_standard_error_by_hand():
-    rows = comparison_rows(_loos())
+    rows = comparison_rows(_loos(), flags=_flags())
     assert [row["group"] for row in rows] == ["all"] * 3
     b = next(row for row in rows if row["model"] == "B")
     # B - A = [-1, 0, -2, 0]: sum -3; mean -0.75, squared deviations 0.0625, 0.5625,
@@ -339,7 +339,7 @@ def test_the_difference_and_its_standard_error_by_hand():
 
 
 def test_best_model_is_rank_zero_of_its_group():
-    rows = comparison_rows(_loos(), GROUPS)
+    rows = comparison_rows(_loos(), GROUPS, flags=_flags())
     assert best_model(rows) == "A"
     assert best_model(rows, "b") == "C"
     assert best_model(rows, "a") == "A"
@@ -350,12 +350,27 @@ def test_best_model_is_rank_zero_of_its_group():
 def test_models_fitted_to_other_blocks_are_refused():
     loos = _loos()
     loos["D"] = _loo([-1.0, -1.0, -1.0, -1.0], units=UNITS[[0, 1, 3, 2]])
+    flags = _flags()
+    flags["D"] = flags["A"]
     with pytest.raises(ValueError, match="model 'D' was fitted to other blocks"):
-        comparison_rows(loos)
+        comparison_rows(loos, flags=flags)
     with pytest.raises(ValueError, match="one label per block"):
-        comparison_rows(_loos(), GROUPS[:3])
+        comparison_rows(_loos(), GROUPS[:3], flags=_flags())
     with pytest.raises(ValueError, match="at least one model"):
-        comparison_rows({})
+        comparison_rows({}, flags={})
+
+
+def test_a_comparison_without_every_models_convergence_is_refused():
+    flags = _flags()
+    del flags["B"]
+    with pytest.raises(ValueError, match=r"missing \['B'\]"):
+        comparison_rows(_loos(), flags=flags)
+
+
+def test_a_condition_named_like_the_overall_rows_is_refused():
+    groups = np.array(["a", "all", "b", "a"], dtype=object)
+    with pytest.raises(ValueError, match="may not be labelled 'all'"):
+        comparison_rows(_loos(), groups, flags=_flags())
 
 
 def test_block_loo_of_draws_that_did_not_move_is_flagged_not_an_error():

@@ -118,3 +118,12 @@ def test_fresh_participants_keep_the_population_and_redraw_the_participants():
 def test_the_report_section_says_how_to_run_it_when_not_run(tmp_path):
     lines = hi.section(tmp_path, {})
     assert any("python -m experiments human-imitation" in line for line in lines)
+
+
+def test_a_condition_named_all_is_refused_before_any_fit(tmp_path):
+    text = hi.DATA.read_text()
+    assert '"private"' in text  # a condition of the shipped table
+    path = tmp_path / "renamed.csv"
+    path.write_text(text.replace("private", "all"))
+    with pytest.raises(ValueError, match="may not be named 'all'"):
+        hi.load(hi.HumanImitationConfig(data=str(path), max_participants=2))

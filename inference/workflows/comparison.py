@@ -252,15 +252,18 @@ def convergence(idata, var_names) -> dict:
     }
 
 
-def comparison_rows(loos: dict, groups=None, flags: dict | None = None) -> list[dict]:
-    """One row per group of blocks and model: elpd, se, differences, stacking weights.
+def comparison_rows(loos: dict, groups=None, *, flags: dict) -> list[dict]:
+    """One row per group of blocks and model: elpd, se, differences, stacking weights,
+    and the model's convergence.
 
     Args:
         loos: ``{model: BlockLOO}``, every model fitted to the same blocks (the same
             ``units``).
         groups: ``[N]`` a label per block (a condition); rows for ``"all"`` and for
-            each label in order of first appearance (default: ``"all"`` only).
-        flags: ``{model: convergence(...)}``, copied into the model's rows.
+            each label in order of first appearance (default: ``"all"`` only). No label
+            may be ``"all"`` itself.
+        flags: ``{model: convergence(idata, fit.population)}`` for every model, copied
+            into its rows: a comparison of fits that did not converge says so.
 
     Returns:
         dicts with the keys of :data:`COMPARISON_COLUMNS`, within each group best
@@ -277,7 +280,17 @@ def comparison_rows(loos: dict, groups=None, flags: dict | None = None) -> list[
     labels = np.full(len(units), "all", dtype=object) if groups is None else np.asarray(groups)
     if labels.shape != (len(units),):
         raise ValueError(f"groups must have one label per block ({len(units)}), got {labels.shape}")
-    flags = flags or {}
+    if groups is not None and any(label == "all" for label in labels.tolist()):
+        raise ValueError(
+            "groups may not be labelled 'all', the name of the rows over every block: "
+            "rename that condition"
+        )
+    missing = [name for name in names if name not in (flags or {})]
+    if missing:
+        raise ValueError(
+            f"flags must give every model's convergence(idata, fit.population); missing "
+            f"{missing}"
+        )
     elpd_i = np.stack([loos[name].elpd_i for name in names], axis=1)  # [N, K]
     rows = []
     for group in ["all"] + [g for g in dict.fromkeys(labels.tolist()) if g != "all"]:
@@ -298,7 +311,7 @@ def comparison_rows(loos: dict, groups=None, flags: dict | None = None) -> list[
                     "elpd_diff_nats": float(diff.sum()),
                     "dse_nats": dse,
                     "stacking_weight_fraction": float(weights[k]),
-                    **flags.get(names[k], {}),
+                    **flags[names[k]],
                 }
             )
     return rows
