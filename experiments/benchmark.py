@@ -18,7 +18,8 @@ action targets another 0.02), stored as sparse successor lists, discount 0.9:
     Posterior: ``N(0, 1)`` per weight, ``eta = 5``. Default 300 warm-up and 500
     draws per chain; the kernels ``nuts`` (value iteration from zeros),
     ``nuts-reference`` and ``nuts-tangent`` (the planning option ``warm_start``,
-    :mod:`models.birl`), whose rows add ``sweeps_per_gradient`` and
+    :mod:`models.birl`) and ``nuts-tangent-bicgstab`` (also ``adjoint="bicgstab"``),
+    whose rows add ``warm_start``, ``adjoint``, ``sweeps_per_gradient`` and
     ``draw_gradient_s`` (:func:`warm_start_speed`). No size limit for the slow
     kernels: the weights, not the states, are sampled.
 ``valuewalk``
@@ -127,7 +128,7 @@ CROSSING_COLUMNS = (
 """Per trajectory (means over the draws): leapfrog steps, and the plane events of the
 refractive kernel (policy boundaries crossed, reflected from; box walls; drifts cut
 short by the event cap, which should be 0). Empty for kernels without them."""
-WARM_START_COLUMNS = ("warm_start", "sweeps_per_gradient", "draw_gradient_s")
+WARM_START_COLUMNS = ("warm_start", "adjoint", "sweeps_per_gradient", "draw_gradient_s")
 """What :func:`warm_start_speed` measures for the :data:`WARM_START_KERNELS` rows."""
 COLUMNS = [
     "task",
@@ -183,6 +184,7 @@ KERNELS = {
     "nuts": (NUTS(), Rewards()),
     "nuts-reference": (NUTS(), Rewards()),
     "nuts-tangent": (NUTS(), Rewards()),
+    "nuts-tangent-bicgstab": (NUTS(), Rewards()),
     "nuts-valuewalk": (NUTS(), Rewards(posterior="valuewalk")),
     "mh": (MH(), Rewards()),
     "policywalk": (PolicyWalk(), Rewards()),
@@ -193,9 +195,15 @@ KERNELS = {
     "mh-values-valuewalk": (MH(), Values(posterior="valuewalk")),
 }
 """The benchmark's kernels by name: the objects that :func:`inference.fit` runs."""
-WARM_START_KERNELS = {"nuts": "zeros", "nuts-reference": "reference", "nuts-tangent": "tangent"}
-"""The planning option ``warm_start`` of the kernels on rewards that differ in it only
-(:data:`models.birl.WARM_STARTS`)."""
+WARM_START_KERNELS = {
+    "nuts": {},
+    "nuts-reference": {"warm_start": "reference"},
+    "nuts-tangent": {"warm_start": "tangent"},
+    "nuts-tangent-bicgstab": {"warm_start": "tangent", "adjoint": "bicgstab"},
+}
+"""The planning options of the kernels on rewards that differ in them only: the
+``warm_start`` (:data:`models.birl.WARM_STARTS`) and the backward pass's ``adjoint``
+(:func:`models.planning.value_iteration`)."""
 METRICS = {
     "diagonal": Diagonal(),
     "dense": Dense(),
@@ -225,7 +233,7 @@ TASK_DEFAULTS = {
     "features": {
         "warmup": 300,
         "samples": 500,
-        "methods": ["nuts", "nuts-reference", "nuts-tangent"],
+        "methods": ["nuts", "nuts-reference", "nuts-tangent", "nuts-tangent-bicgstab"],
         "policywalk_step": 0.1,
         "mass_matrix": {"values": "diagonal", "reward": "diagonal"},
         # the weights are sampled, not the states: no kernel is slow by the states
@@ -522,18 +530,18 @@ def kernel_method(kernel: str) -> str:
     """The sampler of the benchmark kernel ``kernel``: its name without the
     parameterisation's, the posterior's and the warm start's suffixes
     (``nuts-values-valuewalk``, ``nuts-tangent``: ``nuts``)."""
-    for suffix in ("-reference", "-tangent"):
+    for suffix in ("-bicgstab", "-reference", "-tangent"):
         kernel = kernel.removesuffix(suffix)
     return kernel.removesuffix("-valuewalk").removesuffix("-values")
 
 
 def with_warm_start(task_options: dict, kernel: str) -> dict:
-    """The task's fit options with the planning option ``warm_start`` of ``kernel``
+    """The task's fit options with the planning options of ``kernel``
     (:data:`WARM_START_KERNELS`; the task's options unchanged for the others)."""
-    if kernel not in WARM_START_KERNELS or WARM_START_KERNELS[kernel] == "zeros":
+    if not WARM_START_KERNELS.get(kernel):
         return task_options
     planning = dict(task_options.get("planning") or {})
-    return {**task_options, "planning": planning | {"warm_start": WARM_START_KERNELS[kernel]}}
+    return {**task_options, "planning": planning | WARM_START_KERNELS[kernel]}
 
 
 def warm_start_speed(post, seed: int, max_draws: int = 100) -> dict:
@@ -575,6 +583,7 @@ def warm_start_speed(post, seed: int, max_draws: int = 100) -> dict:
     total = _best_time(lambda: gradients(picked).block_until_ready(), repeats=3)
     return {
         "warm_start": problem.warm_start,
+        "adjoint": problem.planning.get("adjoint", "auto"),
         "sweeps_per_gradient": float(np.mean(np.asarray(sweeps))),
         "draw_gradient_s": total / len(picked),
     }

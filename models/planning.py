@@ -42,6 +42,11 @@ __all__ = [
 # Measured: a dense LU beats the transposed fixed-point iteration only on small MDPs.
 DIRECT_ADJOINT_MAX_STATES = 256
 
+#: the most BiCGSTAB iterations of ``adjoint="bicgstab"`` before the contraction finishes
+BICGSTAB_MAX_ITERATIONS = 1000
+
+ADJOINTS = ("auto", "direct", "neumann", "bicgstab")
+
 
 class Solution(NamedTuple):
     """Result of :func:`value_iteration`."""
@@ -203,11 +208,37 @@ def _adjoint_neumann(config, values, reward_sa, mdp, cotangent):
     return u
 
 
+def _adjoint_bicgstab(config, values, reward_sa, mdp, cotangent):
+    """BiCGSTAB on ``(I - dT/dV)^T u = g``, then the Neumann contraction from its answer.
+
+    A Krylov method is not held to the contraction's rate ``gamma`` (on a 900-state
+    gridworld with ``gamma = 0.95`` it met the tolerance several times sooner than the
+    ~220 transposed sweeps). The contraction after it checks the answer by the same
+    stopping rule as ``"neumann"`` (one or two sweeps where BiCGSTAB converged) and
+    finishes it where BiCGSTAB broke down, so the gradient is never worse.
+    """
+    _, vjp_values = jax.vjp(lambda v: _sweep(config, v, reward_sa, mdp), values)
+
+    def operator(u):
+        return u - vjp_values(u)[0]
+
+    maxiter = min(config.max_iterations, BICGSTAB_MAX_ITERATIONS)
+    guess, _ = jax.scipy.sparse.linalg.bicgstab(
+        operator, cotangent, tol=config.tolerance, atol=0.0, maxiter=maxiter
+    )
+    # a breakdown (a zero inner product) leaves NaNs: start the contraction afresh
+    guess = jnp.where(jnp.all(jnp.isfinite(guess)), guess, cotangent)
+    u, _ = _contract(config, lambda u: cotangent + vjp_values(u)[0], guess)
+    return u
+
+
 def _fixed_point_bwd(config, residuals, cotangents):
     values, reward_sa, mdp = residuals
     cotangent_values, _ = cotangents
     if config.adjoint == "direct":
         u = _adjoint_direct(config, values, reward_sa, mdp, cotangent_values)
+    elif config.adjoint == "bicgstab":
+        u = _adjoint_bicgstab(config, values, reward_sa, mdp, cotangent_values)
     else:
         u = _adjoint_neumann(config, values, reward_sa, mdp, cotangent_values)
     _, vjp_params = jax.vjp(lambda r, m: _sweep(config, values, r, m), reward_sa, mdp)
@@ -255,7 +286,9 @@ def value_iteration(
             the answer.
         adjoint: how the backward pass solves ``(I - gamma P_pi)^T u = g``:
             ``"direct"`` (dense LU), ``"neumann"`` (fixed-point iteration, for large
-            sparse MDPs) or ``"auto"`` (direct up to 256 states).
+            sparse MDPs), ``"bicgstab"`` (a Krylov solve on the transposed sweep, then
+            the fixed-point iteration from its answer: the same stopping rule, fewer
+            sweeps on large MDPs) or ``"auto"`` (direct up to 256 states, else neumann).
         solver: the forward pass: ``"value_iteration"`` (sweeps to the tolerance) or
             ``"policy_iteration"`` (hard backup only: Howard's iteration with exact,
             dense policy evaluation, started from the greedy policy of
@@ -269,8 +302,8 @@ def value_iteration(
         raise ValueError(f"backup_kind must be 'hard' or 'soft', got {backup_kind!r}")
     if adjoint == "auto":
         adjoint = "direct" if mdp.num_states <= DIRECT_ADJOINT_MAX_STATES else "neumann"
-    if adjoint not in ("direct", "neumann"):
-        raise ValueError(f"adjoint must be 'auto', 'direct' or 'neumann', got {adjoint!r}")
+    if adjoint not in ADJOINTS:
+        raise ValueError(f"adjoint must be one of {ADJOINTS}, got {adjoint!r}")
     if not soft_temperature > 0:
         raise ValueError(f"soft_temperature must be positive, got {soft_temperature}")
     if solver not in ("value_iteration", "policy_iteration"):

@@ -54,7 +54,8 @@ def test_features_task_matches_its_specification():
 def test_features_benchmark_puts_cold_and_warm_rows_side_by_side(tmp_path):
     rows = run([3], None, tmp_path, task="features", warmup=20, samples=20, quiet=True)
     assert [r["kernel"] for r in rows] == TASK_DEFAULTS["features"]["methods"]
-    assert [r["warm_start"] for r in rows] == ["zeros", "reference", "tangent"]
+    assert [r["warm_start"] for r in rows] == ["zeros", "reference", "tangent", "tangent"]
+    assert [r["adjoint"] for r in rows] == ["auto", "auto", "auto", "bicgstab"]
     assert all(r["method"] == "nuts" for r in rows)
     for row in rows:
         assert all(row[c] != "" for c in WARM_START_COLUMNS)

@@ -163,3 +163,33 @@ def test_warm_started_draws_agree_with_cold_ones_on_36_states():
     mdp, demo, options = features_task(6, seed=0)
     _fits_agree(mdp, demo, options, "tangent", num_warmup=300, num_samples=1000)
     assert isinstance(options["reward_model"], LinearReward)
+
+
+def test_the_bicgstab_adjoint_gives_the_direct_gradient():
+    """A Krylov backward solve, checked by the contraction's stopping rule: the
+    gradient of the dense solve to the tolerance's accuracy."""
+    mdp = gridworld(6, sparse=True, discount=0.95)
+    rng = np.random.default_rng(4)
+    reward = jnp.asarray(rng.uniform(-1, 1, mdp.num_states))
+    weights = jnp.asarray(rng.normal(size=(mdp.num_states, mdp.num_actions)))
+
+    @jax.jit
+    def gradients(reward):
+        def gradient(adjoint):
+            def loss(r):
+                return jnp.sum(weights * value_iteration(mdp, r, adjoint=adjoint).q_values)
+
+            return jax.grad(loss)(reward)
+
+        return gradient("direct"), gradient("bicgstab"), gradient("neumann")
+
+    direct, bicgstab, neumann = gradients(reward)
+    scale = float(jnp.max(jnp.abs(direct)))
+    np.testing.assert_allclose(bicgstab, direct, rtol=0, atol=1e-7 * scale)
+    np.testing.assert_allclose(neumann, direct, rtol=0, atol=1e-7 * scale)
+
+
+def test_a_bad_adjoint_is_refused():
+    mdp = gridworld(3, sparse=True, discount=0.9)
+    with pytest.raises(ValueError, match="adjoint must be one of"):
+        value_iteration(mdp, jnp.zeros(9), adjoint="cg")
