@@ -11,10 +11,11 @@ next script of a study or a new worker meets):
   writes its programs;
 * ``later``: the same directory again: the process loads them.
 
-Per row: the fit call's wall time (its draws converted to NumPy, so the time is the
-materialised result's), the process's import time, the seconds JAX spent making
-programs during the fit (:func:`inference.compile_seconds`: tracing, lowering, XLA's
-compiling; a loaded program records no compiling) and how many programs the process
+Per row: the fit call's wall time ``fit_s`` (its draws converted to NumPy, so the time
+is the materialised result's), the process's import time, the seconds JAX spent making
+programs during the fit (:func:`inference.compile_seconds`: ``total_s``, of which
+``trace_s`` tracing, ``lower_s`` lowering to MLIR and ``compile_s`` XLA's compiling; a
+program loaded from the cache records no compiling) and how many programs the process
 loaded from the cache. The cases:
 
 * ``readme``: the README's example fit (3 states, a uniform prior, 500 warm-up steps
@@ -81,7 +82,7 @@ options = dict(options, num_warmup=300, num_samples=500, seed=0)
 }
 
 _MEASURE = """
-before = inference.compile_seconds()["total"]
+before = inference.compile_seconds()
 start = time.perf_counter()
 post = fit(mdp, demo, **options)
 draws = np.asarray(post.reward_samples())
@@ -89,7 +90,8 @@ seconds = time.perf_counter() - start
 print(json.dumps({
     "import_s": imported,
     "fit_s": seconds,
-    "compile_s": inference.compile_seconds()["total"] - before,
+    **{f"{stage}_s": value - before[stage]
+       for stage, value in inference.compile_seconds().items()},
     "programs_from_cache": programs_from_cache()["programs"],
     "draws_sum": float(draws.sum()),
 }))
@@ -130,13 +132,26 @@ def run(cases=CASES, progress=print) -> list[dict]:
                 if progress is not None:
                     progress(
                         f"{case:>14} {mode:>5}: fit {row['fit_s']:.2f} s "
-                        f"(compiling {row['compile_s']:.2f} s), import {row['import_s']:.2f} s, "
+                        f"(making programs {row['total_s']:.2f} s: tracing {row['trace_s']:.2f}, "
+                        f"lowering {row['lower_s']:.2f}, compiling {row['compile_s']:.2f}), "
+                        f"import {row['import_s']:.2f} s, "
                         f"{row['programs_from_cache']} programs from the cache"
                     )
     return rows
 
 
-COLUMNS = ("case", "cache", "fit_s", "compile_s", "import_s", "programs_from_cache", "draws_sum")
+COLUMNS = (
+    "case",
+    "cache",
+    "fit_s",
+    "total_s",
+    "trace_s",
+    "lower_s",
+    "compile_s",
+    "import_s",
+    "programs_from_cache",
+    "draws_sum",
+)
 
 
 def write(rows: list[dict], out) -> list[Path]:
