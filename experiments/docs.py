@@ -24,7 +24,11 @@ __all__ = ["BENCHMARK_COLUMNS", "benchmarks_page", "main", "write_benchmarks_pag
 COMMAND = "python -m experiments.docs benchmarks {csv} --out {out}"
 
 BENCHMARK_COLUMNS = {
-    "task": ("", "`goal` (one goal cell, uniform box prior) or `valuewalk` (ValueWalk's task)"),
+    "task": (
+        "",
+        "`goal` (one goal cell, uniform box prior), `valuewalk` (ValueWalk's task) or "
+        "`features` (linear feature rewards)",
+    ),
     "states": (
         "states",
         "states of the N x N gridworld (N² cells, plus one absorbing state on `valuewalk`)",
@@ -65,6 +69,13 @@ BENCHMARK_COLUMNS = {
     "numpy_matvec_gb_s": ("GB/s", "a dense NumPy matrix-vector product with as many rows"),
     "sweeps_from_zero": ("sweeps", "value-iteration sweeps to the tolerance from zero"),
     "sweeps_warm": ("sweeps", "the same from the values of a nearby reward"),
+    "warm_start": ("", "the planning option `warm_start`: `zeros`, `reference` or `tangent`"),
+    "adjoint": ("", "the planning option `adjoint` of the backward pass (`auto` by default)"),
+    "sweeps_per_gradient": (
+        "sweeps",
+        "forward sweeps of the likelihood's value iteration at the draws (mean)",
+    ),
+    "draw_gradient_s": ("s", "one gradient of the log joint at the draws (mean, best of 3)"),
 }
 """``{column: (unit, meaning)}`` for every column of ``benchmark.csv``
 (``experiments.benchmark.COLUMNS``; a test checks that none is missing)."""

@@ -34,7 +34,7 @@ from models.checks import check_count, check_seed
 from models.demonstration import Demonstration, bucket_length
 from models.mdp import MDP
 from models.priors import box_bounds
-from models.rewards import RewardModel
+from models.rewards import LinearReward, RewardModel
 
 __all__ = [
     "fit",
@@ -42,6 +42,7 @@ __all__ = [
     "default_choice",
     "default_route",
     "default_metric",
+    "default_planning",
     "Route",
     "check_combination",
     "plan_chains",
@@ -210,6 +211,28 @@ def default_choice(problem: BIRLProblem, num_warmup: int = 500) -> Route:
     return Route(RefractiveNUTS(), Values(), default_metric(problem, num_warmup))
 
 
+#: the planning options fit's default route adds for feature rewards on NUTS in reward
+#: space (:func:`default_planning`; measured in docs/design/warm-start.md)
+FEATURE_PLANNING = {"warm_start": "tangent"}
+
+
+def default_planning(problem: BIRLProblem, route: Route) -> BIRLProblem:
+    """``problem`` with the planning options of :data:`FEATURE_PLANNING` where ``route``
+    is NUTS on the rewards and the reward is :class:`~models.rewards.LinearReward` with
+    at most :data:`~models.birl.MAX_TANGENT_PARAMETERS` weights; unchanged where the
+    problem sets ``warm_start`` itself, and elsewhere."""
+    from models.birl import MAX_TANGENT_PARAMETERS
+
+    given = {name for name, _ in problem._planning}
+    if route.kernel != NUTS() or not isinstance(route.parameterisation, Rewards):
+        return problem
+    if not isinstance(problem.reward_model, LinearReward) or "warm_start" in given:
+        return problem
+    if int(np.prod(problem.reward_model.param_shape)) > MAX_TANGENT_PARAMETERS:
+        return problem
+    return problem.with_planning(**FEATURE_PLANNING)
+
+
 def default_route(problem: BIRLProblem) -> tuple[Kernel, Parameterisation]:
     """``(kernel, parameterisation)`` of :func:`default_choice`: what :func:`fit` runs when
     neither is given."""
@@ -340,7 +363,9 @@ def fit(
             options. With neither ``kernel`` nor ``parameterisation`` given, the
             problem's :func:`default_route`: ``RefractiveNUTS()`` in ``Values()`` for a
             Normal prior on a state reward (hard backup, fixed ``eta``, 8 to 4096 free
-            values) or a uniform box (64 to 4096), else ``NUTS()`` on ``Rewards()``.
+            values) or a uniform box (64 to 4096), else ``NUTS()`` on ``Rewards()``,
+            with ``planning={"warm_start": "tangent"}`` added for a ``LinearReward``
+            that sets no ``warm_start`` (:func:`default_planning`).
         parameterisation: :class:`~inference.parameterisation.Rewards` (default with a
             given kernel) or ``Values``, each with ``posterior="stated"`` or
             ``"valuewalk"``.
@@ -368,6 +393,7 @@ def fit(
     if kernel is None and parameterisation is None:
         checked = check_count("num_warmup", 500 if num_warmup is None else num_warmup, 0)
         route = default_choice(problem, checked)
+        problem = default_planning(problem, route)
         kernel, parameterisation = route.kernel, route.parameterisation
         metric = route.metric if metric is None else metric
         if route.kernel != NUTS():

@@ -247,6 +247,16 @@ class BIRLProblem:
         """Where the likelihood's value iterations start (:data:`WARM_STARTS`)."""
         return dict(self._planning).get("warm_start", "zeros")
 
+    def with_planning(self, **options) -> BIRLProblem:
+        """This problem with the planning options ``options`` added (checked as at
+        construction; a reference set is dropped, since it was for the old options)."""
+        planning = _check_planning(dict(self._planning) | options)
+        _check_warm_start(planning, self.reward_model.param_shape)
+        problem = object.__new__(type(self))
+        problem.__dict__.update(self.__dict__)
+        problem._planning, problem.reference = planning, None
+        return problem
+
     def with_reference(self, theta) -> BIRLProblem:
         """This problem with its :class:`Reference` at ``theta`` (traceable).
 

@@ -137,7 +137,7 @@ def _fits_agree(mdp, demo, options: dict, warm_start: str, **sizes):
     """Cold and warm-started NUTS on rewards, independent seeds; the rate of a wrong
     failure is at most 5e-4 (joint chi-square, means and sds) plus 6.4e-5 per
     component (each mean within 4 combined MCSE, two-sided)."""
-    cold = fit(mdp, demo, seed=1, **options, **sizes)
+    cold = fit(mdp, demo, seed=1, planning={"warm_start": "zeros"}, **options, **sizes)
     warm = fit(mdp, demo, seed=2, planning={"warm_start": warm_start}, **options, **sizes)
     site = cold.problem.param_site
     a, b = np.asarray(cold.samples[site]), np.asarray(warm.samples[site])
@@ -187,6 +187,20 @@ def test_the_bicgstab_adjoint_gives_the_direct_gradient():
     scale = float(jnp.max(jnp.abs(direct)))
     np.testing.assert_allclose(bicgstab, direct, rtol=0, atol=1e-7 * scale)
     np.testing.assert_allclose(neumann, direct, rtol=0, atol=1e-7 * scale)
+
+
+def test_the_default_route_warm_starts_feature_rewards():
+    """LinearReward on NUTS in reward space: the tangent start unless the problem says."""
+    from inference.fit import default_choice, default_planning
+
+    problem, _ = _feature_problem("zeros", size=3)
+    plain = BIRLProblem(problem.mdp, problem.prior, eta=5.0, reward_model=problem.reward_model)
+    route = default_choice(plain)
+    assert type(route.kernel) is NUTS and isinstance(route.parameterisation, Rewards)
+    assert default_planning(plain, route).warm_start == "tangent"
+    assert default_planning(problem, route).warm_start == "zeros"  # its own choice kept
+    state_reward = BIRLProblem(problem.mdp, dist.Normal(0.0, 1.0), eta=5.0)
+    assert default_planning(state_reward, default_choice(state_reward)).warm_start == "zeros"
 
 
 def test_a_bad_adjoint_is_refused():
