@@ -212,16 +212,23 @@ def default_choice(problem: BIRLProblem, num_warmup: int = 500) -> Route:
 
 
 #: the planning options fit's default route adds for feature rewards on NUTS in reward
-#: space (:func:`default_planning`; measured in docs/design/warm-start.md)
+#: space (:func:`default_planning`; measured in docs/design/warm-start.md: on the
+#: benchmark's 900-state features task a gradient at the draws took 21.0 ms from zeros,
+#: 12.7 ms from the tangent start and 5.0 ms with the BiCGSTAB adjoint too)
 FEATURE_PLANNING = {"warm_start": "tangent"}
+
+#: and above the dense adjoint's size (:data:`models.planning.DIRECT_ADJOINT_MAX_STATES`)
+LARGE_FEATURE_PLANNING = {"adjoint": "bicgstab"}
 
 
 def default_planning(problem: BIRLProblem, route: Route) -> BIRLProblem:
     """``problem`` with the planning options of :data:`FEATURE_PLANNING` where ``route``
     is NUTS on the rewards and the reward is :class:`~models.rewards.LinearReward` with
-    at most :data:`~models.birl.MAX_TANGENT_PARAMETERS` weights; unchanged where the
-    problem sets ``warm_start`` itself, and elsewhere."""
+    at most :data:`~models.birl.MAX_TANGENT_PARAMETERS` weights, and those of
+    :data:`LARGE_FEATURE_PLANNING` above the dense adjoint's size where no ``adjoint``
+    is given; unchanged where the problem sets ``warm_start`` itself, and elsewhere."""
     from models.birl import MAX_TANGENT_PARAMETERS
+    from models.planning import DIRECT_ADJOINT_MAX_STATES
 
     given = {name for name, _ in problem._planning}
     if route.kernel != NUTS() or not isinstance(route.parameterisation, Rewards):
@@ -230,7 +237,10 @@ def default_planning(problem: BIRLProblem, route: Route) -> BIRLProblem:
         return problem
     if int(np.prod(problem.reward_model.param_shape)) > MAX_TANGENT_PARAMETERS:
         return problem
-    return problem.with_planning(**FEATURE_PLANNING)
+    options = dict(FEATURE_PLANNING)
+    if problem.mdp.num_states > DIRECT_ADJOINT_MAX_STATES and "adjoint" not in given:
+        options |= LARGE_FEATURE_PLANNING
+    return problem.with_planning(**options)
 
 
 def default_route(problem: BIRLProblem) -> tuple[Kernel, Parameterisation]:
@@ -364,8 +374,9 @@ def fit(
             problem's :func:`default_route`: ``RefractiveNUTS()`` in ``Values()`` for a
             Normal prior on a state reward (hard backup, fixed ``eta``, 8 to 4096 free
             values) or a uniform box (64 to 4096), else ``NUTS()`` on ``Rewards()``,
-            with ``planning={"warm_start": "tangent"}`` added for a ``LinearReward``
-            that sets no ``warm_start`` (:func:`default_planning`).
+            with ``planning={"warm_start": "tangent"}`` (and ``adjoint="bicgstab"``
+            above 256 states) added for a ``LinearReward`` that sets no
+            ``warm_start`` (:func:`default_planning`).
         parameterisation: :class:`~inference.parameterisation.Rewards` (default with a
             given kernel) or ``Values``, each with ``posterior="stated"`` or
             ``"valuewalk"``.

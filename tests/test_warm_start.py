@@ -199,6 +199,10 @@ def test_the_default_route_warm_starts_feature_rewards():
     assert type(route.kernel) is NUTS and isinstance(route.parameterisation, Rewards)
     assert default_planning(plain, route).warm_start == "tangent"
     assert default_planning(problem, route).warm_start == "zeros"  # its own choice kept
+    assert "adjoint" not in default_planning(plain, route).planning  # 9 states: direct
+    big, _ = _feature_problem("zeros", size=17)
+    big = BIRLProblem(big.mdp, big.prior, eta=5.0, reward_model=big.reward_model)
+    assert default_planning(big, default_choice(big)).planning["adjoint"] == "bicgstab"
     state_reward = BIRLProblem(problem.mdp, dist.Normal(0.0, 1.0), eta=5.0)
     assert default_planning(state_reward, default_choice(state_reward)).warm_start == "zeros"
 
