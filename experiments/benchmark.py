@@ -558,9 +558,10 @@ def warm_start_speed(post, seed: int, max_draws: int = 100) -> dict:
     import jax.numpy as jnp
 
     from inference.kernels.map_estimate import warm_start_reference
+    from models.demonstration import bucket_length
 
     problem, demo = post.problem, post.demonstration
-    demo = demo.padded(len(demo))
+    demo = demo.padded(bucket_length(len(demo)))  # as fit pads it
     site = problem.param_site
     draws = np.asarray(post.samples[site])
     draws = draws.reshape((-1,) + draws.shape[2:])
@@ -570,9 +571,7 @@ def warm_start_speed(post, seed: int, max_draws: int = 100) -> dict:
     if problem.warm_start != "zeros":
         # NUTS.chains' key: the program's preparation key, folded
         key_prepare = jax.random.split(jax.random.key(seed))[0]
-        reference = warm_start_reference(
-            problem, post.demonstration, jax.random.fold_in(key_prepare, 1)
-        )
+        reference = warm_start_reference(problem, demo, jax.random.fold_in(key_prepare, 1))
         problem = problem.with_reference(reference)
 
     def log_joint(theta):
