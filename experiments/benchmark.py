@@ -1,8 +1,9 @@
 """Speed of posterior sampling and planning on N x N gridworlds (a benchmark, not a test).
 
-Two tasks on the gridworld of :mod:`models.worlds.gridworld` (five actions stay, down,
+Three tasks on the gridworld of :mod:`models.worlds.gridworld` (five actions stay, down,
 right, up, left; the intended cell with probability 0.9, and each of the five
-action targets another 0.02), stored as sparse successor lists, discount 0.9:
+action targets another 0.02), stored as sparse successor lists, discount 0.9 (0.95 on
+``features``):
 
 ``goal``
     The goal in the top-right cell with reward +1, 0 elsewhere. 50 demonstration
