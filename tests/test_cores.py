@@ -4,6 +4,7 @@ import contextlib
 
 import numpy as np
 import numpyro.distributions as dist
+import pytest
 from conftest import THREE_STATE_TRANSITIONS
 from threadpoolctl import threadpool_info, threadpool_limits
 
@@ -28,6 +29,7 @@ def test_blas_runs_on_one_thread_inside_and_as_before_after():
         assert _blas_threads() == before
 
 
+@pytest.mark.slow
 def test_fits_sample_inside_the_limit(monkeypatch):
     seen = []
 

@@ -139,6 +139,7 @@ def test_refractive_leapfrog_is_reversible_volume_preserving_and_tracks_the_dete
     assert events > 4  # boundaries (and walls) were met
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("box", [False, True])
 def test_the_kinetic_search_and_deferred_updates_meet_the_full_sweeps_events(box, monkeypatch):
     """With a diagonal metric on successor lists a drift recomputes only the planes an

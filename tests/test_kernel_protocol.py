@@ -15,6 +15,7 @@ from functools import partial
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from conftest import mean_and_mcse, three_state_exact_posterior
 from jax.flatten_util import ravel_pytree
 from numpyro.infer.mcmc import MCMCKernel
@@ -68,6 +69,7 @@ class Walk(MCMCKernelSpec):
         return Draws(samples, stats, pointwise, None)
 
 
+@pytest.mark.slow
 def test_a_kernel_with_its_own_state_samples_the_exact_posterior_through_fit():
     mdp, demo, prior, exact, _ = three_state_exact_posterior()
     post = fit(mdp, demo, prior, kernel=Walk(), num_warmup=500, num_samples=20000, seed=0)

@@ -24,6 +24,7 @@ def _target():
     return target, start, jnp.asarray(rng.normal(size=4))
 
 
+@pytest.mark.slow
 def test_the_straight_step_is_the_refractive_one_until_a_plane_is_met():
     target, start, momentum = _target()
     inverse_mass = jnp.ones(4)

@@ -49,6 +49,7 @@ def _sweeps(problem, theta0, theta) -> int:
     )
 
 
+@pytest.mark.slow
 def test_the_sweeps_per_gradient_fall_from_zeros_to_reference_to_tangent():
     """Deterministic: the forward pass's sweeps at points near the reference."""
     problems = {ws: _feature_problem(ws)[0] for ws in WARM_STARTS}
