@@ -252,9 +252,12 @@ class BIRLProblem:
         construction; a reference set is dropped, since it was for the old options)."""
         planning = _check_planning(dict(self._planning) | options)
         _check_warm_start(planning, self.reward_model.param_shape)
+        return self._replace(_planning=planning, reference=None)
+
+    def _replace(self, **attributes) -> BIRLProblem:
+        """A shallow copy with ``attributes`` set (the construction's checks not rerun)."""
         problem = object.__new__(type(self))
-        problem.__dict__.update(self.__dict__)
-        problem._planning, problem.reference = planning, None
+        problem.__dict__.update(self.__dict__ | attributes)
         return problem
 
     def with_reference(self, theta) -> BIRLProblem:
@@ -272,10 +275,7 @@ class BIRLProblem:
         if self.warm_start == "tangent":
             # the implicit gradient has no forward mode: P backward solves
             tangent = jax.jacrev(lambda t: self.solve(t).values)(theta)
-        problem = object.__new__(type(self))
-        problem.__dict__.update(self.__dict__)
-        problem.reference = Reference(theta, lax.stop_gradient(values), tangent)
-        return problem
+        return self._replace(reference=Reference(theta, lax.stop_gradient(values), tangent))
 
     def values_init(self, theta):
         """``[S]`` start of the value iteration for ``theta`` (``None``: zeros).
