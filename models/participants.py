@@ -38,6 +38,13 @@ each participant's tendency to imitate.
 The likelihood of each block is :func:`models.learners.block_log_likelihood`, vmapped
 over blocks and participants; the per-block log-likelihoods are kept (site
 ``block_log_lik``, ``[P, B]``) for leave-one-block-out cross-validation.
+
+One case of the family does not learn: ``given_utilities`` (:func:`given_utilities_model`),
+where each participant's own choices come from the paper's combiner over utilities
+given as data, ``softmax(Q*/choice_temperature)`` with ``Q* = lambda_A Q_A + lambda_E
+Q_E + lambda_G Q_G`` and ``lambda`` on the 3-simplex, one population-level ``lambda`` and
+temperature for all. It is the count model of the infants' choices
+(:mod:`models.weights`): one choice per child, nothing learnt from outcomes.
 """
 
 from __future__ import annotations
@@ -58,8 +65,13 @@ from models.learners import (
     watched_counts,
 )
 from models.trials import Trials
+from models.weights import check_choice_options, log_choice_probabilities
 
 __all__ = [
+    "GIVEN_UTILITIES",
+    "MODELS",
+    "given_utilities_inputs",
+    "given_utilities_model",
     "CENTRED",
     "check_centred",
     "resolve_centred",
@@ -74,6 +86,11 @@ __all__ = [
 ]
 
 _BLOCK_FIELDS = ("states", "actions", "own", "watched", "outcomes", "seen")
+
+#: the case of the family that does not learn: choices from given utilities
+GIVEN_UTILITIES = "given_utilities"
+#: every model :func:`participants_model` draws: the learners, then the given utilities
+MODELS = (*LEARNERS, GIVEN_UTILITIES)
 
 #: the participant-level parameters to centre where every participant makes many own
 #: choices (the module docstring); the default centres none
@@ -267,7 +284,115 @@ def _participant_parameter(name: str, num: int, centred: tuple, **population):
         return numpyro.sample(f"theta_{name}", dist.Normal(mu, sd))
 
 
-def participants_model(
+def participants_model(data: dict, *, learner: str, **structure):
+    """The hierarchical model of every participant's own choices: :func:`learning_model`
+    for a learner of :data:`models.learners.LEARNERS`, :func:`given_utilities_model`
+    for :data:`GIVEN_UTILITIES`.
+
+    Args:
+        data: :func:`participants_data` (or :func:`given_utilities_inputs`) of the trials.
+        learner: one of :data:`MODELS`.
+        structure: the model's structural keywords (:func:`model_inputs`).
+    """
+    if learner == GIVEN_UTILITIES:
+        return given_utilities_model(data, **structure)
+    return learning_model(data, learner=learner, **structure)
+
+
+def given_utilities_model(
+    data: dict,
+    *,
+    num_conditions: int,
+    concentration: float = 1.0,
+    fixed_temperature: bool = False,
+    choice_temperature_median: float = 0.1,
+    choice_temperature_log_sd: float = 1.0,
+):
+    """Own choices from given utilities: the combiner with population-level weights.
+
+    Sites: ``lambda`` ``[3]`` (Dirichlet), ``choice_temperature`` (LogNormal, unless
+    fixed: then ``data["choice_temperature"]``), deterministic ``p_choice`` ``[C, A]``
+    (:func:`models.weights.log_choice_probabilities`) and ``block_log_lik`` ``[P, B]``.
+
+    Args:
+        data: :func:`given_utilities_inputs`: ``utilities`` ``[C, M, 3, A]``, ``actions``
+            and ``own`` ``[P, B, T]``, ``block_conditions`` and ``block_valid`` ``[P, B]``.
+        num_conditions: ``C``.
+        concentration: the Dirichlet prior's concentration.
+        fixed_temperature: the temperature is data, not a latent.
+        choice_temperature_median, choice_temperature_log_sd: its LogNormal prior.
+    """
+    utilities = data["utilities"]
+    lam = numpyro.sample("lambda", dist.Dirichlet(jnp.full(utilities.shape[2], concentration)))
+    if fixed_temperature:
+        temperature = data["choice_temperature"]
+    else:
+        temperature = numpyro.sample(
+            "choice_temperature",
+            dist.LogNormal(jnp.log(choice_temperature_median), choice_temperature_log_sd),
+        )
+    log_p = log_choice_probabilities(lam, temperature, utilities)  # [C, A]
+    numpyro.deterministic("p_choice", jnp.exp(log_p))
+    per_trial = log_p[data["block_conditions"][..., None], data["actions"]]  # [P, B, T]
+    log_lik = jnp.where(data["own"], per_trial, 0.0).sum(-1)
+    log_lik = jnp.where(data["block_valid"], log_lik, 0.0)
+    numpyro.deterministic("block_log_lik", log_lik)
+    numpyro.factor("choices", log_lik.sum())
+
+
+def given_utilities_inputs(
+    trials: Trials, utilities, choice_options: dict | None = None
+) -> tuple[dict, dict]:
+    """``(data, options)`` of :func:`given_utilities_model` for ``trials``.
+
+    Args:
+        trials: own choices only, all in one state (the state the utilities are of).
+        utilities: ``[C, M, 3, A]`` normalised ``(Q_A, Q_E, Q_G)`` at that state for
+            ``M`` simulated learners in each of the trials' ``C`` conditions.
+        choice_options: :data:`models.weights.CHOICE_OPTIONS` to set.
+
+    Raises:
+        ValueError: utilities of the wrong shape or not finite; watched trials (the
+            utilities already hold what was learnt from the demonstrator); own choices
+            in more than one state; a bad option.
+        TypeError: an option the model does not have.
+    """
+    structure, fixed = check_choice_options(choice_options)
+    utilities = np.asarray(utilities, dtype=float)
+    expected = (len(trials.conditions), 3, trials.num_actions)
+    if utilities.ndim != 4 or (utilities.shape[0], *utilities.shape[2:]) != expected:
+        raise ValueError(
+            f"utilities must be [C, M, 3, A] = [{expected[0]}, M, 3, {expected[2]}] for the "
+            f"trials' conditions {trials.conditions} and actions, got {utilities.shape}"
+        )
+    if utilities.shape[1] < 1 or not np.all(np.isfinite(utilities)):
+        raise ValueError("utilities must hold finite values for at least one learner")
+    own, watched = np.asarray(trials.own), np.asarray(trials.watched)
+    if watched.any():
+        raise ValueError(
+            f"{GIVEN_UTILITIES} fits own choices given utilities, but the trials hold "
+            f"{int(watched.sum())} watched trials: what was learnt from the demonstrator "
+            "is in the utilities"
+        )
+    states = np.unique(np.asarray(trials.states)[own])
+    if states.size != 1:
+        raise ValueError(
+            f"utilities are of one choice state, but the own choices are in states "
+            f"{states.tolist()}"
+        )
+    data = {
+        "utilities": utilities,
+        "actions": np.asarray(trials.actions),
+        "own": own,
+        "block_conditions": np.asarray(trials.block_conditions),
+        "block_valid": np.asarray(trials.block_valid),
+    }
+    if fixed is not None:
+        data["choice_temperature"] = np.asarray(fixed)
+    return data, dict(learner=GIVEN_UTILITIES, num_conditions=len(trials.conditions), **structure)
+
+
+def learning_model(
     data: dict,
     *,
     learner: str,
@@ -279,7 +404,7 @@ def participants_model(
     q0: float = 0.5,
     centred: tuple[str, ...] = (),
 ):
-    """The hierarchical model (module docstring) of every participant's own choices.
+    """The hierarchical model (module docstring) of the learners' own choices.
 
     Args:
         data: :func:`participants_data` of the trials.
@@ -344,10 +469,14 @@ def participants_model(
     numpyro.factor("choices", log_lik.sum())
 
 
-def population_sites(learner: str, eta: float | None = 1.0) -> tuple[str, ...]:
-    """The population-level sites of a learner's model (what convergence is judged on)."""
-    if learner not in LEARNERS:
-        raise ValueError(f"learner must be one of {LEARNERS}, got {learner!r}")
+def population_sites(
+    learner: str, eta: float | None = 1.0, *, fixed_temperature: bool = False
+) -> tuple[str, ...]:
+    """The population-level sites of a model (what convergence is judged on)."""
+    if learner not in MODELS:
+        raise ValueError(f"learner must be one of {MODELS}, got {learner!r}")
+    if learner == GIVEN_UTILITIES:
+        return ("lambda",) if fixed_temperature else ("lambda", "choice_temperature")
     sites = ["mu_alpha", "sd_alpha", "mu_beta", "sd_beta"]
     if learner != "private":
         name = "lambda_G" if learner == "goal_inference" else "alpha_i"

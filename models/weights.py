@@ -1,19 +1,29 @@
-"""The social-learning weights ``lambda`` and the choice temperature, inferred from behaviour.
+"""The social-learning weights ``lambda`` and the choice temperature, inferred from counts.
 
 Beyond the paper. Observed: in each condition ``c`` (e.g. hands free / hands occupied)
 ``k_c`` of ``n_c`` learners used the head. Generative model::
 
     lambda             ~ Dirichlet(concentration * (1, 1, 1))  # (lambda_A, lambda_E, lambda_G)
     choice_temperature ~ LogNormal(log(choice_temperature_median), choice_temperature_log_sd)
-    p_c                = mean_m softmax_a( Q*_{c,m}(x0, a) / choice_temperature )[head]
-    k_c                ~ Binomial(n_c, p_c)
+    p_c                = mean_m softmax_a( Q*_{c,m}(x0, a) / choice_temperature )
+    each learner of c  chooses a ~ Categorical(p_c)   (so k_c ~ Binomial(n_c, p_c[head]))
 
 with ``Q*_{c,m} = lambda_A Q_A + lambda_E Q_E + lambda_G Q_G^{(c,m)}`` (Eq. 1) at the
 choice state ``x0``. ``m`` indexes ``M`` simulated learners ("runs") per condition,
 fixed beforehand: each has its own normalised goal utility (the average of a few
 BIRL posterior draws, as in :func:`models.social.simulate_choices`), so ``p_c`` is the
-population's probability of using the head and a smooth (differentiable) function of
+population's choice probabilities and a smooth (differentiable) function of
 ``lambda`` and the choice temperature, which is what NUTS needs.
+
+This is the ``given_utilities`` case of the participants' model
+(:func:`models.participants.given_utilities_model`): each learner is a participant
+with one block of one own choice, no learning, and utilities given as data. The counts
+become such trials by :func:`weight_trials`, and
+:func:`inference.workflows.weights.fit_weight_model` fits them through
+:func:`inference.workflows.participants.fit_participants`. Every parameter is
+population-level: one choice per learner cannot tell one learner's ``lambda`` from
+another's, and the ``M`` simulated learners already carry the population's spread of
+goal estimates.
 
 ``choice_temperature`` is the learner's Boltzmann temperature over its actions
 (``choice_temperature`` of :func:`models.social.learner_policy`), fitted to the
@@ -23,7 +33,6 @@ Only two proportions are observed in the light-box data, and ``lambda`` (two fre
 coordinates) and the choice temperature are three unknowns, so the posterior is a
 ridge rather than a point: the summary and the predictive check are the honest
 outputs. Fixing it (``choice_temperature=...``) removes one degree of freedom.
-:func:`inference.workflows.weights.fit_weight_model` samples this model by NUTS.
 """
 
 from __future__ import annotations
@@ -33,8 +42,6 @@ from dataclasses import dataclass
 import jax
 import jax.numpy as jnp
 import numpy as np
-import numpyro
-import numpyro.distributions as dist
 
 from models.checks import check_count, check_seed
 from models.social import Utilities, mix
@@ -42,8 +49,11 @@ from models.social import Utilities, mix
 __all__ = [
     "WeightData",
     "choice_utilities",
+    "log_choice_probabilities",
     "predicted_p_head",
-    "weights_model",
+    "CHOICE_OPTIONS",
+    "check_choice_options",
+    "weight_trials",
     "check_counts",
     "check_weight_data",
 ]
@@ -125,65 +135,120 @@ def choice_utilities(
     return np.stack([action, effect, goal], axis=1)
 
 
-def predicted_p_head(weights, choice_temperature, utilities, action: int = 0):
-    """``[C]`` probability of ``action`` per condition (differentiable).
+def log_choice_probabilities(weights, choice_temperature, utilities):
+    """``[C, A]`` log probability of each action per condition (differentiable).
 
     Args:
         weights: ``[3]`` ``(lambda_A, lambda_E, lambda_G)`` on the simplex (not checked:
             may be traced).
         choice_temperature: the learner's positive Boltzmann temperature over actions.
         utilities: ``[C, M, 3, A]`` (see :class:`WeightData`).
-        action: index of the action whose probability is returned.
 
     Returns:
-        ``[C]`` the mean over the ``M`` learners of
-        ``softmax(Q* / choice_temperature)[action]``.
+        ``[C, A]`` the log of the mean over the ``M`` learners of
+        ``softmax(Q* / choice_temperature)``, computed as a log-sum-exp of the learners'
+        log-softmax so that a nearly greedy learner's small probabilities keep their
+        digits.
     """
     utilities = jnp.asarray(utilities)
     combined = mix(
         weights, utilities[..., 0, None, :], utilities[..., 1, None, :], utilities[..., 2, None, :]
     )[..., 0, :]  # [C, M, A]
-    probs = jax.nn.softmax(combined / choice_temperature, axis=-1)[..., action]
-    return jnp.mean(probs, axis=-1)
+    log_probs = jax.nn.log_softmax(combined / choice_temperature, axis=-1)
+    return jax.nn.logsumexp(log_probs, axis=1) - jnp.log(utilities.shape[1])
 
 
-def weights_model(
-    utilities,
-    trials,
-    head=None,
-    *,
-    action: int = 0,
-    concentration: float = 1.0,
-    choice_temperature: float | None = None,
-    choice_temperature_median: float = 0.1,
-    choice_temperature_log_sd: float = 1.0,
-):
-    """NumPyro model of the weights and the choice temperature given head counts.
+def predicted_p_head(weights, choice_temperature, utilities, action: int = 0):
+    """``[C]`` probability of ``action`` per condition: ``exp`` of
+    :func:`log_choice_probabilities` at ``action``."""
+    return jnp.exp(log_choice_probabilities(weights, choice_temperature, utilities)[:, action])
 
-    Sites: ``lambda`` ``[3]`` (Dirichlet), ``choice_temperature`` (LogNormal, or fixed
-    when ``choice_temperature`` is given), deterministic ``p_head`` ``[C]``, and the
-    observed ``head`` ``[C]`` (Binomial) in the plate ``condition``.
 
-    Args:
-        utilities: ``[C, M, 3, A]`` learner utilities per condition.
-        trials: ``[C]`` learners per condition.
-        head: ``[C]`` observed head counts (``None`` to sample from the prior predictive).
-        action: index of the head action.
-        concentration: Dirichlet concentration of the prior on ``lambda``.
-        choice_temperature: fix the choice temperature instead of inferring it.
-        choice_temperature_median, choice_temperature_log_sd: its LogNormal prior.
+#: the options of the count model a fit may set, with their defaults: the Dirichlet
+#: concentration of the prior on ``lambda``, a fixed choice temperature (``None``:
+#: inferred), and the LogNormal prior of an inferred one
+CHOICE_OPTIONS = {
+    "concentration": 1.0,
+    "choice_temperature": None,
+    "choice_temperature_median": 0.1,
+    "choice_temperature_log_sd": 1.0,
+}
+
+
+def _positive(name: str, value) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValueError(f"{name} must be a positive number, got {value!r}")
+    if not (np.isfinite(value) and value > 0):
+        raise ValueError(f"{name} must be positive, got {value}")
+    return float(value)
+
+
+def check_choice_options(options: dict | None) -> tuple[dict, float | None]:
+    """``(structure, fixed_temperature)``: the count model's static options, checked.
+
+    ``structure`` holds ``concentration``, ``fixed_temperature`` (bool) and, where the
+    temperature is inferred, its prior's median and log-sd; a fixed temperature's value
+    is returned apart because it is data (another value runs the same program).
+
+    Raises:
+        TypeError: an option the model does not have.
+        ValueError: an option that is not a positive number.
     """
-    lam = numpyro.sample("lambda", dist.Dirichlet(jnp.full(3, concentration)))
-    if choice_temperature is None:
-        choice_temperature = numpyro.sample(
-            "choice_temperature",
-            dist.LogNormal(jnp.log(choice_temperature_median), choice_temperature_log_sd),
+    options = dict(options or {})
+    unknown = sorted(set(options) - set(CHOICE_OPTIONS))
+    if unknown:
+        raise TypeError(f"the count model has no options {unknown} (it has {list(CHOICE_OPTIONS)})")
+    given = CHOICE_OPTIONS | options
+    fixed = given["choice_temperature"]
+    if fixed is not None:
+        fixed = _positive("a fixed choice_temperature", fixed)
+    structure = {
+        "concentration": _positive("concentration", given["concentration"]),
+        "fixed_temperature": fixed is not None,
+    }
+    if fixed is None:  # the prior's settings matter only when the temperature is inferred
+        for name in ("choice_temperature_median", "choice_temperature_log_sd"):
+            structure[name] = _positive(name, given[name])
+    return structure, fixed
+
+
+def weight_trials(data: WeightData):
+    """The counts of ``data`` as :class:`~models.trials.Trials`: one participant per
+    learner, one block of one own choice in its condition, the counted action for
+    ``head[c]`` of the ``trials[c]`` learners of condition ``c`` and the other action for
+    the rest (so the task must have two actions: counts of one action of more do not
+    say what the others chose)."""
+    from models.trials import Columns, trials_from_table
+
+    utilities, head, trials = check_weight_data(data)
+    action = data.action
+    num_actions = utilities.shape[-1]
+    if isinstance(action, bool) or not isinstance(action, (int, np.integer)):
+        raise ValueError(f"action must be an integer index, got {action!r}")
+    if not 0 <= action < num_actions:
+        raise ValueError(f"action must be in [0, {num_actions}), got {action}")
+    if num_actions != 2:
+        raise ValueError(
+            f"counts of one action give every learner's choice only with two actions, got "
+            f"{num_actions}: give the learners' actions as trials to "
+            "inference.workflows.participants.fit_participants"
         )
-    p_head = predicted_p_head(lam, choice_temperature, utilities, action)
-    p_head = numpyro.deterministic("p_head", jnp.clip(p_head, 1e-9, 1.0 - 1e-9))
-    trials = jnp.asarray(trials)
-    with numpyro.plate("condition", trials.shape[0]):
-        numpyro.sample("head", dist.Binomial(total_count=trials, probs=p_head), obs=head)
+    condition = np.repeat(np.arange(len(data.conditions)), trials)
+    counted = np.concatenate([np.arange(n) < k for k, n in zip(head, trials)])
+    table = {
+        "participant": np.arange(condition.size),
+        "block": np.zeros(condition.size, int),
+        "trial": np.zeros(condition.size, int),
+        "state": np.zeros(condition.size, int),
+        "actor": np.full(condition.size, "self"),
+        "action": np.where(counted, action, 1 - action),
+        "condition": np.asarray(data.conditions, dtype=object)[condition],
+    }
+    columns = Columns(outcome=None, condition="condition")
+    trials_ = trials_from_table(table, num_states=1, num_actions=2, columns=columns)
+    if trials_.conditions != tuple(data.conditions):  # conditions with no learners
+        raise ValueError(f"every condition needs a learner, got {tuple(data.conditions)}")
+    return trials_
 
 
 def check_weight_data(data: WeightData) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -126,10 +126,10 @@ def _synthetic_data(head=(5, 2), trials=(10, 10), *, num_learners=20, seed=0):
     ],
 )
 def test_fit_options_are_refused_before_tracing(kwargs, error):
-    before = trace_counts().get("weights", 0)
+    before = trace_counts().get("participants", 0)
     with pytest.raises(error):
         fit_weight_model(_synthetic_data(), **kwargs)
-    assert trace_counts().get("weights", 0) == before
+    assert trace_counts().get("participants", 0) == before
 
 
 @pytest.mark.parametrize("action", [2, -1, 0.5, True])
@@ -143,11 +143,11 @@ def test_the_counted_action_must_index_the_utilities(action):
 def test_a_second_fit_of_the_same_structure_does_not_compile():
     sizes = dict(num_warmup=100, num_samples=50, num_chains=2)
     first = fit_weight_model(_synthetic_data(head=(5, 2)), seed=3, **sizes)
-    before = trace_counts().get("weights", 0)
+    before = trace_counts().get("participants", 0)
     second = fit_weight_model(_synthetic_data(head=(1, 8)), seed=3, **sizes)
-    assert trace_counts().get("weights", 0) == before  # other counts: the same program
+    assert trace_counts().get("participants", 0) == before  # other counts: the same program
     again = fit_weight_model(_synthetic_data(head=(1, 8)), seed=3, **sizes)
-    assert trace_counts().get("weights", 0) == before
+    assert trace_counts().get("participants", 0) == before
     assert isinstance(second, WeightModelFit)
     for site in ("lambda", "choice_temperature", "p_head"):
         np.testing.assert_array_equal(second.samples[site], again.samples[site])
@@ -175,9 +175,9 @@ def test_a_second_fit_of_the_same_structure_does_not_compile():
 
     # a fixed choice temperature: its value is data too
     fixed = fit_weight_model(_synthetic_data(), choice_temperature=0.2, **sizes)
-    before = trace_counts().get("weights", 0)
+    before = trace_counts().get("participants", 0)
     other = fit_weight_model(_synthetic_data(), choice_temperature=0.5, **sizes)
-    assert trace_counts().get("weights", 0) == before
+    assert trace_counts().get("participants", 0) == before
     assert "choice_temperature" not in fixed.samples
     assert not np.array_equal(fixed.samples["p_head"], other.samples["p_head"])
 
@@ -238,3 +238,138 @@ def test_run_and_write_give_the_four_outputs(tmp_path, reward_samples):
 def test_config_rejects_impossible_settings(kwargs):
     with pytest.raises(ValueError):
         experiment.FitWeightsConfig(**kwargs)
+
+
+# -- the count model as the given_utilities case of the participants' model ------------------
+
+
+def _numpy_log_likelihood(lam, temperature, utilities, head, trials, action):
+    """Sum over the learners of log p(choice), written as a loop over learners."""
+    total = 0.0
+    for c in range(utilities.shape[0]):
+        probs = np.zeros(utilities.shape[-1])
+        for m in range(utilities.shape[1]):
+            q = (
+                lam[0] * utilities[c, m, 0]
+                + lam[1] * utilities[c, m, 1]
+                + lam[2] * utilities[c, m, 2]
+            )
+            e = np.exp((q - q.max()) / temperature)
+            probs += e / e.sum()
+        probs /= utilities.shape[1]
+        for learner in range(trials[c]):
+            chosen = action if learner < head[c] else 1 - action
+            total += np.log(probs[chosen])
+    return total
+
+
+def test_the_given_utilities_likelihood_equals_a_loop_over_learners():
+    from numpyro.handlers import substitute, trace
+
+    from models.participants import given_utilities_inputs, participants_model
+
+    data = _synthetic_data(head=(7, 2), trials=(9, 11))
+    trials = w.weight_trials(data)
+    assert trials.shape == (20, 1, 1) and trials.conditions == ("a", "b")
+    inputs, options = given_utilities_inputs(trials, data.utilities)
+    lam, temperature = np.array([0.2, 0.3, 0.5]), 0.7
+    model = substitute(
+        participants_model, {"lambda": jnp.asarray(lam), "choice_temperature": temperature}
+    )
+    sites = trace(model).get_trace(inputs, **options)
+    got = float(sites["block_log_lik"]["value"].sum())
+    want = _numpy_log_likelihood(lam, temperature, data.utilities, data.head, data.trials, 1)
+    np.testing.assert_allclose(got, want, rtol=1e-6)
+    # the deterministic choice probabilities are the counted model's p_head
+    p_choice = np.asarray(sites["p_choice"]["value"])
+    np.testing.assert_allclose(p_choice.sum(-1), 1.0, rtol=1e-6)
+    np.testing.assert_allclose(
+        p_choice[:, 1], w.predicted_p_head(lam, temperature, data.utilities, action=1), rtol=1e-6
+    )
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (dict(utilities=np.zeros((3, 4, 3, 2))), "utilities must be"),
+        (dict(utilities=np.full((2, 4, 3, 2), np.nan)), "finite"),
+        (dict(choice_options={"concentration": -1.0}), "concentration"),
+        (dict(centred=("alpha",)), "centre"),
+        (dict(eta=2.0), "eta"),
+        (dict(utilities=None), "needs utilities"),
+    ],
+)
+def test_given_utilities_refuses_what_does_not_apply(change, message):
+    from inference.workflows.participants import fit_participants
+
+    data = _synthetic_data()
+    kwargs = dict(utilities=data.utilities) | change
+    before = trace_counts().get("participants", 0)
+    with pytest.raises(ValueError, match=message):
+        fit_participants(w.weight_trials(data), "given_utilities", **kwargs)
+    assert trace_counts().get("participants", 0) == before
+
+
+def test_given_utilities_refuses_watched_trials_more_states_and_learners_options():
+    from inference.workflows.participants import fit_participants
+    from models.trials import trials_from_table
+
+    utilities = np.zeros((1, 2, 3, 2))
+
+    def table(actors, states):
+        n = len(actors)
+        rows = dict(participant=[0] * n, block=[0] * n, trial=list(range(n)), state=states)
+        return trials_from_table(
+            rows | dict(actor=actors, action=[0] * n, outcome=[""] * n), num_states=2, num_actions=2
+        )
+
+    watched = table(["demonstrator", "self"], [0, 0])
+    with pytest.raises(ValueError, match="watched"):
+        fit_participants(watched, "given_utilities", utilities=utilities)
+    with pytest.raises(ValueError, match="one choice state"):
+        fit_participants(table(["self", "self"], [0, 1]), "given_utilities", utilities=utilities)
+    with pytest.raises(ValueError, match="apply to 'given_utilities' only"):
+        fit_participants(watched, "private", utilities=utilities)
+    with pytest.raises(TypeError, match="no options"):
+        fit_participants(
+            table(["self"], [0]), "given_utilities", utilities=utilities, choice_options={"t": 1}
+        )
+
+
+def test_counts_of_one_action_of_three_are_refused():
+    utilities = np.zeros((2, 4, 3, 3))
+    with pytest.raises(ValueError, match="two actions"):
+        fit_weight_model(w.WeightData(("a", "b"), utilities, [1, 1], [2, 2]))
+
+
+def _grid_posterior_mean(utilities, head, trials, action, temperature, points=400):
+    """Posterior mean of lambda under the flat Dirichlet prior, by a grid on the simplex."""
+    from scipy.stats import binom
+
+    step = 1.0 / points
+    a, e = np.meshgrid((np.arange(points) + 0.5) * step, (np.arange(points) + 0.5) * step)
+    inside = a + e < 1.0
+    lam = np.stack([a[inside], e[inside], 1.0 - a[inside] - e[inside]], axis=-1)  # [G, 3]
+    p = np.asarray(
+        jax.vmap(lambda x: w.predicted_p_head(x, temperature, utilities, action))(jnp.asarray(lam))
+    )
+    log_post = binom.logpmf(head, trials, p).sum(-1)
+    weight = np.exp(log_post - log_post.max())
+    return (weight[:, None] * lam).sum(0) / weight.sum()
+
+
+@pytest.mark.slow  # a fit of 2 x 2000 draws: seconds
+def test_the_weights_posterior_matches_a_grid_on_the_simplex():
+    # fixed temperature: lambda's posterior is 2-d, exact on a grid. Each of the two free
+    # coordinates is judged within 4 of its MCSE (two-sided normal 6.3e-5 each, so the
+    # false-failure rate is at most 1.3e-4 by the union bound)
+    import arviz as az
+
+    data = _synthetic_data(head=(14, 3), trials=(20, 20))
+    fit = fit_weight_model(data, seed=5, num_warmup=500, num_samples=2000, choice_temperature=0.5)
+    exact = _grid_posterior_mean(data.utilities, data.head, data.trials, data.action, 0.5)
+    draws = fit.samples["lambda"]
+    for k in (0, 1):
+        mean = draws[..., k].mean()
+        mcse = float(az.mcse(draws[..., k], method="mean"))
+        assert abs(mean - exact[k]) < 4 * mcse, (k, mean, exact[k], mcse)

@@ -1,9 +1,10 @@
 """NUTS on a NumPyro model of the project, in one compiled program per structure.
 
 :func:`sample_model` is the one sampling path of the project's NumPyro models that are
-not a reward posterior: the hierarchical trial-by-trial model of many participants
-(:func:`inference.workflows.participants.fit_participants`) and the count model of the
-social-learning weights (:func:`inference.workflows.weights.fit_weight_model`). It
+not a reward posterior: the hierarchical model of many participants
+(:func:`inference.workflows.participants.fit_participants`), whose ``given_utilities``
+case is the count model of the social-learning weights
+(:func:`inference.workflows.weights.fit_weight_model`). It
 initialises every chain from the prior's support, as NumPyro does, and runs
 :class:`inference.kernels.NUTS`'s NumPyro kernel through the chain runtime of
 :func:`inference.fit` (:func:`~inference.runtime.sampling.run_chain`,

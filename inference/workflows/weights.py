@@ -1,42 +1,43 @@
-"""NUTS on the social-learning weights model (:func:`models.weights.weights_model`).
+"""Fitting the social-learning weights to counts (:mod:`models.weights`).
 
-:func:`fit_weight_model` samples the model through
-:func:`inference.runtime.models.sample_model`, the sampling path it shares with the
-participants' model (:func:`inference.workflows.participants.fit_participants`), and
-returns a :class:`WeightModelFit`: the draws, the sampler's statistics and, on demand,
-an ArviZ ``DataTree``.
+The count model is the ``given_utilities`` case of the participants' model
+(:func:`models.participants.given_utilities_model`): :func:`fit_weight_model` turns
+the counts into trials (:func:`models.weights.weight_trials`: one learner, one own
+choice) and fits them with :func:`inference.workflows.participants.fit_participants`,
+the entry point, kernel and compiled program of every participants' fit. It returns a
+:class:`WeightModelFit`: the draws, the sampler's statistics and, on demand, an ArviZ
+``DataTree`` over the sources and conditions.
 
-The whole run (initialisation, warm-up, draws, every chain) is one compiled program
-whose static arguments are the model's structure (the counted action, the prior's
-settings, whether the choice temperature is fixed) and the
-:class:`~inference.runtime.sampling.Plan` (kernel, metric, sizes), and whose data are
-arguments: the utilities, the counts and a fixed choice temperature's value. A second
-fit of the same structure and shapes -- other counts, another calibration dataset, the
-next participant -- runs the compiled program again instead of compiling it.
+The program's static arguments are the model's structure (the prior's settings,
+whether the choice temperature is fixed) and the sampler's plan; its data are the
+utilities, the learners' choices and a fixed choice temperature's value. A second fit
+with other counts of the same totals, or another fixed temperature, runs the compiled
+program again; other totals are another number of learners, so another shape.
 """
 
 from __future__ import annotations
 
 import functools
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
-from inference.kernels import NUTS
-from inference.runtime.models import nuts_plan, sample_model
+from inference.workflows.participants import fit_participants
 from models.checks import check_count, check_seed
-from models.weights import SOURCES, WeightData, check_weight_data, weights_model
+from models.weights import (
+    CHOICE_OPTIONS,
+    SOURCES,
+    WeightData,
+    check_choice_options,
+    check_weight_data,
+    weight_trials,
+)
 
 __all__ = ["fit_weight_model", "WeightModelFit"]
 
-#: the options of :func:`models.weights.weights_model` a fit may set, with their defaults
-MODEL_OPTIONS = {
-    "concentration": 1.0,
-    "choice_temperature": None,
-    "choice_temperature_median": 0.1,
-    "choice_temperature_log_sd": 1.0,
-}
+#: the options of the count model a fit may set, with their defaults
+MODEL_OPTIONS = CHOICE_OPTIONS
+#: the NUTS tree depth limit of every fit (NumPyro's)
+MAX_TREE_DEPTH = 10
 
 
 class WeightModelFit:
@@ -103,14 +104,6 @@ class WeightModelFit:
         )
 
 
-def _positive(name: str, value) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ValueError(f"{name} must be a positive number, got {value!r}")
-    if not (np.isfinite(value) and value > 0):
-        raise ValueError(f"{name} must be positive, got {value}")
-    return float(value)
-
-
 def fit_weight_model(
     data: WeightData,
     *,
@@ -121,22 +114,21 @@ def fit_weight_model(
     target_accept_prob: float = 0.95,
     **model_kwargs,
 ) -> WeightModelFit:
-    """Run NUTS on :func:`models.weights.weights_model` for ``data``.
+    """Fit ``lambda`` and the choice temperature to the counts of ``data`` by NUTS.
 
-    One compiled program per structure (see the module's docstring): fits that differ
-    only in the counts, the utilities' values, a fixed choice temperature's value or
-    the seed share it.
+    The counts are fitted as the ``given_utilities`` model of
+    :func:`~inference.workflows.participants.fit_participants` (module docstring).
 
     Args:
-        data: the counts and the learners' utilities.
+        data: the counts and the learners' utilities (two actions).
         seed: PRNG seed.
         num_warmup, num_samples, num_chains: MCMC sizes (per chain); the chains run in
             parallel where there are as many devices (:func:`inference.use_cpu_cores`),
             else one after the other.
         target_accept_prob: NUTS step-size adaptation target (high: the posterior is a
             curved ridge).
-        model_kwargs: further options of :func:`~models.weights.weights_model`
-            (``concentration``, ``choice_temperature`` to fix it,
+        model_kwargs: options of the count model (:data:`models.weights.CHOICE_OPTIONS`:
+            ``concentration``, ``choice_temperature`` to fix it,
             ``choice_temperature_median``, ``choice_temperature_log_sd``).
 
     Returns:
@@ -146,51 +138,36 @@ def fit_weight_model(
         ValueError: bad data, counts, sizes, seed, target or model options.
         TypeError: an option the model does not have.
     """
-    utilities, head, trials = check_weight_data(data)
+    _, head, trials = check_weight_data(data)
     num_warmup = check_count("num_warmup", num_warmup, minimum=0)
     num_samples = check_count("num_samples", num_samples)
     num_chains = check_count("num_chains", num_chains)
     seed = check_seed(seed)
-    unknown = sorted(set(model_kwargs) - set(MODEL_OPTIONS))
-    if unknown:
-        raise TypeError(f"fit_weight_model got options the model does not have: {unknown}")
-    given = MODEL_OPTIONS | model_kwargs
-    action = data.action
-    if isinstance(action, bool) or not isinstance(action, (int, np.integer)):
-        raise ValueError(f"action must be an integer index, got {action!r}")
-    if not 0 <= action < utilities.shape[-1]:
-        raise ValueError(f"action must be in [0, {utilities.shape[-1]}), got {action}")
-    fixed = given["choice_temperature"]
-    if fixed is not None and not (np.isfinite(fixed) and fixed > 0):
-        raise ValueError(f"a fixed choice_temperature must be positive, got {fixed}")
-    options = {
-        "action": int(action),
-        "concentration": _positive("concentration", given["concentration"]),
-        "fixed_temperature": fixed is not None,
-    }
-    if fixed is None:  # the prior's settings matter only when the temperature is inferred
-        for name in ("choice_temperature_median", "choice_temperature_log_sd"):
-            options[name] = _positive(name, given[name])
-    kernel = NUTS(target_accept_prob=target_accept_prob)
-    plan = nuts_plan(kernel, num_warmup, num_samples, num_chains)
-    fixed_kwargs = {}
-    if fixed is not None:
-        fixed_kwargs["choice_temperature"] = jnp.asarray(float(fixed), jnp.result_type(float))
-    model_options = {k: v for k, v in options.items() if k != "fixed_temperature"}
-    samples, stats = sample_model(
-        "weights",
-        weights_model,
-        tuple(sorted(model_options.items())),
-        plan,
-        jax.random.key(seed),
-        (jnp.asarray(utilities), jnp.asarray(trials), jnp.asarray(head)),
-        fixed_kwargs,
+    check_choice_options(model_kwargs)  # names a bad option before the trials are built
+    fit = fit_participants(
+        weight_trials(data),
+        "given_utilities",
+        seed=seed,
+        num_warmup=num_warmup,
+        num_samples=num_samples,
+        num_chains=num_chains,
+        target_accept_prob=target_accept_prob,
+        max_tree_depth=MAX_TREE_DEPTH,
+        utilities=data.utilities,
+        choice_options=model_kwargs,
     )
+    posterior, stats = fit.idata["posterior"], fit.idata["sample_stats"]
+    samples = {
+        name: np.asarray(posterior[name].values)
+        for name in ("lambda", "choice_temperature")
+        if name in posterior
+    }
+    samples["p_head"] = np.asarray(posterior["p_choice"].values)[..., data.action]
     return WeightModelFit(
-        {k: np.asarray(v) for k, v in samples.items()},
-        {k: np.asarray(v) for k, v in stats.items()},
+        samples,
+        {name: np.asarray(stats[name].values) for name in stats.data_vars},
         data.conditions,
         head,
         trials,
-        kernel.max_tree_depth,
+        MAX_TREE_DEPTH,
     )
