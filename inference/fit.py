@@ -30,7 +30,7 @@ from inference.tuning.laplace import MAX_DIMENSION
 from inference.tuning.metric import Dense, Diagonal, Laplace, Metric
 from inference.tuning.shrinkage import MIN_WINDOW, adaptation_windows, shrinkage_window
 from models.birl import BIRLProblem
-from models.checks import check_count, check_seed
+from models.checks import check_count, check_seed, prng_key
 from models.demonstration import Demonstration, bucket_length
 from models.mdp import MDP
 from models.priors import box_bounds
@@ -417,7 +417,7 @@ def fit(
     demonstration = problem.check_demonstration(demonstration)
     check_combination(kernel, parameterisation, problem)
     seed = check_seed(seed)
-    key = jax.random.key(seed)
+    key = prng_key(seed)
     padded = demonstration.padded(bucket_length(len(demonstration)))
 
     if not kernel.runs_chains:

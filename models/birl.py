@@ -26,6 +26,7 @@ import numpyro
 import numpyro.distributions as dist
 from jax import lax
 
+from models.checks import device_array
 from models.demonstration import Demonstration
 from models.likelihood import pointwise_log_likelihood
 from models.mdp import MDP
@@ -187,13 +188,14 @@ class BIRLProblem:
             raise ValueError(f"eta must be a positive finite number, got {eta}")
         self.mdp = mdp
         self.prior = prior
-        self.eta = jnp.asarray(float(eta_value), jnp.result_type(float))
+        self.eta = device_array(float(eta_value), jnp.result_type(float))
         self.eta_prior = None if eta_prior is None else _float_leaves(eta_prior)
         self.reward_model = reward_model
         self._planning = _check_planning(planning)
         _check_warm_start(self._planning, reward_model.param_shape)
         self.reference = None
-        reward = jax.eval_shape(reward_model, jnp.zeros(reward_model.param_shape))
+        parameters = jax.ShapeDtypeStruct(reward_model.param_shape, jnp.result_type(float))
+        reward = jax.eval_shape(reward_model, parameters)
         if reward.shape not in ((mdp.num_states,), (mdp.num_states, mdp.num_actions)):
             raise ValueError(
                 f"reward_model gives rewards of shape {reward.shape}; expected "

@@ -16,6 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from models.checks import device_array
 from models.mdp import MDP
 
 __all__ = ["Demonstration", "bucket_length", "MIN_BUCKET"]
@@ -79,9 +80,9 @@ class Demonstration:
             )
         if not np.all(np.isfinite(weights)) or np.any(weights < 0):
             raise ValueError("weights must be finite and non-negative")
-        self.states = jnp.asarray(states)
-        self.actions = jnp.asarray(actions)
-        self.weights = jnp.asarray(weights, dtype=jnp.result_type(float))
+        self.states = device_array(states)
+        self.actions = device_array(actions)
+        self.weights = device_array(weights, jnp.result_type(float))
         self.num_states = mdp.num_states
         self.num_actions = mdp.num_actions
 
@@ -112,7 +113,11 @@ class Demonstration:
             return self
 
         def pad(x):
-            return jnp.concatenate([x, jnp.zeros(x.shape[:-1] + (extra,), x.dtype)], axis=-1)
+            if isinstance(x, jax.core.Tracer):
+                return jnp.concatenate([x, jnp.zeros(x.shape[:-1] + (extra,), x.dtype)], axis=-1)
+            # on the host: jnp's zeros and concatenate are programs compiled on first use
+            x = np.asarray(x)
+            return device_array(np.concatenate([x, np.zeros(x.shape[:-1] + (extra,), x.dtype)], -1))
 
         return jax.tree.map(pad, self)
 

@@ -70,6 +70,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from models.checks import device_array
 from models.planes import plane_partners, probe_vectors
 
 __all__ = [
@@ -291,7 +292,7 @@ class MDP:
                 gathered = num_states * width if shared is not None else candidate[0].size
                 if storage == "sparse" or prefers_sparse(num_actions, num_states, gathered):
                     indices, probs = candidate
-                    indices = jnp.asarray(indices, dtype=jnp.int32)
+                    indices = device_array(indices, jnp.int32)
                 else:
                     shared = None
         else:
@@ -323,19 +324,21 @@ class MDP:
                 shared = shared_successors(indices, probs)
                 if shared is not None:
                     indices, probs = shared
-                indices = jnp.asarray(indices, dtype=jnp.int32)
-        self.probs = jnp.asarray(probs)
+                indices = device_array(indices, jnp.int32)
+        # on the device without a conversion program (device_array): a fresh process
+        # compiles each such program once
+        self.probs = device_array(probs)
         self.indices = indices
         self.predecessors = None
         if indices is not None:
             lists = predecessor_lists(np.asarray(indices), np.asarray(probs))
-            self.predecessors = jnp.asarray(lists, dtype=jnp.int32)
+            self.predecessors = device_array(lists, jnp.int32)
         # every action's row of state x lists the same successors: gather them once
         self.shared_successors = shared is not None
         # the refractive sampler's plane tables, found from these float64 rows on first use
         self._rows = _HostRows(probs, None if indices is None else np.asarray(indices))
         self._planes = None
-        self.discount = jnp.asarray(_check_discount(discount), dtype=self.probs.dtype)
+        self.discount = device_array(_check_discount(discount), self.probs.dtype)
         self.state_labels = _check_labels(state_labels, self.num_states, "state")
         self.action_labels = _check_labels(action_labels, self.num_actions, "action")
 

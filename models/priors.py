@@ -18,6 +18,8 @@ from numpyro.distributions.transforms import (
     biject_to,
 )
 
+from models.checks import device_array
+
 __all__ = ["box_bounds", "uniform_box", "normal", "laplace", "goal_prior", "prior_for_shape"]
 
 
@@ -44,10 +46,13 @@ def _as_float(x):
     if isinstance(x, (bool, np.bool_)):
         return x
     if isinstance(x, (int, float, np.number)):
-        return jnp.asarray(x, dtype=jnp.result_type(float))
+        return device_array(x, jnp.result_type(float))
     if isinstance(x, (np.ndarray, jax.Array)) and jnp.issubdtype(x.dtype, np.number):
         dtype = jnp.result_type(float)
-        return x if isinstance(x, jax.Array) and x.dtype == dtype else jnp.asarray(x, dtype)
+        if isinstance(x, jax.core.Tracer):
+            return x if x.dtype == dtype else jnp.asarray(x, dtype)
+        # a concrete value converts on the host: no program to compile (device_array)
+        return x if isinstance(x, jax.Array) and x.dtype == dtype else device_array(x, dtype)
     return x
 
 

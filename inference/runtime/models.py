@@ -63,16 +63,14 @@ def sample_model(name: str, model, options: tuple, plan: Plan, key, model_args, 
     """
     count_trace(name)
     model = functools.partial(model, **dict(options))
-    key_init, key_chains = jax.random.split(key)
+    _, key_chains = jax.random.split(key)  # the split of earlier versions: the same chains
     keys = jax.random.split(key_chains, plan.num_chains)
-    _, potential_fn, postprocess, _ = initialize_model(
-        key_init, model, model_args=model_args, model_kwargs=model_kwargs
+    # one call with the chains' keys: each chain's NumPyro start from its own key, and
+    # the search for a valid start traced once
+    info, potential_fn, postprocess, _ = initialize_model(
+        keys, model, model_args=model_args, model_kwargs=model_kwargs
     )
-
-    def initial(key):
-        return initialize_model(key, model, model_args=model_args, model_kwargs=model_kwargs)[0].z
-
-    starts = jax.vmap(initial)(keys)
+    starts = info.z
     kernel = plan.kernel.mcmc_kernel(potential_fn=potential_fn, metric=plan.metric)
     chain = functools.partial(run_chain, kernel, plan, model_args=(), postprocess=postprocess)
     return map_chains(chain, plan, keys, starts)

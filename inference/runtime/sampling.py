@@ -30,6 +30,7 @@ from inference.parameterisation import Parameterisation
 from inference.runtime.cores import single_threaded_blas
 from inference.runtime.programs import count_trace
 from inference.tuning.metric import Metric, zeros_like_sites
+from models.checks import device_array
 
 __all__ = [
     "Plan",
@@ -157,20 +158,26 @@ def potential_chains(plan: Plan, args, key, keys, init_theta) -> Draws:
         strategy = init_to_value(values=plan.parameterisation.start(args[0], init_theta))
     else:
         strategy = init_to_uniform
-    info, potential_fn, postprocess, _ = initialize_model(
-        key, model, model_args=args, init_strategy=strategy
-    )
     options, laplace = {}, None
     if plan.metric.sets_starts:
+        info, potential_fn, postprocess, _ = initialize_model(
+            key, model, model_args=args, init_strategy=strategy
+        )
         options, starts, laplace = plan.metric.prepare(
             potential_fn, zeros_like_sites(info.z), key, plan.num_chains
         )
     else:
-        # each chain's own NumPyro initialisation, from its own key
-        def initial(key):
-            return initialize_model(key, model, model_args=args, init_strategy=strategy)[0].z
-
-        starts = jax.vmap(initial)(keys)
+        # each chain's own NumPyro initialisation, from its own key: one call with the
+        # chains' keys traces the search for a valid start once (a call for the
+        # potential and a vmapped one for the starts traced it twice, a third of the
+        # README example's tracing)
+        info, potential_fn, postprocess, _ = initialize_model(
+            keys, model, model_args=args, init_strategy=strategy
+        )
+        starts = info.z
+    # one jitted potential: the kernel's initial gradient and its leapfrog steps then
+    # share one trace of the model and of its gradient instead of tracing it at each
+    potential_fn = jax.jit(potential_fn)
     kernel = plan.kernel.mcmc_kernel(potential_fn=potential_fn, metric=plan.metric, **options)
     chain = partial(run_chain, kernel, plan, model_args=(), postprocess=postprocess)
     samples, stats, pointwise = map_chains(scored(chain, model, args), plan, keys, starts)
@@ -239,7 +246,10 @@ def sample_chains(plan: Plan, problem, demonstration, key, init_theta=None) -> D
         the :class:`Draws`, as NumPy arrays.
     """
     if init_theta is None:
-        init_theta = jnp.zeros(problem.reward_model.param_shape)
+        # made on the host: jnp.zeros is a program compiled on its first use
+        init_theta = device_array(
+            np.zeros(problem.reward_model.param_shape), jnp.result_type(float)
+        )
     with single_threaded_blas():  # inside: the draws are materialised before leaving
         draws = _compiled_for(_program, plan)(plan, problem, demonstration, key, init_theta)
         return jax.tree.map(np.asarray, draws)
@@ -274,7 +284,10 @@ def sample_chains_batch(plan: Plan, problem, demonstrations, keys, init_theta=No
     if plan.chain_method == "parallel":
         raise ValueError("a batch of fits runs its chains 'sequential' or 'vectorized'")
     if init_theta is None:
-        init_theta = jnp.zeros(problem.reward_model.param_shape)
+        # made on the host: jnp.zeros is a program compiled on its first use
+        init_theta = device_array(
+            np.zeros(problem.reward_model.param_shape), jnp.result_type(float)
+        )
     with single_threaded_blas():
         draws = _compiled_for(batch_program, plan)(plan, problem, demonstrations, keys, init_theta)
         return jax.tree.map(np.asarray, draws)

@@ -288,8 +288,7 @@ def comparison_rows(loos: dict, groups=None, *, flags: dict) -> list[dict]:
     missing = [name for name in names if name not in (flags or {})]
     if missing:
         raise ValueError(
-            f"flags must give every model's convergence(idata, fit.population); missing "
-            f"{missing}"
+            f"flags must give every model's convergence(idata, fit.population); missing {missing}"
         )
     elpd_i = np.stack([loos[name].elpd_i for name in names], axis=1)  # [N, K]
     rows = []

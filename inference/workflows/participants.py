@@ -16,12 +16,11 @@ in a recovery study -- runs the compiled program again instead of compiling it.
 """
 
 import arviz as az
-import jax
 import numpy as np
 
 from inference.kernels import NUTS
 from inference.runtime.models import nuts_plan, sample_model
-from models.checks import check_count, check_seed
+from models.checks import check_count, check_seed, prng_key
 from models.participants import (
     GIVEN_UTILITIES,
     MODELS,
@@ -159,7 +158,7 @@ def fit_participants(
         participants_model,
         tuple(sorted(options.items())),
         plan,
-        jax.random.key(seed),
+        prng_key(seed),
         (data,),
         {},
     )
