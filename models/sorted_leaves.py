@@ -44,15 +44,31 @@ class SortedLeaves:
             return (), None
         data, aux = d.tree_flatten()
         names = type(d).gather_pytree_data_fields()  # the order of ``data``
-        order = tuple(sorted(range(len(names)), key=names.__getitem__))
-        return tuple(_wrap(data[i]) for i in order), (type(d), aux, order)
+        aux_names = type(d).gather_pytree_aux_fields()  # the order of ``aux``: a set's too
+        # both in the order of the names, so that the aux data, like the leaves, is the
+        # same in every process (the program store's key hashes it)
+        children = tuple(_wrap(data[i]) for i in _by_name(names))
+        return children, (type(d), tuple(aux[i] for i in _by_name(aux_names)))
 
     @classmethod
     def tree_unflatten(cls, aux, children):
         if aux is None:
             return cls(None)
-        kind, inner_aux, order = aux
-        data = [None] * len(order)
-        for position, child in zip(order, children, strict=True):
-            data[position] = _unwrap(child)
-        return cls(kind.tree_unflatten(inner_aux, tuple(data)))
+        kind, sorted_aux = aux
+        names = kind.gather_pytree_data_fields()
+        aux_names = kind.gather_pytree_aux_fields()
+        data = _in_order(names, [_unwrap(child) for child in children])
+        return cls(kind.tree_unflatten(_in_order(aux_names, sorted_aux), data))
+
+
+def _by_name(names: tuple[str, ...]) -> tuple[int, ...]:
+    """The positions of ``names`` in the order of the names."""
+    return tuple(sorted(range(len(names)), key=names.__getitem__))
+
+
+def _in_order(names: tuple[str, ...], sorted_values) -> tuple:
+    """Values given in the order of the sorted ``names``, in the order of ``names``."""
+    values = [None] * len(names)
+    for position, value in zip(_by_name(names), sorted_values, strict=True):
+        values[position] = value
+    return tuple(values)

@@ -49,7 +49,9 @@ mdp = MDP(transitions, discount=0.9)
 demo = Demonstration(mdp, states=[0, 1], actions=[1, 1])
 post = fit(mdp, demo, prior=dist.Normal(0.5, 2.0), eta=2.0, num_warmup=50, num_samples=50,
            num_chains=2, seed=3)
-print(json.dumps({**programs_from_cache(), "hits": hits, "draws": post.reward_samples().tolist()}))
+from inference import trace_counts
+print(json.dumps({**programs_from_cache(), "hits": hits, "draws": post.reward_samples().tolist(),
+                  "traces": trace_counts()}))
 """
 
 LEAVES = """
@@ -223,16 +225,33 @@ def test_a_problem_flattens_alike_whatever_the_string_hashing():
 @pytest.mark.slow
 def test_a_second_process_loads_the_fit_instead_of_compiling(tmp_path):
     cache = tmp_path / "cache"
-    # hash seeds that reorder NumPyro's Normal: the prior's leaves must not change places
+    # hash seeds that reorder NumPyro's Normal: the prior's leaves must not change places,
+    # and the program store's key must not change either
     seeds = _reordering_hash_seeds()
     first = _python(FIT, cache, hash_seed=seeds[0])
     # a process may load a small program it wrote itself (one compiled twice, over the
     # minimum time under load), but never the fit's own, which it compiled once
-    assert "jit__program" not in first["hits"]
-    assert any(cache.iterdir())
+    assert "jit_call" not in first["hits"] and first["traces"]["sample"] == 1
+    stored = list((cache / "exported").iterdir())
+    assert len(stored) == 1 and stat.S_IMODE(stored[0].stat().st_mode) == 0o600
     second = _python(FIT, cache, hash_seed=seeds[1])
-    assert "jit__program" in second["hits"]
+    # the program store gave the traced program: no trace, and the compiled one loaded
+    assert second["traces"].get("sample", 0) == 0
+    assert "jit_call" in second["hits"]
     assert second["programs"] == len(second["hits"]) and second["compile_time_saved_s"] > 0
+    np.testing.assert_array_equal(second["draws"], first["draws"])
+    assert len(list((cache / "exported").iterdir())) == 1
+
+
+@pytest.mark.slow
+def test_a_stored_program_others_can_write_is_not_run(tmp_path):
+    cache = tmp_path / "cache"
+    first = _python(FIT, cache, hash_seed=0)
+    (entry,) = (cache / "exported").iterdir()
+    entry.chmod(0o620)  # as if another user could have replaced it
+    out = _run(["-W", "always", "-c", FIT, str(cache)], hash_seed=0)
+    second = json.loads(out.strip().splitlines()[-1])
+    assert second["traces"]["sample"] == 1  # traced again, not loaded
     np.testing.assert_array_equal(second["draws"], first["draws"])
 
 
@@ -308,11 +327,11 @@ def test_by_default_a_second_process_loads_the_fit_from_the_users_cache(tmp_path
     environment = {"SOCIALLEARNING_COMPILATION_CACHE": None, "XDG_CACHE_HOME": str(tmp_path)}
     first = _python(DEFAULT_FIT, hash_seed=0, environment=environment)
     cache = tmp_path / "sociallearning" / "jax"
-    assert "jit__program" not in first["hits"] and any(cache.iterdir())
-    for directory in (tmp_path / "sociallearning", cache):
+    assert "jit_call" not in first["hits"] and any(cache.iterdir())
+    for directory in (tmp_path / "sociallearning", cache, cache / "exported"):
         assert stat.S_IMODE(directory.stat().st_mode) == 0o700
     second = _python(DEFAULT_FIT, hash_seed=1, environment=environment)
-    assert "jit__program" in second["hits"]
+    assert "jit_call" in second["hits"] and second["traces"].get("sample", 0) == 0
     np.testing.assert_array_equal(second["draws"], first["draws"])
     # turned off, a third process compiles and loads nothing
     third = _python(

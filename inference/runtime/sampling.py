@@ -28,6 +28,7 @@ from numpyro.infer.util import initialize_model
 
 from inference.parameterisation import Parameterisation
 from inference.runtime.cores import single_threaded_blas
+from inference.runtime.program_store import call_program
 from inference.runtime.programs import count_trace
 from inference.tuning.metric import Metric, zeros_like_sites
 from models.checks import device_array
@@ -225,10 +226,15 @@ def _jitted(program, options: tuple):
     return jax.jit(program, static_argnums=0, compiler_options=dict(options) or None)
 
 
+def _compiler_options(plan: Plan) -> tuple:
+    """The XLA options ``plan``'s kernel asks for, as sorted ``(name, value)`` pairs."""
+    return tuple(sorted(plan.kernel.compiler_options().items()))
+
+
 def _compiled_for(program, plan: Plan):
     """The jitted ``program`` (:func:`_program` or :func:`batch_program`) that runs ``plan``,
     with the XLA options its kernel asks for (``plan.kernel.compiler_options()``)."""
-    return _jitted(program, tuple(sorted(plan.kernel.compiler_options().items())))
+    return _jitted(program, _compiler_options(plan))
 
 
 def sample_chains(plan: Plan, problem, demonstration, key, init_theta=None) -> Draws:
@@ -251,8 +257,43 @@ def sample_chains(plan: Plan, problem, demonstration, key, init_theta=None) -> D
             np.zeros(problem.reward_model.param_shape), jnp.result_type(float)
         )
     with single_threaded_blas():  # inside: the draws are materialised before leaving
-        draws = _compiled_for(_program, plan)(plan, problem, demonstration, key, init_theta)
+        draws = call_program(
+            "sample",
+            _program,
+            plan,
+            (problem, demonstration, key, init_theta),
+            jitted=_compiled_for(_program, plan),
+            encode=encode_draws,
+            decode=decode_draws,
+            compiler_options=dict(_compiler_options(plan)),
+        )
         return jax.tree.map(np.asarray, draws)
+
+
+def encode_draws(draws: Draws) -> dict:
+    """``draws`` as a flat ``{name: array}`` (what :mod:`~inference.runtime.program_store`
+    keeps a program's output as): ``samples/<site>``, ``stats/<field>``, ``pointwise``
+    and ``laplace/<field>``."""
+    flat = {f"samples/{k}": v for k, v in draws.samples.items()}
+    flat |= {f"stats/{k}": v for k, v in draws.stats.items()}
+    flat["pointwise"] = draws.pointwise_log_likelihood
+    if draws.laplace is not None:
+        flat |= {f"laplace/{k}": v for k, v in draws.laplace._asdict().items()}
+    return flat
+
+
+def decode_draws(flat: dict) -> Draws:
+    """The :class:`Draws` that :func:`encode_draws` made ``flat`` from."""
+    from inference.tuning.laplace import LaplaceApproximation
+
+    parts = {"samples": {}, "stats": {}, "laplace": {}}
+    for name, value in flat.items():
+        if name == "pointwise":
+            continue
+        group, field = name.split("/", 1)
+        parts[group][field] = value
+    laplace = LaplaceApproximation(**parts["laplace"]) if parts["laplace"] else None
+    return Draws(parts["samples"], parts["stats"], flat["pointwise"], laplace)
 
 
 def batch_program(plan: Plan, problem, demonstrations, keys, init_theta) -> Draws:
