@@ -30,7 +30,7 @@ from models.checks import device_array
 from models.demonstration import Demonstration
 from models.likelihood import pointwise_log_likelihood
 from models.mdp import MDP
-from models.planning import optimal_actions, value_iteration
+from models.planning import optimal_actions, value_iteration, value_jacobian
 from models.priors import prior_for_shape
 from models.rewards import RewardModel, StateReward
 from models.sorted_leaves import SortedLeaves
@@ -275,8 +275,8 @@ class BIRLProblem:
         values = self.solve(theta).values
         tangent = None
         if self.warm_start == "tangent":
-            # the implicit gradient has no forward mode: P backward solves
-            tangent = jax.jacrev(lambda t: self.solve(t).values)(theta)
+            # P forward tangents of the fixed point, each [S] (not jacrev's S adjoints)
+            tangent = value_jacobian(self.mdp, self.reward, theta, values, **self.planning)
         return self._replace(reference=Reference(theta, lax.stop_gradient(values), tangent))
 
     def values_init(self, theta):

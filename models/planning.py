@@ -34,6 +34,7 @@ __all__ = [
     "backup",
     "backup_policy",
     "value_iteration",
+    "value_jacobian",
     "policy_evaluation",
     "policy_iteration",
     "optimal_actions",
@@ -336,6 +337,64 @@ def value_iteration(
     # is within tolerance exactly when the loop stopped on the tolerance.
     converged = residual <= tolerance * scale
     return Solution(values, q_values, num_iterations, residual, converged)
+
+
+def value_jacobian(
+    mdp: MDP,
+    reward_of,
+    theta,
+    values,
+    *,
+    backup_kind: str = "hard",
+    soft_temperature: float = 1.0,
+    tolerance: float | None = None,
+    max_iterations: int = 10_000,
+    **_solver_options,
+) -> jax.Array:
+    """``[S, *P]`` Jacobian ``dV/dtheta`` of the optimal values, by forward tangents.
+
+    At a fixed point ``V = T(V, r(theta))`` the tangent of parameter ``p`` solves
+    ``x = dT/dr . dr/dtheta_p + (dT/dV) x``, a contraction of modulus ``gamma`` that
+    costs one Jacobian-vector sweep per iteration and holds ``[S]``: ``P`` of them,
+    vmapped. A reverse-mode Jacobian (``jax.jacrev``) runs one adjoint solve per state
+    instead and holds ``[S, S]`` cotangents: at 10,000 states it filled 20 GB.
+
+    Args:
+        mdp: the world model.
+        reward_of: ``theta -> [S]`` or ``[S, A]`` reward (differentiable).
+        theta: ``[*P]`` parameters; values: ``[S]`` the optimal values of their reward.
+        backup_kind, soft_temperature, tolerance, max_iterations: as in
+            :func:`value_iteration` (other solver options are accepted and unused: the
+            tangent is the same whichever solver found ``values``).
+
+    Returns:
+        ``[S, *P]``, each column to the tolerance of :func:`value_iteration`.
+    """
+    theta = jnp.asarray(theta)
+    dtype = jnp.result_type(values.dtype, mdp.probs.dtype)
+
+    def reward_sa_of(t):
+        return state_action_reward(reward_of(t), mdp.num_actions).astype(dtype)
+
+    if tolerance is None:
+        tolerance = _default_tolerance(dtype)
+    config = _Config(
+        backup_kind, float(soft_temperature), float(tolerance), int(max_iterations), "neumann"
+    )
+    reward_sa = reward_sa_of(theta)
+    basis = jnp.eye(theta.size, dtype=theta.dtype).reshape((theta.size,) + theta.shape)
+
+    def column(direction):
+        reward_dot = jax.jvp(reward_sa_of, (theta,), (direction,))[1]
+        source = jax.jvp(lambda r: _sweep(config, values, r, mdp), (reward_sa,), (reward_dot,))[1]
+
+        def update(x):
+            return source + jax.jvp(lambda v: _sweep(config, v, reward_sa, mdp), (values,), (x,))[1]
+
+        return _contract(config, update, source)[0]
+
+    columns = jax.vmap(column)(basis)  # [P, S]
+    return jnp.moveaxis(columns, 0, -1).reshape(values.shape + theta.shape)
 
 
 def policy_evaluation(mdp: MDP, reward, policy):

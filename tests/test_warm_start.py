@@ -14,7 +14,7 @@ from experiments.benchmark import features_task
 from inference import MAP, MH, NUTS, PolicyWalk, RefractiveNUTS, Rewards, Values, fit
 from models import MDP, BIRLProblem, Demonstration
 from models.birl import MAX_TANGENT_PARAMETERS, WARM_STARTS
-from models.planning import value_iteration
+from models.planning import value_iteration, value_jacobian
 from models.rewards import LinearReward
 from models.worlds.gridworld import gridworld
 
@@ -39,6 +39,28 @@ def test_value_iteration_from_a_warm_start_gives_the_values_from_zeros():
     bound = 2 * 1e-10 * max(1.0, scale) / (1 - 0.95)
     np.testing.assert_allclose(warm.values, cold.values, rtol=0, atol=bound)
     assert int(warm.num_iterations) < int(cold.num_iterations)
+
+
+@pytest.mark.parametrize("backup_kind", ["hard", "soft"])
+def test_the_forward_value_jacobian_equals_reverse_mode_and_finite_differences(backup_kind):
+    mdp = gridworld(4, sparse=True, discount=0.9)
+    rng = np.random.default_rng(1)
+    features = jnp.asarray(rng.integers(0, 2, size=(mdp.num_states, mdp.num_actions, 3)), float)
+    reward = LinearReward(features)  # a state-action reward of 3 weights
+    theta = jnp.asarray(rng.normal(size=3))
+    options = dict(backup_kind=backup_kind, tolerance=1e-7)
+
+    def solve(t):
+        return value_iteration(mdp, reward(t), **options).values
+
+    forward = value_jacobian(mdp, reward, theta, solve(theta), **options)
+    assert forward.shape == (mdp.num_states, 3)
+    np.testing.assert_allclose(forward, jax.jacrev(solve)(theta), rtol=1e-4, atol=1e-4)
+    step = 1e-2  # central differences: O(step^2) away where the greedy policy is constant
+    for p in range(3):
+        e = jnp.zeros(3).at[p].set(step)
+        central = (solve(theta + e) - solve(theta - e)) / (2 * step)
+        np.testing.assert_allclose(forward[:, p], central, rtol=1e-2, atol=1e-2)
 
 
 def _sweeps(problem, theta0, theta) -> int:
