@@ -7,9 +7,11 @@ next script of a study or a new worker meets):
 
 * ``off``: the persistent compilation cache turned off
   (``SOCIALLEARNING_COMPILATION_CACHE=off``), so the process compiles everything;
-* ``first``: the default cache, in a new empty directory: the process compiles and
-  writes its programs;
-* ``later``: the same directory again: the process loads them.
+* ``first``: the default cache, in a new empty directory: the process traces and
+  compiles, and writes the compiled programs and the fit's traced one
+  (:mod:`inference.runtime.program_store`);
+* ``later``: the same directory again: the process loads them, so it neither traces
+  nor compiles the fit's program.
 
 Per row: the fit call's wall time ``fit_s`` (its draws converted to NumPy, so the time
 is the materialised result's), the process's import time, the seconds JAX spent making
