@@ -244,7 +244,7 @@ def test_a_second_process_loads_the_fit_instead_of_compiling(tmp_path):
 
 
 @pytest.mark.slow
-def test_a_stored_program_others_can_write_is_not_run(tmp_path):
+def test_a_stored_program_others_can_write_or_cut_short_is_not_run(tmp_path):
     cache = tmp_path / "cache"
     first = _python(FIT, cache, hash_seed=0)
     (entry,) = (cache / "exported").iterdir()
@@ -253,6 +253,12 @@ def test_a_stored_program_others_can_write_is_not_run(tmp_path):
     second = json.loads(out.strip().splitlines()[-1])
     assert second["traces"]["sample"] == 1  # traced again, not loaded
     np.testing.assert_array_equal(second["draws"], first["draws"])
+    # a truncated entry (a full disk, a foreign file) is not loaded either
+    entry.chmod(0o600)
+    entry.write_bytes(entry.read_bytes()[:100])
+    third = _python(FIT, cache, hash_seed=0)
+    assert third["traces"]["sample"] == 1
+    np.testing.assert_array_equal(third["draws"], first["draws"])
 
 
 @pytest.mark.slow

@@ -163,7 +163,10 @@ def _load(directory: Path, key: str):
     if not path.is_file():
         return None
     _check_private(path)  # a planted entry would run as this user
-    return jax.export.deserialize(bytearray(path.read_bytes()))
+    try:
+        return jax.export.deserialize(bytearray(path.read_bytes()))
+    except Exception as error:  # a truncated or foreign file: trace instead
+        raise ValueError(f"{path.name} cannot be read back ({type(error).__name__})") from None
 
 
 def _make_private_directory(directory: Path) -> None:
@@ -217,7 +220,10 @@ def call_program(
                 blob = entry.serialize()
             except Exception:  # a program jax.export cannot keep: trace it each time
                 return jitted(static, *args)
-            _write_private(directory / f"{key}.bin", bytes(blob))
+            try:
+                _write_private(directory / f"{key}.bin", bytes(blob))
+            except OSError as error:  # a full disk: this process still uses it
+                warnings.warn(f"the fit's program is not stored: {error}", stacklevel=3)
         # one jitted call per entry: the next fit of this structure runs it again
         call = jax.jit(entry.call, compiler_options=compiler_options or None)
         _loaded[key] = (call, entry.nr_devices)
