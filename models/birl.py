@@ -65,7 +65,7 @@ PLANNING_OPTIONS = SOLVER_OPTIONS + ("warm_start",)
 WARM_STARTS = ("zeros", "reference", "tangent")
 
 #: the most reward parameters of ``warm_start="tangent"``: its ``[S, P]`` Jacobian takes
-#: ``P`` backward solves to build and ``S * P`` floats to keep
+#: ``P`` forward tangent solves to build and ``S * P`` floats to keep
 MAX_TANGENT_PARAMETERS = 64
 
 
@@ -133,7 +133,7 @@ def _check_warm_start(planning: tuple, param_shape: tuple) -> None:
     if dict(planning).get("warm_start") == "tangent" and size > MAX_TANGENT_PARAMETERS:
         raise ValueError(
             f"planning option 'warm_start'='tangent' keeps an [S, P] Jacobian, built by P "
-            f"backward solves: P = {size} reward parameters, more than "
+            f"forward tangent solves: P = {size} reward parameters, more than "
             f"{MAX_TANGENT_PARAMETERS}; use 'reference'"
         )
 
