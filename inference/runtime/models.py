@@ -63,14 +63,20 @@ def sample_model(name: str, model, options: tuple, plan: Plan, key, model_args, 
     """
     count_trace(name)
     model = functools.partial(model, **dict(options))
-    _, key_chains = jax.random.split(key)  # the split of earlier versions: the same chains
+    key_init, key_chains = jax.random.split(key)
     keys = jax.random.split(key_chains, plan.num_chains)
-    # one call with the chains' keys: each chain's NumPyro start from its own key, and
-    # the search for a valid start traced once
-    info, potential_fn, postprocess, _ = initialize_model(
-        keys, model, model_args=model_args, model_kwargs=model_kwargs
+    _, potential_fn, postprocess, _ = initialize_model(
+        key_init, model, model_args=model_args, model_kwargs=model_kwargs
     )
-    starts = info.z
+
+    def initial(key):
+        return initialize_model(key, model, model_args=model_args, model_kwargs=model_kwargs)[0].z
+
+    # each chain's start from its own key, vmapped: one initialize_model call over the
+    # chains' keys traces the search once, but the program it gives gathers the keys
+    # across the parallel chains' devices (tests/test_chains.py), a collective XLA's CPU
+    # runtime aborts when chains finish far apart
+    starts = jax.vmap(initial)(keys)
     kernel = plan.kernel.mcmc_kernel(potential_fn=potential_fn, metric=plan.metric)
     chain = functools.partial(run_chain, kernel, plan, model_args=(), postprocess=postprocess)
     return map_chains(chain, plan, keys, starts)

@@ -168,14 +168,18 @@ def potential_chains(plan: Plan, args, key, keys, init_theta) -> Draws:
             potential_fn, zeros_like_sites(info.z), key, plan.num_chains
         )
     else:
-        # each chain's own NumPyro initialisation, from its own key: one call with the
-        # chains' keys traces the search for a valid start once (a call for the
-        # potential and a vmapped one for the starts traced it twice, a third of the
-        # README example's tracing)
         info, potential_fn, postprocess, _ = initialize_model(
-            keys, model, model_args=args, init_strategy=strategy
+            key, model, model_args=args, init_strategy=strategy
         )
-        starts = info.z
+
+        def initial(key):
+            return initialize_model(key, model, model_args=args, init_strategy=strategy)[0].z
+
+        # vmapped, not one initialize_model over the chains' keys: that traces the start
+        # search once, but the program it gives gathers the keys across the parallel
+        # chains' devices (tests/test_chains.py), a collective XLA's CPU runtime aborts
+        # when chains finish far apart
+        starts = jax.vmap(initial)(keys)
     # one jitted potential: the kernel's initial gradient and its leapfrog steps then
     # share one trace of the model and of its gradient instead of tracing it at each
     potential_fn = jax.jit(potential_fn)
