@@ -246,8 +246,8 @@ def weight_trials(data: WeightData):
     }
     columns = Columns(outcome=None, condition="condition")
     trials_ = trials_from_table(table, num_states=1, num_actions=2, columns=columns)
-    if trials_.conditions != tuple(data.conditions):  # conditions with no learners
-        raise ValueError(f"every condition needs a learner, got {tuple(data.conditions)}")
+    if trials_.conditions != tuple(data.conditions):  # two conditions of one name merge
+        raise ValueError(f"condition names must be distinct, got {tuple(data.conditions)}")
     return trials_
 
 

@@ -373,3 +373,9 @@ def test_the_weights_posterior_matches_a_grid_on_the_simplex():
         mean = draws[..., k].mean()
         mcse = float(az.mcse(draws[..., k], method="mean"))
         assert abs(mean - exact[k]) < 4 * mcse, (k, mean, exact[k], mcse)
+
+
+def test_counts_of_two_conditions_of_one_name_are_refused():
+    utilities = np.zeros((2, 4, 3, 2))
+    with pytest.raises(ValueError, match="condition names must be distinct"):
+        w.weight_trials(w.WeightData(("a", "a"), utilities, [1, 1], [2, 2]))

@@ -42,7 +42,7 @@ STORE_SUBDIRECTORY = "exported"
 #: bumped when what a stored entry holds changes
 _FORMAT = 1
 
-_loaded: dict = {}  # key -> (the jitted call of the stored program, output schema)
+_loaded: dict = {}  # key -> (the jitted call of the stored program, its number of devices)
 
 
 def store_directory() -> Path | None:
@@ -170,11 +170,10 @@ def _load(directory: Path, key: str):
 
 
 def _make_private_directory(directory: Path) -> None:
-    from inference.runtime.compilation_cache import _check_private
+    """The store's directory, made owner-only as the cache's own, and checked."""
+    from inference.runtime.compilation_cache import _check_private, _make_private_directories
 
-    if not directory.exists():
-        directory.mkdir(mode=0o700)
-        directory.chmod(0o700)
+    _make_private_directories(directory)
     _check_private(directory)
 
 
@@ -214,9 +213,8 @@ def call_program(
             return jitted(static, *args)
         if entry is None:
             flat = _flat_program(program, static, treedef, key_leaves, encode)
-            host = [jax.random.key_data(x) if k else x for x, k in zip(leaves, key_leaves)]
             try:
-                entry = jax.export.export(jax.jit(flat))(*host)
+                entry = jax.export.export(jax.jit(flat))(*_inputs(leaves, key_leaves, 1))
                 blob = entry.serialize()
             except Exception:  # a program jax.export cannot keep: trace it each time
                 return jitted(static, *args)

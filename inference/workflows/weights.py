@@ -24,7 +24,6 @@ import numpy as np
 from inference.workflows.participants import fit_participants
 from models.checks import check_count, check_seed
 from models.weights import (
-    CHOICE_OPTIONS,
     SOURCES,
     WeightData,
     check_choice_options,
@@ -34,8 +33,6 @@ from models.weights import (
 
 __all__ = ["fit_weight_model", "WeightModelFit"]
 
-#: the options of the count model a fit may set, with their defaults
-MODEL_OPTIONS = CHOICE_OPTIONS
 #: the NUTS tree depth limit of every fit (NumPyro's)
 MAX_TREE_DEPTH = 10
 
