@@ -96,10 +96,31 @@ def backup(q_values, kind: str = "hard", soft_temperature: float = 1.0):
         ``[S]``.
     """
     if kind == "hard":
-        return jnp.max(q_values, axis=-1)
+        return greedy_max(q_values)
     if kind == "soft":
         return soft_temperature * jax.nn.logsumexp(q_values / soft_temperature, axis=-1)
     raise ValueError(f"backup must be 'hard' or 'soft', got {kind!r}")
+
+
+@jax.custom_jvp
+def greedy_max(q_values):
+    """``max_a Q(x, a)``, ``[S, A] -> [S]``, whose derivative is :func:`backup_policy`'s
+    one-hot greedy policy.
+
+    ``jnp.max``'s own derivative splits a tie by ``q == max(q)`` and divides by the
+    count; in a transposed sweep under jit XLA computed the indicator and the count from
+    copies of ``q`` that rounded differently, so tied states got their cotangent twice
+    (the implicit gradient of a 6 x 6 gridworld off by half, depending on the CPU's code
+    generation). One argmax cannot count a state twice, and it is the subgradient the
+    direct adjoint uses.
+    """
+    return jnp.max(q_values, axis=-1)
+
+
+@greedy_max.defjvp
+def _greedy_max_jvp(primals, tangents):
+    (q_values,), (tangent,) = primals, tangents
+    return greedy_max(q_values), jnp.sum(backup_policy(q_values) * tangent, axis=-1)
 
 
 def backup_policy(q_values, kind: str = "hard", soft_temperature: float = 1.0):

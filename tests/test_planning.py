@@ -102,6 +102,27 @@ def test_gradient_matches_finite_differences(backup_kind, adjoint, sparse):
     np.testing.assert_allclose(grad, fd, rtol=1e-5, atol=1e-6)
 
 
+def test_the_implicit_gradient_at_tied_actions_is_the_finite_difference():
+    """A 6 x 6 slip gridworld: in its corners two actions bump into the walls with the
+    same successors, so their values tie exactly and the backup's derivative must give
+    each state its cotangent once, jitted or not, whichever adjoint."""
+    mdp = gridworld(6, sparse=True, discount=0.95)
+    rng = np.random.default_rng(4)
+    reward = rng.uniform(-1, 1, mdp.num_states)
+    q = np.sort(np.asarray(value_iteration(mdp, jnp.asarray(reward)).q_values), 1)
+    assert np.any(q[:, -1] == q[:, -2])  # exact ties
+    weights = jnp.asarray(rng.normal(size=mdp.num_states))
+
+    def loss(r, adjoint="direct"):
+        return jnp.sum(weights * value_iteration(mdp, r, adjoint=adjoint).values)
+
+    fd = _finite_difference(lambda r: float(loss(jnp.asarray(r))), reward)
+    for adjoint in ("direct", "neumann", "bicgstab"):
+        gradient = jax.grad(lambda r, a=adjoint: loss(r, a))
+        for run in (gradient, jax.jit(gradient)):
+            np.testing.assert_allclose(run(jnp.asarray(reward)), fd, rtol=1e-5, atol=1e-6)
+
+
 def test_gradient_in_transitions_and_discount(rng):
     probs = random_mdp_arrays(rng, 4, 2)
     reward = rng.normal(size=4)
