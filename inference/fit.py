@@ -126,8 +126,16 @@ class Route(NamedTuple):
     metric: Metric
 
 
-#: the route of every problem outside the table's RefractiveNUTS rows
+#: the route of every problem outside the table's RefractiveNUTS and feature rows
 ON_REWARDS = Route(NUTS(), Rewards(), Diagonal())
+
+#: the route of a feature reward (:class:`~models.rewards.LinearReward`) of at most
+#: :data:`MAX_DENSE_FEATURE_WEIGHTS` weights where the warm-up has an adaptation window
+ON_FEATURE_WEIGHTS = Route(NUTS(), Rewards(), Dense())
+
+#: the most weights of a feature reward on :data:`ON_FEATURE_WEIGHTS`: a dense metric is
+#: ``W x W`` floats, adapted from a warm-up window's draws
+MAX_DENSE_FEATURE_WEIGHTS = 64
 
 
 def _prior_kind(prior: dist.Distribution) -> str | None:
@@ -160,6 +168,7 @@ def default_choice(problem: BIRLProblem, num_warmup: int = 500) -> Route:
     Normal  100 <= F < 513  RefractiveNUTS, Values  ``Laplace(adapt=True)`` [2]           c, d
     Normal  513 <= F        RefractiveNUTS, Values  ``Laplace(average=32)``               d
     box     64 <= F         RefractiveNUTS, Values  ``Dense(shrinkage=True)`` [3]         b, e
+    any     features [4]    NUTS, Rewards           ``Dense()`` [5]                       f
     other   any             NUTS, Rewards           ``Diagonal()``                        a, b
     ======  ==============  ======================  ==================================  =====
 
@@ -169,7 +178,11 @@ def default_choice(problem: BIRLProblem, num_warmup: int = 500) -> Route:
     warm-up has one of NumPyro's adaptation windows, else ``Laplace()``; [2] where it
     has a :func:`~inference.tuning.shrinkage.shrinkage_window`, else ``Laplace()``; [3] where
     it has an adaptation window, else ``Diagonal()`` (the Laplace Gaussian ignores the
-    walls). Measured (seconds per effective sample; ``experiments/benchmark.py``):
+    walls); [4] a :class:`~models.rewards.LinearReward` of at most
+    :data:`MAX_DENSE_FEATURE_WEIGHTS` weights (these rows are never the RefractiveNUTS
+    ones, which take state rewards); [5] where the warm-up has one of NumPyro's adaptation
+    windows, else ``Diagonal()``. Measured (seconds per effective sample;
+    ``experiments/benchmark.py``):
 
     a. 3 states: NUTS on the rewards compiles in half the time, both mix well; the
        10-state ValueWalk task (9 free values): NUTS 2.3x slower. 4-7 not measured.
@@ -192,23 +205,40 @@ def default_choice(problem: BIRLProblem, num_warmup: int = 500) -> Route:
     e. The goal task at 144 states, 500 warm-up steps, three seeds: dense-shrunk
        0.024-0.032 with trees of 42-46 leaves, the adapted diagonal metric
        0.036-0.047 and 112-140 leaves.
+    f. The benchmark's 30 x 30 features task (900 states, 6 weights, 300 warm-up steps,
+       2 x 500 draws, the tangent start and BiCGSTAB adjoint of :func:`default_planning`),
+       seeds 0 / 1 / 2, on a quiet machine: ``Dense()`` 0.046 / 0.161 / 0.057 with 6.5-9
+       leapfrog steps a draw, ``Diagonal()`` 0.26 / 0.67 / 0.41 with 15-22
+       (docs/design/warm-start.md).
 
     The thresholds are :data:`MIN_REFRACTIVE_VALUES`, :data:`MIN_REFRACTIVE_BOX_VALUES`,
-    :data:`MIN_LAPLACE_METRIC_VALUES`, :data:`MIN_AVERAGED_METRIC_VALUES` and
-    :data:`AVERAGED_LAPLACE_DRAWS`.
+    :data:`MIN_LAPLACE_METRIC_VALUES`, :data:`MIN_AVERAGED_METRIC_VALUES`,
+    :data:`MAX_DENSE_FEATURE_WEIGHTS` and :data:`AVERAGED_LAPLACE_DRAWS`.
     """
     from inference.kernels.refractive.sampler import check_refractive
 
+    on_rewards = _rewards_route(problem, num_warmup)
     fewest = _FEWEST_REFRACTIVE.get(_prior_kind(problem.prior))
     if fewest is None or problem.latent_eta:
-        return ON_REWARDS
+        return on_rewards
     if not fewest <= Values().size(problem) <= MAX_DIMENSION:
-        return ON_REWARDS
+        return on_rewards
     try:
         check_refractive(problem)  # last: it reads the MDP's plane tables
     except ValueError:
-        return ON_REWARDS
+        return on_rewards
     return Route(RefractiveNUTS(), Values(), default_metric(problem, num_warmup))
+
+
+def _rewards_route(problem: BIRLProblem, num_warmup: int) -> Route:
+    """:data:`ON_FEATURE_WEIGHTS` for a feature reward of few weights and a warm-up that
+    adapts a metric, else :data:`ON_REWARDS`: the weights of a feature reward are few and
+    correlated (the features overlap), which a diagonal metric leaves to longer trees."""
+    if not isinstance(problem.reward_model, LinearReward) or not adaptation_windows(num_warmup):
+        return ON_REWARDS
+    if int(np.prod(problem.reward_model.param_shape)) > MAX_DENSE_FEATURE_WEIGHTS:
+        return ON_REWARDS
+    return ON_FEATURE_WEIGHTS
 
 
 #: the planning options fit's default route adds for feature rewards on NUTS in reward
@@ -231,7 +261,7 @@ def default_planning(problem: BIRLProblem, route: Route) -> BIRLProblem:
     from models.planning import DIRECT_ADJOINT_MAX_STATES
 
     given = {name for name, _ in problem._planning}
-    if route.kernel != NUTS() or not isinstance(route.parameterisation, Rewards):
+    if route[:2] != ON_REWARDS[:2]:
         return problem
     if not isinstance(problem.reward_model, LinearReward) or "warm_start" in given:
         return problem
@@ -384,7 +414,8 @@ def fit(
             and RefractiveNUTS, ``Laplace`` (MCMC kernels other than PolicyWalk);
             ``Laplace(adapt=True)`` and ``Dense(shrinkage=True)`` for RefractiveNUTS;
             ``Laplace(average=n)``. On the default route the default is
-            :func:`default_metric`'s.
+            :func:`default_metric`'s on RefractiveNUTS, and ``Dense()`` for a
+            ``LinearReward`` of at most 64 weights (:func:`default_choice`).
         num_warmup, num_samples, num_chains: MCMC sizes per chain (default 500, 1000, 2).
         chain_method: ``"parallel"`` (a device per chain), ``"sequential"``, or
             ``"vectorized"`` (NUTS chains in lockstep on one device); default parallel

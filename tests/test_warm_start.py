@@ -11,7 +11,18 @@ import pytest
 from conftest import THREE_STATE_TRANSITIONS, assert_draws_agree, mean_and_mcse
 
 from experiments.benchmark import features_task
-from inference import MAP, MH, NUTS, PolicyWalk, RefractiveNUTS, Rewards, Values, fit
+from inference import (
+    MAP,
+    MH,
+    NUTS,
+    Dense,
+    Diagonal,
+    PolicyWalk,
+    RefractiveNUTS,
+    Rewards,
+    Values,
+    fit,
+)
 from models import MDP, BIRLProblem, Demonstration
 from models.birl import MAX_TANGENT_PARAMETERS, WARM_STARTS
 from models.planning import value_iteration, value_jacobian
@@ -228,6 +239,24 @@ def test_the_default_route_warm_starts_feature_rewards():
     assert default_planning(big, default_choice(big)).planning["adjoint"] == "bicgstab"
     state_reward = BIRLProblem(problem.mdp, dist.Normal(0.0, 1.0), eta=5.0)
     assert default_planning(state_reward, default_choice(state_reward)).warm_start == "zeros"
+
+
+def test_the_default_route_adapts_a_dense_metric_for_few_feature_weights():
+    """Dense() for a LinearReward of at most MAX_DENSE_FEATURE_WEIGHTS weights where the
+    warm-up adapts a metric; the diagonal one for more weights, no adaptation window, or
+    another reward."""
+    from inference.fit import MAX_DENSE_FEATURE_WEIGHTS, default_choice
+
+    problem, _ = _feature_problem("zeros", size=3)
+    plain = BIRLProblem(problem.mdp, problem.prior, eta=5.0, reward_model=problem.reward_model)
+    assert default_choice(plain).metric == Dense()
+    assert default_choice(plain, num_warmup=300).metric == Dense()
+    assert default_choice(plain, num_warmup=10).metric == Diagonal()  # no window
+    many = np.random.default_rng(0).integers(0, 2, (9, MAX_DENSE_FEATURE_WEIGHTS + 1))
+    wide = BIRLProblem(problem.mdp, dist.Normal(0.0, 1.0), eta=5.0, reward_model=LinearReward(many))
+    assert default_choice(wide).metric == Diagonal()
+    state_reward = BIRLProblem(problem.mdp, dist.Uniform(-1.0, 1.0), eta=5.0)
+    assert default_choice(state_reward).metric == Diagonal()
 
 
 def test_a_bad_adjoint_is_refused():
