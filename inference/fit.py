@@ -207,8 +207,8 @@ def default_choice(problem: BIRLProblem, num_warmup: int = 500) -> Route:
        0.036-0.047 and 112-140 leaves.
     f. The benchmark's 30 x 30 features task (900 states, 6 weights, 300 warm-up steps,
        2 x 500 draws, the tangent start and BiCGSTAB adjoint of :func:`default_planning`),
-       seeds 0 / 1 / 2, on a quiet machine: ``Dense()`` 0.046 / 0.161 / 0.057 with 6.5-9
-       leapfrog steps a draw, ``Diagonal()`` 0.26 / 0.67 / 0.41 with 15-22
+       seeds 0 / 1 / 2, on a quiet machine: ``Dense()`` 0.052 / 0.120 / 0.057 with 6.5-9
+       leapfrog steps a draw, ``Diagonal()`` 0.23 / 0.67 / 0.41 with 15-22
        (docs/design/warm-start.md).
 
     The thresholds are :data:`MIN_REFRACTIVE_VALUES`, :data:`MIN_REFRACTIVE_BOX_VALUES`,
