@@ -20,9 +20,11 @@ action targets another 0.02), stored as sparse successor lists, discount 0.9 (0.
     draws per chain; the kernels ``nuts`` (value iteration from zeros),
     ``nuts-reference`` and ``nuts-tangent`` (the planning option ``warm_start``,
     :mod:`models.birl`) and ``nuts-tangent-bicgstab`` (also ``adjoint="bicgstab"``),
-    whose rows add ``warm_start``, ``adjoint``, ``sweeps_per_gradient`` and
-    ``draw_gradient_s`` (:func:`warm_start_speed`). No size limit for the slow
-    kernels: the weights, not the states, are sampled.
+    each with the diagonal metric, then ``nuts-tangent-bicgstab:dense``, fit's default
+    route for these weights (:func:`inference.fit.default_choice`); the rows add
+    ``warm_start``, ``adjoint``, ``sweeps_per_gradient`` and ``draw_gradient_s``
+    (:func:`warm_start_speed`). No size limit for the slow kernels: the weights, not
+    the states, are sampled.
 ``valuewalk``
     ValueWalk's benchmark (Bajgar et al., UAI 2024): N^2 cells plus one absorbing
     state entered from the top-right goal cell, whose reward is fixed at 0 (not
@@ -234,7 +236,15 @@ TASK_DEFAULTS = {
     "features": {
         "warmup": 300,
         "samples": 500,
-        "methods": ["nuts", "nuts-reference", "nuts-tangent", "nuts-tangent-bicgstab"],
+        # the first four differ in the planning options only, the last in the metric:
+        # fit's default route for these weights (inference.fit.default_choice)
+        "methods": [
+            "nuts",
+            "nuts-reference",
+            "nuts-tangent",
+            "nuts-tangent-bicgstab",
+            "nuts-tangent-bicgstab:dense",
+        ],
         "policywalk_step": 0.1,
         "mass_matrix": {"values": "diagonal", "reward": "diagonal"},
         # the weights are sampled, not the states: no kernel is slow by the states

@@ -9,14 +9,17 @@ import pytest
 from experiments.benchmark import (
     COLUMNS,
     KERNELS,
+    METRICS,
     PLANNING_COLUMNS,
     TASK_DEFAULTS,
     WARM_START_COLUMNS,
+    WARM_START_KERNELS,
     agreement,
     features_task,
     kernel_mass_matrix,
     kernel_method,
     kernel_objects,
+    parse_kernel,
     planning_speed,
     run,
     valuewalk_reward,
@@ -51,11 +54,30 @@ def test_features_task_matches_its_specification():
 
 
 @pytest.mark.slow
+def test_the_features_benchmark_ends_with_fits_default_route():
+    """Its last row runs what fit runs for the task by default: kernel, metric, planning."""
+    from inference.fit import default_choice, default_planning, make_problem
+
+    mdp, _, options = features_task(17, seed=0)  # above the dense adjoint's 256 states
+    problem = make_problem(mdp, **options)
+    route = default_choice(problem, TASK_DEFAULTS["features"]["warmup"])
+    kernel, metric = parse_kernel(TASK_DEFAULTS["features"]["methods"][-1])
+    assert KERNELS[kernel] == route[:2]
+    mass_matrix = kernel_mass_matrix(kernel, metric, problem, TASK_DEFAULTS["features"]["warmup"])
+    assert METRICS[mass_matrix] == route.metric
+    planning = dict(default_planning(problem, route)._planning)
+    assert {k: planning[k] for k in WARM_START_KERNELS[kernel]} == WARM_START_KERNELS[kernel]
+
+
+@pytest.mark.slow  # five fresh processes, one per row
 def test_features_benchmark_puts_cold_and_warm_rows_side_by_side(tmp_path):
     rows = run([3], None, tmp_path, task="features", warmup=20, samples=20, quiet=True)
-    assert [r["kernel"] for r in rows] == TASK_DEFAULTS["features"]["methods"]
-    assert [r["warm_start"] for r in rows] == ["zeros", "reference", "tangent", "tangent"]
-    assert [r["adjoint"] for r in rows] == ["auto", "auto", "auto", "bicgstab"]
+    methods = TASK_DEFAULTS["features"]["methods"]
+    assert [r["kernel"] for r in rows] == [parse_kernel(spec)[0] for spec in methods]
+    assert [r["warm_start"] for r in rows] == ["zeros", "reference"] + ["tangent"] * 3
+    assert [r["adjoint"] for r in rows] == ["auto", "auto", "auto", "bicgstab", "bicgstab"]
+    # the last row is fit's default route: its metric too
+    assert [r["mass_matrix"] for r in rows] == ["diagonal"] * 4 + ["dense"]
     assert all(r["method"] == "nuts" for r in rows)
     for row in rows:
         assert all(row[c] != "" for c in WARM_START_COLUMNS)
