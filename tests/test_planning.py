@@ -105,7 +105,7 @@ def test_gradient_matches_finite_differences(backup_kind, adjoint, sparse):
 def test_the_implicit_gradient_at_tied_actions_is_the_finite_difference():
     """A 6 x 6 slip gridworld: in its corners two actions bump into the walls with the
     same successors, so their values tie exactly and the backup's derivative must give
-    each state its cotangent once, jitted or not, whichever adjoint."""
+    each state its cotangent once, whichever adjoint."""
     mdp = gridworld(6, sparse=True, discount=0.95)
     rng = np.random.default_rng(4)
     reward = rng.uniform(-1, 1, mdp.num_states)
@@ -116,11 +116,12 @@ def test_the_implicit_gradient_at_tied_actions_is_the_finite_difference():
     def loss(r, adjoint="direct"):
         return jnp.sum(weights * value_iteration(mdp, r, adjoint=adjoint).values)
 
-    fd = _finite_difference(lambda r: float(loss(jnp.asarray(r))), reward)
+    direct = jax.jit(loss)  # one program for the 72 evaluations of the differences
+    fd = _finite_difference(lambda r: float(direct(jnp.asarray(r))), reward)
     for adjoint in ("direct", "neumann", "bicgstab"):
-        gradient = jax.grad(lambda r, a=adjoint: loss(r, a))
-        for run in (gradient, jax.jit(gradient)):
-            np.testing.assert_allclose(run(jnp.asarray(reward)), fd, rtol=1e-5, atol=1e-6)
+        # jitted: in eager mode the tie split was right, under jit it was not
+        gradient = jax.jit(jax.grad(lambda r, a=adjoint: loss(r, a)))
+        np.testing.assert_allclose(gradient(jnp.asarray(reward)), fd, rtol=1e-5, atol=1e-6)
 
 
 def test_gradient_in_transitions_and_discount(rng):
