@@ -261,7 +261,7 @@ def default_planning(problem: BIRLProblem, route: Route) -> BIRLProblem:
     from models.planning import DIRECT_ADJOINT_MAX_STATES
 
     given = {name for name, _ in problem._planning}
-    if route[:2] != ON_REWARDS[:2]:
+    if route.kernel != NUTS() or not isinstance(route.parameterisation, Rewards):
         return problem
     if not isinstance(problem.reward_model, LinearReward) or "warm_start" in given:
         return problem

@@ -53,7 +53,6 @@ def test_features_task_matches_its_specification():
     np.testing.assert_array_equal(demo.actions, again.actions)  # seeded
 
 
-@pytest.mark.slow
 def test_the_features_benchmark_ends_with_fits_default_route():
     """Its last row runs what fit runs for the task by default: kernel, metric, planning."""
     from inference.fit import default_choice, default_planning, make_problem
