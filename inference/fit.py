@@ -234,11 +234,16 @@ def _rewards_route(problem: BIRLProblem, num_warmup: int) -> Route:
     """:data:`ON_FEATURE_WEIGHTS` for a feature reward of few weights and a warm-up that
     adapts a metric, else :data:`ON_REWARDS`: the weights of a feature reward are few and
     correlated (the features overlap), which a diagonal metric leaves to longer trees."""
-    if not isinstance(problem.reward_model, LinearReward) or not adaptation_windows(num_warmup):
+    if not 0 < _feature_weights(problem) <= MAX_DENSE_FEATURE_WEIGHTS:
         return ON_REWARDS
-    if int(np.prod(problem.reward_model.param_shape)) > MAX_DENSE_FEATURE_WEIGHTS:
-        return ON_REWARDS
-    return ON_FEATURE_WEIGHTS
+    return ON_FEATURE_WEIGHTS if adaptation_windows(num_warmup) else ON_REWARDS
+
+
+def _feature_weights(problem: BIRLProblem) -> int:
+    """The weights of ``problem``'s :class:`~models.rewards.LinearReward`, else 0."""
+    if not isinstance(problem.reward_model, LinearReward):
+        return 0
+    return int(np.prod(problem.reward_model.param_shape))
 
 
 #: the planning options fit's default route adds for feature rewards on NUTS in reward
@@ -263,9 +268,7 @@ def default_planning(problem: BIRLProblem, route: Route) -> BIRLProblem:
     given = {name for name, _ in problem._planning}
     if route.kernel != NUTS() or not isinstance(route.parameterisation, Rewards):
         return problem
-    if not isinstance(problem.reward_model, LinearReward) or "warm_start" in given:
-        return problem
-    if int(np.prod(problem.reward_model.param_shape)) > MAX_TANGENT_PARAMETERS:
+    if not 0 < _feature_weights(problem) <= MAX_TANGENT_PARAMETERS or "warm_start" in given:
         return problem
     options = dict(FEATURE_PLANNING)
     if problem.mdp.num_states > DIRECT_ADJOINT_MAX_STATES and "adjoint" not in given:
